@@ -1,0 +1,3 @@
+from hetslam.camera.pinhole import PinholeCamera
+
+__all__ = ["PinholeCamera"]

@@ -1,0 +1,7 @@
+"""The accel layer's named error."""
+
+from hetslam.errors import HetslamError
+
+
+class AccelJobError(HetslamError):
+    """A job is malformed (shape, dtype, NaN/Inf, sizes, sample sets) or a backend/device cannot run it."""

@@ -1,0 +1,225 @@
+"""The job contract: normalize and ransac_hf jobs, their results, and job validation.
+
+Every job carries everything a stateless worker needs; every backend validates it the same way
+(`validate_*` below) so a bad job gives the same clear AccelJobError wherever it is sent.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hetslam.accel.errors import AccelJobError
+
+MAX_NORMALIZE_POINTS = 4096  # per frame; the paper's kernel holds a frame in local memory
+MAX_RANSAC_MATCHES = 8192
+MAX_RANSAC_ITERATIONS = 100_000
+SAMPLE_SIZE = 8  # eight-point F and DLT H both take 8 pairs (ORB-SLAM2)
+
+
+@dataclass(frozen=True)
+class NormalizeJob:
+    """Both frames' keypoints (N1,2) and (N2,2), normalized in one job (the paper's section 4.2).
+
+    points2 may be None for the paper's single-frame variant (Table 4); the result then has
+    points2n and T2 None.
+    """
+
+    points1: np.ndarray
+    points2: np.ndarray | None
+
+    op = "normalize"
+
+
+@dataclass(frozen=True)
+class NormalizeResult:
+    points1n: np.ndarray  # (N1,2) float64
+    points2n: np.ndarray | None
+    T1: np.ndarray  # (3,3) float64, eq. 5
+    T2: np.ndarray | None
+    backend: str = "numpy"
+    kernel_ms: float | None = None  # device time from profiling events, where a backend has them
+
+    def to_dict(self) -> dict:
+        return {
+            "points1n": self.points1n.tolist(),
+            "points2n": None if self.points2n is None else self.points2n.tolist(),
+            "T1": self.T1.tolist(),
+            "T2": None if self.T2 is None else self.T2.tolist(),
+            "backend": self.backend,
+            "kernel_ms": self.kernel_ms,
+        }
+
+
+@dataclass(frozen=True)
+class RansacJob:
+    """Matched pairs x1 (reference frame) <-> x2 (current frame), undistorted pixels, (N,2) each.
+
+    Give either sample_sets (iterations x 8 zero-based match indices) or seed (then the sets come
+    from `sample_sets(N, iterations, seed)`); explicit sets override the seed.
+    """
+
+    x1: np.ndarray
+    x2: np.ndarray
+    iterations: int = 200
+    sigma: float = 1.0
+    sample_sets: np.ndarray | None = None
+    seed: int | None = None
+
+    op = "ransac_hf"
+
+
+@dataclass(frozen=True)
+class RansacResult:
+    H21: np.ndarray  # (3,3) x2 ~ H21 x1; all NaN when no hypothesis scored above 0
+    score_h: float
+    inliers_h: np.ndarray  # (N,) bool
+    best_iter_h: int  # -1 when no hypothesis scored above 0
+    scores_h: np.ndarray  # (iterations,) float64
+    counts_h: np.ndarray  # (iterations,) int32 inliers per iteration
+    F21: np.ndarray  # (3,3) x2' F21 x1 = 0
+    score_f: float
+    inliers_f: np.ndarray
+    best_iter_f: int
+    scores_f: np.ndarray
+    counts_f: np.ndarray
+    rh: float  # SH / (SH + SF)
+    model: str  # "H" if rh > 0.40 else "F" (ORB-SLAM2 Initializer::Initialize)
+    backend: str = "numpy"
+    kernel_ms: float | None = None
+    sample_sets: np.ndarray | None = field(default=None, repr=False)  # the sets actually used
+
+    def to_dict(self) -> dict:
+        """JSON-ready: matrices as nested lists, masks as lists of 0/1."""
+
+        def mat(m):
+            return [[None if not np.isfinite(v) else float(v) for v in row] for row in m]
+
+        return {
+            "model": self.model,
+            "rh": self.rh,
+            "H21": mat(self.H21),
+            "score_h": self.score_h,
+            "best_iter_h": self.best_iter_h,
+            "inliers_h": self.inliers_h.astype(int).tolist(),
+            "scores_h": self.scores_h.tolist(),
+            "counts_h": self.counts_h.astype(int).tolist(),
+            "F21": mat(self.F21),
+            "score_f": self.score_f,
+            "best_iter_f": self.best_iter_f,
+            "inliers_f": self.inliers_f.astype(int).tolist(),
+            "scores_f": self.scores_f.tolist(),
+            "counts_f": self.counts_f.astype(int).tolist(),
+            "backend": self.backend,
+            "kernel_ms": self.kernel_ms,
+        }
+
+
+def _as_points(name: str, a, max_n: int, min_n: int) -> np.ndarray:
+    """(N,2) finite real array -> float64; anything else is an AccelJobError naming `name`."""
+    if a is None:
+        raise AccelJobError(f"{name}: missing (expected an (N,2) array)")
+    arr = np.asarray(a)
+    if arr.dtype == object or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+        raise AccelJobError(f"{name}: dtype {arr.dtype} is not a real number type")
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise AccelJobError(f"{name}: shape {arr.shape}, expected (N, 2)")
+    n = arr.shape[0]
+    if n < min_n:
+        raise AccelJobError(f"{name}: {n} points, at least {min_n} needed")
+    if n > max_n:
+        raise AccelJobError(f"{name}: {n} points, at most {max_n} supported")
+    arr = arr.astype(np.float64)
+    bad = ~np.isfinite(arr).all(axis=1)
+    if bad.any():
+        raise AccelJobError(f"{name}: NaN or Inf coordinates at rows {np.flatnonzero(bad)[:10].tolist()}")
+    return arr
+
+
+def _check_spread(name: str, p: np.ndarray) -> None:
+    """Zero mean absolute deviation makes eq. 4 divide by zero; collinear points make every H and F
+    hypothesis degenerate. Both are job errors, not silent zero scores."""
+    dev = np.abs(p - p.mean(axis=0)).mean(axis=0)
+    for axis, d in zip("xy", dev):
+        if not d > 0:
+            raise AccelJobError(f"{name}: zero deviation in {axis} (all points have the same {axis})")
+    c = p - p.mean(axis=0)
+    s = np.linalg.svd(c / np.abs(c).max(), compute_uv=False)
+    if s[1] <= 1e-9 * s[0]:
+        raise AccelJobError(f"{name}: all points are collinear")
+
+
+def validate_normalize(job: NormalizeJob) -> tuple[np.ndarray, np.ndarray | None]:
+    if not isinstance(job, NormalizeJob):
+        raise AccelJobError(f"expected a NormalizeJob, got {type(job).__name__}")
+    p1 = _as_points("normalize job points1", job.points1, MAX_NORMALIZE_POINTS, 2)
+    _check_spread("normalize job points1", p1)
+    p2 = None
+    if job.points2 is not None:
+        p2 = _as_points("normalize job points2", job.points2, MAX_NORMALIZE_POINTS, 2)
+        _check_spread("normalize job points2", p2)
+    return p1, p2
+
+
+def _as_sets(sets, n: int, iterations: int | None) -> np.ndarray:
+    arr = np.asarray(sets)
+    if not np.issubdtype(arr.dtype, np.integer):
+        raise AccelJobError(f"ransac job sample_sets: dtype {arr.dtype}, expected integers")
+    if arr.ndim != 2 or arr.shape[1] != SAMPLE_SIZE or arr.shape[0] < 1:
+        raise AccelJobError(f"ransac job sample_sets: shape {arr.shape}, expected (iterations, 8)")
+    if iterations is not None and arr.shape[0] != iterations:
+        raise AccelJobError(f"ransac job sample_sets: {arr.shape[0]} rows but iterations={iterations}")
+    if arr.shape[0] > MAX_RANSAC_ITERATIONS:
+        raise AccelJobError(f"ransac job sample_sets: {arr.shape[0]} rows, at most {MAX_RANSAC_ITERATIONS}")
+    out = (arr < 0) | (arr >= n)
+    if out.any():
+        r, c = np.argwhere(out)[0]
+        raise AccelJobError(
+            f"ransac job sample_sets: index {int(arr[r, c])} at set {int(r)} is out of range for {n} matches"
+        )
+    srt = np.sort(arr, axis=1)
+    rep = (srt[:, 1:] == srt[:, :-1]).any(axis=1)
+    if rep.any():
+        r = int(np.flatnonzero(rep)[0])
+        raise AccelJobError(f"ransac job sample_sets: set {r} repeats an index: {arr[r].tolist()}")
+    return arr.astype(np.int32)
+
+
+def validate_ransac(job: RansacJob) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """-> (x1, x2, sets (it,8) int32, sigma) or AccelJobError naming what is wrong."""
+    from hetslam.accel.sampling import sample_sets
+
+    if not isinstance(job, RansacJob):
+        raise AccelJobError(f"expected a RansacJob, got {type(job).__name__}")
+    x1 = _as_points("ransac job x1", job.x1, MAX_RANSAC_MATCHES, SAMPLE_SIZE)
+    x2 = _as_points("ransac job x2", job.x2, MAX_RANSAC_MATCHES, SAMPLE_SIZE)
+    if x1.shape != x2.shape:
+        raise AccelJobError(f"ransac job: x1 has {x1.shape[0]} points but x2 has {x2.shape[0]}")
+    n = x1.shape[0]
+    distinct = np.unique(np.hstack([x1, x2]), axis=0).shape[0]
+    if distinct < SAMPLE_SIZE:
+        raise AccelJobError(f"ransac job: only {distinct} distinct matches (duplicated points), at least 8 needed")
+    _check_spread("ransac job x1", x1)
+    _check_spread("ransac job x2", x2)
+    try:
+        sigma = float(job.sigma)
+    except (TypeError, ValueError):
+        raise AccelJobError(f"ransac job sigma: {job.sigma!r} is not a number") from None
+    if not (np.isfinite(sigma) and sigma > 0):
+        raise AccelJobError(f"ransac job sigma: {sigma} must be finite and > 0")
+    it = job.iterations
+    if it is not None and (isinstance(it, bool) or not isinstance(it, (int, np.integer))):
+        raise AccelJobError(f"ransac job iterations: {it!r} is not an integer")
+    if job.sample_sets is not None:
+        sets = _as_sets(job.sample_sets, n, None if it is None else int(it))
+    else:
+        if it is None or not 1 <= int(it) <= MAX_RANSAC_ITERATIONS:
+            raise AccelJobError(f"ransac job iterations: {it}, expected 1..{MAX_RANSAC_ITERATIONS}")
+        seed = job.seed
+        if seed is None:
+            raise AccelJobError("ransac job: give sample_sets or a seed (nothing random is implicit)")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise AccelJobError(f"ransac job seed: {seed!r}, expected a non-negative integer")
+        sets = sample_sets(n, int(it), int(seed))
+    return x1, x2, sets, sigma

@@ -1,1 +1,35 @@
+"""Two-view and multi-view geometry: pure numpy functions (ORB-SLAM2 / Hartley-Zisserman)."""
 
+from hetslam.geometry.epipolar import (
+    decompose_essential,
+    epipolar_line_distance_sq,
+    essential_from_fundamental,
+    fundamental_from_poses,
+)
+from hetslam.geometry.pnp import solve_pnp_ransac
+from hetslam.geometry.poses import (
+    invert_pose,
+    make_pose,
+    rotation_angle_deg,
+    se3_exp,
+    se3_log,
+    skew,
+    so3_exp,
+    so3_log,
+)
+from hetslam.geometry.reconstruction import (
+    Reconstruction,
+    check_rt,
+    homography_motions,
+    reconstruct_f,
+    reconstruct_h,
+)
+from hetslam.geometry.sim3 import Sim3Ransac, sim3_horn, sim3_ransac
+from hetslam.geometry.triangulation import triangulate
+
+__all__ = [
+    "Reconstruction", "Sim3Ransac", "check_rt", "decompose_essential", "epipolar_line_distance_sq",
+    "essential_from_fundamental", "fundamental_from_poses", "homography_motions", "invert_pose", "make_pose",
+    "reconstruct_f", "reconstruct_h", "rotation_angle_deg", "se3_exp", "se3_log", "skew", "so3_exp",
+    "so3_log", "sim3_horn", "sim3_ransac", "solve_pnp_ransac", "triangulate",
+]

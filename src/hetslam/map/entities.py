@@ -1,0 +1,66 @@
+"""Keyframes and map points: plain data; the Map keeps them consistent."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class KeyFrame:
+    id: int
+    frame_index: int
+    timestamp: float
+    T_cw: np.ndarray  # 4x4
+    uv: np.ndarray  # (N,2) raw pixels
+    uvu: np.ndarray  # (N,2) undistorted pixels
+    octave: np.ndarray  # (N,)
+    angle: np.ndarray  # (N,)
+    desc: np.ndarray  # (N,32) uint8
+    point_ids: np.ndarray  # (N,) int64, -1 where no map point
+    bad: bool = False
+
+    @property
+    def n(self) -> int:
+        return len(self.uv)
+
+    @property
+    def center(self) -> np.ndarray:
+        """Camera centre in the world (Ow = -R^T t)."""
+        R, t = self.T_cw[:3, :3], self.T_cw[:3, 3]
+        return -R.T @ t
+
+    def tracked_points(self) -> np.ndarray:
+        return self.point_ids[self.point_ids >= 0]
+
+
+@dataclass
+class MapPoint:
+    id: int
+    pos: np.ndarray  # (3,) world
+    desc: np.ndarray  # (32,) uint8, the representative descriptor
+    first_kf: int  # id of the keyframe that created it
+    ref_kf: int
+    normal: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    min_dist: float = 0.0
+    max_dist: float = 0.0
+    observations: dict[int, int] = field(default_factory=dict)  # kf id -> keypoint index
+    visible: int = 1
+    found: int = 1
+    bad: bool = False
+
+    @property
+    def n_obs(self) -> int:
+        return len(self.observations)
+
+    def found_ratio(self) -> float:
+        return self.found / max(self.visible, 1)
+
+
+class KeypointsView:
+    """A keyframe or frame seen through the Keypoints interface the matchers take (undistorted pixels)."""
+
+    def __init__(self, f) -> None:
+        self.uv = self.uvu = f.uvu
+        self.octave, self.angle, self.desc = f.octave, f.angle, f.desc

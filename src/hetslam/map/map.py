@@ -1,0 +1,311 @@
+"""The map: keyframes, map points, their observations, covisibility and the spanning tree.
+
+One class serves both sides: the mapper owns the authoritative map and turns its changes into
+MapUpdate messages (take_update); the tracker keeps a replica and applies them (apply_update).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+
+from hetslam.features import hamming_matrix
+from hetslam.map.entities import KeyFrame, MapPoint
+from hetslam.map.messages import KeyFrameState, MapUpdate, PointState
+from hetslam.map.pyramid import ScalePyramid
+
+COVISIBILITY_MIN_WEIGHT = 15  # ORB-SLAM2 UpdateConnections keeps edges with at least 15 shared points
+
+
+class Map:
+    def __init__(self, pyramid: ScalePyramid, run: str = "default") -> None:
+        self.run = run
+        self.pyramid = pyramid
+        self.keyframes: dict[int, KeyFrame] = {}
+        self.points: dict[int, MapPoint] = {}
+        self.parent: dict[int, int] = {}  # spanning tree: kf id -> parent kf id (-1 for the root)
+        # Keyframes culled from the map keep their pose relative to their parent, so frames that used
+        # them as reference can still be placed (ORB-SLAM2's mTcp).
+        self.culled_rel: dict[int, tuple[int, np.ndarray]] = {}
+        self._seq = 0
+        self._reset_changes()
+
+    # ---- change tracking (mapper side) -------------------------------------------------------
+    def _reset_changes(self) -> None:
+        self.dirty_kfs: set[int] = set()
+        self.dirty_points: set[int] = set()
+        self.removed_points: set[int] = set()
+        self.removed_kfs: set[int] = set()
+        self.replaced: dict[int, int] = {}
+
+    def take_update(self, processed_keyframe: int = -1) -> MapUpdate:
+        self._seq += 1
+        kfs = [self.keyframe_state(k) for k in sorted(self.dirty_kfs) if k in self.keyframes]
+        pts = [self.point_state(p) for p in sorted(self.dirty_points) if p in self.points]
+        upd = MapUpdate(
+            run=self.run,
+            seq=self._seq,
+            keyframes=kfs,
+            points=pts,
+            removed_points=sorted(self.removed_points),
+            removed_keyframes=sorted(self.removed_kfs),
+            replaced_points=dict(self.replaced),
+            processed_keyframe=processed_keyframe,
+        )
+        self._reset_changes()
+        return upd
+
+    def keyframe_state(self, kf_id: int) -> KeyFrameState:
+        kf = self.keyframes[kf_id]
+        return KeyFrameState(
+            id=kf.id,
+            frame_index=kf.frame_index,
+            timestamp=kf.timestamp,
+            T_cw=kf.T_cw.copy(),
+            uv=kf.uv.copy(),
+            uvu=kf.uvu.copy(),
+            octave=kf.octave.copy(),
+            angle=kf.angle.copy(),
+            desc=kf.desc.copy(),
+            point_ids=kf.point_ids.copy(),
+            parent=self.parent.get(kf.id, -1),
+        )
+
+    def point_state(self, pt_id: int) -> PointState:
+        p = self.points[pt_id]
+        return PointState(p.id, p.pos.copy(), p.desc.copy(), p.normal.copy(), p.min_dist, p.max_dist, p.first_kf, p.ref_kf)
+
+    # ---- replica side ------------------------------------------------------------------------
+    def apply_update(self, upd: MapUpdate) -> None:
+        """Bring a replica up to date with the owner's changes."""
+        for ps in upd.points:
+            p = self.points.get(ps.id)
+            if p is None:
+                self.points[ps.id] = MapPoint(ps.id, ps.pos, ps.desc, ps.first_kf, ps.ref_kf, ps.normal, ps.min_dist, ps.max_dist)
+            else:
+                p.pos, p.desc, p.normal, p.min_dist, p.max_dist, p.ref_kf = ps.pos, ps.desc, ps.normal, ps.min_dist, ps.max_dist, ps.ref_kf
+        for ks in upd.keyframes:
+            kf = self.keyframes.get(ks.id)
+            if kf is None:
+                kf = KeyFrame(ks.id, ks.frame_index, ks.timestamp, ks.T_cw, ks.uv, ks.uvu, ks.octave, ks.angle, ks.desc,
+                              np.full(len(ks.uv), -1, np.int64))
+                self.keyframes[kf.id] = kf
+            kf.T_cw = ks.T_cw
+            self._set_associations(kf, ks.point_ids)
+            self.parent[kf.id] = ks.parent
+        for old, new in upd.replaced_points.items():
+            self.replaced[old] = new
+        for pid in upd.removed_points:
+            self.erase_point(pid)
+        for kid in upd.removed_keyframes:
+            if kid in self.keyframes:
+                self._drop_keyframe(kid)
+
+    def _set_associations(self, kf: KeyFrame, point_ids: np.ndarray) -> None:
+        for idx in np.flatnonzero(kf.point_ids >= 0):
+            p = self.points.get(int(kf.point_ids[idx]))
+            if p is not None and p.observations.get(kf.id) == idx:
+                del p.observations[kf.id]
+        kf.point_ids = np.asarray(point_ids, np.int64).copy()
+        for idx in np.flatnonzero(kf.point_ids >= 0):
+            p = self.points.get(int(kf.point_ids[idx]))
+            if p is None:
+                kf.point_ids[idx] = -1
+            else:
+                p.observations[kf.id] = int(idx)
+
+    # ---- building ----------------------------------------------------------------------------
+    def add_keyframe(self, kf: KeyFrame) -> None:
+        """Insert a keyframe and the observations its point_ids name; set its spanning-tree parent."""
+        self.keyframes[kf.id] = kf
+        ids = kf.point_ids.copy()
+        kf.point_ids = np.full(kf.n, -1, np.int64)
+        for idx in np.flatnonzero(ids >= 0):
+            pid = int(ids[idx])
+            if pid in self.points and not self.points[pid].bad and kf.id not in self.points[pid].observations:
+                self.add_observation(pid, kf.id, int(idx))
+        if kf.id not in self.parent:
+            best = self.best_covisibles(kf.id, 1, min_weight=1)
+            self.parent[kf.id] = best[0] if best else -1
+        self.dirty_kfs.add(kf.id)
+
+    def add_point(self, p: MapPoint) -> None:
+        self.points[p.id] = p
+        self.dirty_points.add(p.id)
+
+    def add_observation(self, pt_id: int, kf_id: int, idx: int) -> None:
+        p, kf = self.points[pt_id], self.keyframes[kf_id]
+        p.observations[kf_id] = idx
+        kf.point_ids[idx] = pt_id
+        self.dirty_points.add(pt_id)
+        self.dirty_kfs.add(kf_id)
+
+    def erase_observation(self, pt_id: int, kf_id: int) -> None:
+        """Remove one observation; a point left with two or fewer observations is culled (ORB-SLAM2)."""
+        p = self.points.get(pt_id)
+        if p is None or kf_id not in p.observations:
+            return
+        idx = p.observations.pop(kf_id)
+        kf = self.keyframes.get(kf_id)
+        if kf is not None and kf.point_ids[idx] == pt_id:
+            kf.point_ids[idx] = -1
+            self.dirty_kfs.add(kf_id)
+        self.dirty_points.add(pt_id)
+        if p.n_obs <= 2:
+            self.erase_point(pt_id)
+        elif p.ref_kf == kf_id:
+            p.ref_kf = next(iter(p.observations))
+
+    def erase_point(self, pt_id: int) -> None:
+        p = self.points.pop(pt_id, None)
+        if p is None:
+            return
+        p.bad = True
+        for kf_id, idx in p.observations.items():
+            kf = self.keyframes.get(kf_id)
+            if kf is not None and kf.point_ids[idx] == pt_id:
+                kf.point_ids[idx] = -1
+                self.dirty_kfs.add(kf_id)
+        self.removed_points.add(pt_id)
+        self.dirty_points.discard(pt_id)
+
+    def replace_point(self, old_id: int, new_id: int) -> None:
+        """Merge a duplicate: every observation of old moves to new (MapPoint::Replace)."""
+        if old_id == new_id or old_id not in self.points or new_id not in self.points:
+            return
+        old, new = self.points[old_id], self.points[new_id]
+        for kf_id, idx in list(old.observations.items()):
+            kf = self.keyframes.get(kf_id)
+            if kf is None:
+                continue
+            if kf_id not in new.observations:
+                kf.point_ids[idx] = new_id
+                new.observations[kf_id] = idx
+            else:
+                kf.point_ids[idx] = -1
+            self.dirty_kfs.add(kf_id)
+        old.observations = {}
+        new.visible += old.visible
+        new.found += old.found
+        self.points.pop(old_id)
+        old.bad = True
+        self.removed_points.add(old_id)
+        self.replaced[old_id] = new_id
+        self.update_descriptor(new_id)
+        self.dirty_points.add(new_id)
+
+    def erase_keyframe(self, kf_id: int) -> None:
+        """Cull a keyframe: its observations go, its children move to its parent (KeyFrame::SetBadFlag)."""
+        kf = self.keyframes[kf_id]
+        for idx in np.flatnonzero(kf.point_ids >= 0):
+            self.erase_observation(int(kf.point_ids[idx]), kf_id)
+        parent = self.parent.get(kf_id, -1)
+        if parent in self.keyframes:
+            T_pw = self.keyframes[parent].T_cw
+            self.culled_rel[kf_id] = (parent, kf.T_cw @ np.linalg.inv(T_pw))
+        for child, par in list(self.parent.items()):
+            if par == kf_id:
+                self.parent[child] = parent
+                self.dirty_kfs.add(child)
+        self._drop_keyframe(kf_id)
+        self.removed_kfs.add(kf_id)
+
+    def _drop_keyframe(self, kf_id: int) -> None:
+        kf = self.keyframes.pop(kf_id)
+        kf.bad = True
+        for idx in np.flatnonzero(kf.point_ids >= 0):
+            p = self.points.get(int(kf.point_ids[idx]))
+            if p is not None:
+                p.observations.pop(kf_id, None)
+        self.parent.pop(kf_id, None)
+        self.dirty_kfs.discard(kf_id)
+
+    # ---- queries -----------------------------------------------------------------------------
+    def covisibility(self, kf_id: int) -> Counter:
+        """Other keyframes sharing points with kf_id, with the number of shared points."""
+        kf = self.keyframes[kf_id]
+        weights: Counter = Counter()
+        for pid in kf.tracked_points():
+            p = self.points.get(int(pid))
+            if p is not None:
+                weights.update(p.observations.keys())
+        weights.pop(kf_id, None)
+        return weights
+
+    def best_covisibles(self, kf_id: int, n: int | None = None, min_weight: int = COVISIBILITY_MIN_WEIGHT) -> list[int]:
+        """Covisible keyframes by decreasing weight; if none reaches min_weight, the best one (ORB-SLAM2)."""
+        ranked = self.covisibility(kf_id).most_common()
+        kept = [k for k, w in ranked if w >= min_weight]
+        if not kept and ranked:
+            kept = [ranked[0][0]]
+        return kept if n is None else kept[:n]
+
+    def children(self, kf_id: int) -> list[int]:
+        return [c for c, p in self.parent.items() if p == kf_id]
+
+    def resolve(self, pt_id: int) -> int:
+        """The id a (possibly replaced) point lives on as, or -1 if it is gone."""
+        seen = 0
+        while pt_id in self.replaced and seen < 64:
+            pt_id, seen = self.replaced[pt_id], seen + 1
+        return pt_id if pt_id in self.points else -1
+
+    def keyframe_pose(self, kf_id: int) -> np.ndarray | None:
+        """T_cw of a keyframe, also of a culled one through its parent chain."""
+        T = np.eye(4)
+        for _ in range(10000):
+            if kf_id in self.keyframes:
+                return T @ self.keyframes[kf_id].T_cw
+            if kf_id not in self.culled_rel:
+                return None
+            kf_id, T_cp = self.culled_rel[kf_id]
+            T = T @ T_cp
+        return None
+
+    # ---- point maintenance -------------------------------------------------------------------
+    def update_descriptor(self, pt_id: int) -> None:
+        """Representative descriptor: the one with least median distance to the others (ComputeDistinctiveDescriptors)."""
+        p = self.points[pt_id]
+        descs = [self.keyframes[k].desc[i] for k, i in p.observations.items() if k in self.keyframes]
+        if not descs:
+            return
+        d = np.asarray(descs, np.uint8)
+        if len(d) > 2:
+            dist = hamming_matrix(d, d)
+            p.desc = d[int(np.argmin(np.median(dist, axis=1)))].copy()
+        else:
+            p.desc = d[0].copy()
+        self.dirty_points.add(pt_id)
+
+    def update_normal_and_depth(self, pt_id: int) -> None:
+        """Mean viewing direction and the scale-invariance distance range (UpdateNormalAndDepth)."""
+        p = self.points[pt_id]
+        obs = [(k, i) for k, i in p.observations.items() if k in self.keyframes]
+        if not obs:
+            return
+        centers = np.array([self.keyframes[k].center for k, _ in obs])
+        rays = p.pos[None, :] - centers
+        rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-12)
+        n = rays.mean(axis=0)
+        p.normal = n / max(np.linalg.norm(n), 1e-12)
+        if p.ref_kf not in self.keyframes:
+            p.ref_kf = obs[0][0]
+        ref = self.keyframes[p.ref_kf]
+        dist = float(np.linalg.norm(p.pos - ref.center))
+        level = int(ref.octave[p.observations[p.ref_kf]])
+        p.max_dist = dist * self.pyramid.scale_factors[level]
+        p.min_dist = p.max_dist / self.pyramid.scale_factors[-1]
+        self.dirty_points.add(pt_id)
+
+    def point_arrays(self, ids: list[int]) -> dict[str, np.ndarray]:
+        """Gather the state of many points into arrays for vectorized projection and matching."""
+        pts = [self.points[i] for i in ids]
+        return {
+            "ids": np.array(ids, np.int64),
+            "pos": np.array([p.pos for p in pts]).reshape(-1, 3),
+            "desc": np.array([p.desc for p in pts], np.uint8).reshape(-1, 32),
+            "normal": np.array([p.normal for p in pts]).reshape(-1, 3),
+            "min_dist": np.array([p.min_dist for p in pts]),
+            "max_dist": np.array([p.max_dist for p in pts]),
+        }

@@ -1,0 +1,122 @@
+"""The local-mapping state machine (ORB-SLAM2 LocalMapping): keyframes in, map updates out.
+
+It owns the authoritative map of one run. `receive()` takes tracker messages; `step()` processes
+one queued keyframe and emits a MapUpdate. Whoever assembles the run decides which thread calls it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from typing import Callable
+
+import numpy as np
+
+from hetslam.camera import PinholeCamera
+from hetslam.map import MAPPER, IdAllocator, InitialMap, KeyFrame, Map, MapPoint, NewKeyFrame, ResetMap, ScalePyramid
+from hetslam.map.bundle import optimize_map
+from hetslam.map.messages import KeyFrameState
+from hetslam.mapping.culling import cull_keyframes, cull_recent_points
+from hetslam.mapping.fusion import search_in_neighbours
+from hetslam.mapping.new_points import create_new_points
+
+LOCAL_BA_ITERATIONS = 5
+
+
+def keyframe_from_state(s: KeyFrameState) -> KeyFrame:
+    return KeyFrame(s.id, s.frame_index, s.timestamp, s.T_cw.copy(), s.uv, s.uvu, s.octave, s.angle, s.desc,
+                    s.point_ids.copy())
+
+
+class LocalMapper:
+    def __init__(self, camera: PinholeCamera, pyramid: ScalePyramid, emit: Callable[[object], None], run: str = "default",
+                 local_ba: bool = True) -> None:
+        self.camera = camera
+        self.pyramid = pyramid
+        self.emit = emit
+        self.run = run
+        self.local_ba = local_ba
+        self.point_ids = IdAllocator(MAPPER)
+        self.queue: deque[NewKeyFrame] = deque()
+        self.busy = False
+        self.timings: list[dict[str, float]] = []
+        self._new_map()
+
+    def _new_map(self) -> None:
+        self.map = Map(self.pyramid, self.run)
+        self.recent: dict[int, int] = {}
+        self.first_kf = -1
+
+    @property
+    def idle(self) -> bool:
+        return not self.queue and not self.busy
+
+    def receive(self, msg) -> None:
+        if isinstance(msg, InitialMap):
+            self._load_initial(msg)
+        elif isinstance(msg, NewKeyFrame):
+            self.queue.append(msg)
+        elif isinstance(msg, ResetMap):
+            self.queue.clear()
+            self._new_map()
+
+    def _load_initial(self, msg: InitialMap) -> None:
+        self._new_map()
+        for ps in msg.points:
+            self.map.points[ps.id] = MapPoint(ps.id, ps.pos.copy(), ps.desc.copy(), ps.first_kf, ps.ref_kf,
+                                              ps.normal.copy(), ps.min_dist, ps.max_dist)
+        for ks in msg.keyframes:
+            self.map.add_keyframe(keyframe_from_state(ks))
+            self.map.parent[ks.id] = ks.parent
+        self.first_kf = msg.keyframes[0].id
+        self.map._reset_changes()
+
+    def step(self) -> bool:
+        """Process one queued keyframe. Returns False when there was none."""
+        if not self.queue:
+            return False
+        self.busy = True
+        try:
+            self._process(self.queue.popleft())
+        finally:
+            self.busy = False
+        return True
+
+    def _process(self, msg: NewKeyFrame) -> None:
+        t0 = time.perf_counter()
+        kf = keyframe_from_state(msg.keyframe)
+        for pid, n in msg.visible_delta.items():
+            if pid in self.map.points:
+                self.map.points[pid].visible += n
+        for pid, n in msg.found_delta.items():
+            if pid in self.map.points:
+                self.map.points[pid].found += n
+        self.map.add_keyframe(kf)
+        for pid in kf.tracked_points():
+            self.map.update_normal_and_depth(int(pid))
+            self.map.update_descriptor(int(pid))
+        t1 = time.perf_counter()
+        cull_recent_points(self.map, self.recent, kf.id)
+        for pid in create_new_points(self.map, kf, self.camera, self.point_ids):
+            self.recent[pid] = kf.id
+        if not self.queue:
+            search_in_neighbours(self.map, kf, self.camera)
+        t2 = time.perf_counter()
+        if not self.queue and self.local_ba and len(self.map.keyframes) > 2:
+            local = [kf.id] + self.map.best_covisibles(kf.id)
+            optimize_map(self.map, self.camera, fixed={self.first_kf}, iterations=LOCAL_BA_ITERATIONS, kf_subset=local)
+        t3 = time.perf_counter()
+        if not self.queue:
+            cull_keyframes(self.map, kf, self.first_kf)
+        t4 = time.perf_counter()
+        self.timings.append({
+            "new_keyframe_processing": (t1 - t0) * 1e3,
+            "map_point_culling_new_points": (t2 - t1) * 1e3,
+            "local_ba": (t3 - t2) * 1e3,
+            "keyframe_culling": (t4 - t3) * 1e3,
+            "local_mapping_total": (t4 - t0) * 1e3,
+        })
+        self.emit(self.map.take_update(processed_keyframe=kf.id))
+
+    def trajectory_keyframes(self) -> dict[int, np.ndarray]:
+        return {k: kf.T_cw.copy() for k, kf in self.map.keyframes.items()}

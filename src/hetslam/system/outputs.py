@@ -1,0 +1,95 @@
+"""Files a run leaves in its output folder: trajectories, map, states, and the Table-1 timing report."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from hetslam.io.trajectory import write_trajectory
+
+TRACKING_BLOCKS = [
+    ("orb_extraction", "ORB Extraction"),
+    ("initial_pose_estimation", "Initial Pose Estimation"),
+    ("track_local_map", "Track Local Map / KeyFrame Decision"),
+    ("tracking_total", "Total (ms)"),
+]
+MAPPING_BLOCKS = [
+    ("new_keyframe_processing", "New KeyFrame Processing"),
+    ("map_point_culling_new_points", "MapPoints Culling / New Points Creation"),
+    ("local_ba", "Local BA"),
+    ("keyframe_culling", "KeyFrame Culling"),
+    ("local_mapping_total", "Total (ms)"),
+]
+# The paper's Table 1 (ORB-SLAM2 on TUM1, Intel i5 laptop), shown beside ours for reference.
+PAPER_TABLE1_LAPTOP = {
+    "orb_extraction": 19.58, "initial_pose_estimation": 26.03, "track_local_map": 6.42, "tracking_total": 52.03,
+    "new_keyframe_processing": 16.87, "map_point_culling_new_points": 103.31, "local_ba": 156.45,
+    "keyframe_culling": 6.97, "local_mapping_total": 283.60,
+}
+
+
+def summarize(samples: list[dict[str, float]], keys: list[str]) -> dict[str, dict[str, float]]:
+    out = {}
+    for k in keys:
+        vals = np.array([s[k] for s in samples if k in s])
+        out[k] = ({"mean_ms": float(vals.mean()), "median_ms": float(np.median(vals)), "count": int(len(vals))}
+                  if len(vals) else {"mean_ms": float("nan"), "median_ms": float("nan"), "count": 0})
+    return out
+
+
+def timing_report(tracking: list[dict[str, float]], mapping: list[dict[str, float]]) -> dict:
+    return {
+        "tracking": summarize(tracking, [k for k, _ in TRACKING_BLOCKS]),
+        "local_mapping": summarize(mapping, [k for k, _ in MAPPING_BLOCKS]),
+        "paper_table1_laptop_mean_ms": PAPER_TABLE1_LAPTOP,
+    }
+
+
+def timing_markdown(report: dict) -> str:
+    lines = ["# Per-block timing (layout of the paper's Table 1)", "",
+             "| thread | block | mean ms | median ms | n | paper (i5 laptop, mean ms) |",
+             "| --- | --- | ---: | ---: | ---: | ---: |"]
+    for thread, blocks, key in (("Tracking", TRACKING_BLOCKS, "tracking"), ("Local Mapping", MAPPING_BLOCKS, "local_mapping")):
+        for k, label in blocks:
+            s = report[key][k]
+            lines.append(f"| {thread} | {label} | {s['mean_ms']:.2f} | {s['median_ms']:.2f} | {s['count']} | "
+                         f"{PAPER_TABLE1_LAPTOP[k]:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_ply(path: Path, points: np.ndarray) -> None:
+    with open(path, "w") as f:
+        f.write(f"ply\nformat ascii 1.0\nelement vertex {len(points)}\nproperty float x\nproperty float y\n"
+                "property float z\nend_header\n")
+        for p in points:
+            f.write(f"{p[0]:.6f} {p[1]:.6f} {p[2]:.6f}\n")
+
+
+def write_states(path: Path, records) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["frame", "timestamp", "state", "tracked_points", "reason"])
+        for r in records:
+            w.writerow([r.index, f"{r.timestamp:.6f}", r.state, r.n_tracked, r.reason])
+
+
+def write_outputs(out: Path, system) -> dict[str, Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    stamps, poses = system.frame_poses()
+    kf_stamps, kf_poses = system.keyframe_poses()
+    files = {
+        "trajectory": write_trajectory(out / "trajectory.tum", stamps, poses, "tum"),
+        "keyframes": write_trajectory(out / "keyframes.tum", kf_stamps, kf_poses, "tum"),
+    }
+    write_ply(out / "map.ply", system.map_points())
+    files["map"] = out / "map.ply"
+    write_states(out / "states.csv", system.records)
+    files["states"] = out / "states.csv"
+    report = timing_report([r.timings_ms for r in system.records], system.mapper.timings)
+    (out / "timing.json").write_text(json.dumps(report, indent=2))
+    (out / "timing.md").write_text(timing_markdown(report))
+    files["timing"] = out / "timing.md"
+    return files

@@ -1,0 +1,146 @@
+"""One SLAM run in one process: a tracker and a local mapper joined by in-memory channels.
+
+This object owns the mapper's thread (concurrent mode) — the components themselves have none.
+In synchronous mode the mapper processes each keyframe before the next frame is tracked, which
+makes runs repeatable; concurrent mode behaves like ORB-SLAM2's threads.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from hetslam.io.settings import Settings
+from hetslam.map.messages import MapUpdate
+from hetslam.mapping.local_mapper import LocalMapper
+from hetslam.system.channel import InMemoryChannel
+from hetslam.tracking.state import TrackingState, TrackResult
+from hetslam.tracking.tracker import Tracker, TrackerConfig
+
+
+def tracker_config(settings: Settings, **overrides) -> TrackerConfig:
+    o = settings.orb
+    cfg = TrackerConfig(n_features=o.n_features, scale_factor=o.scale_factor, n_levels=o.n_levels,
+                        ini_th_fast=o.ini_th_fast, min_th_fast=o.min_th_fast, fps=settings.camera.fps)
+    for k, v in overrides.items():
+        setattr(cfg, k, v)
+    return cfg
+
+
+@dataclass
+class FrameRecord:
+    index: int
+    timestamp: float
+    state: str
+    reason: str
+    n_tracked: int
+    ref_kf: int
+    T_cr: np.ndarray | None
+    T_cw_live: np.ndarray | None
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+class SlamSystem:
+    def __init__(self, settings: Settings, run: str = "default", concurrent: bool = True,
+                 run_job: Callable | None = None, local_ba: bool = True, **tracker_overrides) -> None:
+        self.settings = settings
+        self.run = run
+        self.concurrent = concurrent
+        self.to_mapper = InMemoryChannel()
+        self.to_tracker = InMemoryChannel()
+        self.tracker = Tracker(settings.camera, tracker_config(settings, **tracker_overrides), self.to_mapper.send,
+                               run=run, run_job=run_job, mapper_idle=self._mapper_idle)
+        self.mapper = LocalMapper(settings.camera, self.tracker.pyramid, self.to_tracker.send, run=run, local_ba=local_ba)
+        self.records: list[FrameRecord] = []
+        self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._thread: threading.Thread | None = None
+        if concurrent:
+            self._thread = threading.Thread(target=self._mapper_loop, name=f"mapper-{run}", daemon=True)
+            self._thread.start()
+
+    # ---- mapper side -------------------------------------------------------------------------
+    def _mapper_idle(self) -> bool:
+        return self.to_mapper.empty() and self.mapper.idle
+
+    def _mapper_loop(self) -> None:
+        try:
+            while not self._stop.is_set():
+                msg = self.to_mapper.receive(timeout=0.005)
+                if msg is not None:
+                    self.mapper.receive(msg)
+                    for more in self.to_mapper.drain():
+                        self.mapper.receive(more)
+                self.mapper.step()
+        except BaseException as exc:  # surfaced to the caller of process()/finish()
+            self._error = exc
+
+    def _run_mapper_now(self) -> None:
+        for msg in self.to_mapper.drain():
+            self.mapper.receive(msg)
+        while self.mapper.step():
+            pass
+
+    def _check_mapper(self) -> None:
+        if self._error is not None:
+            raise RuntimeError(f"local mapping failed: {self._error!r}") from self._error
+
+    # ---- tracker side ------------------------------------------------------------------------
+    def process(self, index: int, timestamp: float, image: np.ndarray) -> TrackResult:
+        self._check_mapper()
+        for msg in self.to_tracker.drain():
+            if isinstance(msg, MapUpdate):
+                self.tracker.on_map_update(msg)
+        res = self.tracker.track(index, timestamp, image)
+        if res.state == TrackingState.OK and self.tracker.last_init is not None:
+            ref_index, kf0 = self.tracker.last_init
+            self.tracker.last_init = None
+            for rec in self.records:
+                if rec.index == ref_index:
+                    rec.state, rec.ref_kf, rec.T_cr = TrackingState.OK.value, kf0, np.eye(4)
+        self.records.append(FrameRecord(index, timestamp, res.state.value, res.reason, res.n_tracked, res.ref_kf,
+                                        res.T_cr, res.T_cw, res.timings_ms))
+        if not self.concurrent:
+            self._run_mapper_now()
+        return res
+
+    def finish(self) -> None:
+        """Let the mapper process what is queued, then stop its thread."""
+        if self._thread is not None:
+            while not self._mapper_idle() and self._error is None and self._thread.is_alive():
+                self._stop.wait(0.01)
+            self._stop.set()
+            self._thread.join(timeout=60)
+        else:
+            self._run_mapper_now()
+        self._check_mapper()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+
+    # ---- results -----------------------------------------------------------------------------
+    def frame_poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """(stamps, T_wc) of every tracked frame, placed on the mapper's final keyframe poses."""
+        stamps, poses = [], []
+        the_map = self.mapper.map
+        for rec in self.records:
+            if rec.T_cr is None or rec.ref_kf < 0:
+                continue
+            T_kw = the_map.keyframe_pose(rec.ref_kf)
+            if T_kw is None:
+                continue
+            stamps.append(rec.timestamp)
+            poses.append(np.linalg.inv(rec.T_cr @ T_kw))
+        return np.array(stamps), np.array(poses).reshape(-1, 4, 4)
+
+    def keyframe_poses(self) -> tuple[np.ndarray, np.ndarray]:
+        kfs = sorted(self.mapper.map.keyframes.values(), key=lambda k: k.frame_index)
+        return np.array([k.timestamp for k in kfs]), np.array([np.linalg.inv(k.T_cw) for k in kfs]).reshape(-1, 4, 4)
+
+    def map_points(self) -> np.ndarray:
+        return np.array([p.pos for p in self.mapper.map.points.values()]).reshape(-1, 3)

@@ -1,0 +1,257 @@
+"""OpenCL device set-up, program build and job execution, shared by the opencl and fpga backends.
+
+A DeviceRunner holds one device's context, profiling queue, built program, kernels and reusable
+buffers; runners are made once per process and cached (`runner_for`), so a job costs only its
+transfers and launches. A lock per runner makes one runner safe to share between threads.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hetslam.accel.capabilities import DeviceCapabilities
+from hetslam.accel.errors import AccelJobError
+from hetslam.accel.jobs import NormalizeJob, NormalizeResult, RansacJob, validate_normalize, validate_ransac
+from hetslam.accel.kernel_sources import NORMALIZE_WG, opencl_program_source
+from hetslam.accel.reference import canonical_sets, result_from_device
+
+try:  # pyopencl is a dependency, but an installation without an ICD must still import hetslam.accel
+    import pyopencl as cl
+except ImportError:  # pragma: no cover - exercised only where pyopencl is missing
+    cl = None
+
+SCORE_WG = 32  # work-items per hypothesis in score_hf
+SELECT_WG = 256
+HYP_WG = 16
+MAX_POINTS_BYTES = 8192 * 2 * 16  # the largest ransac job's double2 keypoints, both frames
+CONSTANT_PTS_FOR_NORMALIZE = 2 * 4096 * 16
+
+
+def opencl_import_error() -> str | None:
+    return None if cl is not None else "pyopencl is not installed"
+
+
+def device_type_name(dev) -> str:
+    t = dev.type
+    if t & cl.device_type.ACCELERATOR:
+        return "fpga"
+    if t & cl.device_type.GPU:
+        return "gpu"
+    return "cpu"
+
+
+def all_devices() -> list:
+    """Every OpenCL device of every platform ([] when there is no ICD / platform)."""
+    if cl is None:
+        return []
+    try:
+        platforms = cl.get_platforms()
+    except cl.Error:  # "platform not found": no ICD installed
+        return []
+    out = []
+    for p in platforms:
+        try:
+            out.extend(p.get_devices())
+        except cl.Error:
+            continue
+    return out
+
+
+def unique_names(devs: list) -> list[str]:
+    """Device names, suffixed '#k' where two devices share a name, so run_job(device=NAME) is unambiguous."""
+    names = [d.name.strip() for d in devs]
+    seen: dict[str, int] = {}
+    out = []
+    for nm in names:
+        k = seen.get(nm, 0)
+        seen[nm] = k + 1
+        out.append(nm if names.count(nm) == 1 else f"{nm}#{k}")
+    return out
+
+
+def has_fp64(dev) -> bool:
+    return "cl_khr_fp64" in dev.extensions or dev.double_fp_config != 0
+
+
+def capabilities(dev, name: str, backend: str, variant: str) -> DeviceCapabilities:
+    jobs = ("normalize", "ransac_hf") if has_fp64(dev) else ("normalize",)
+    return DeviceCapabilities(
+        backend=backend, name=name, type=device_type_name(dev), vendor=dev.vendor.strip(),
+        compute_units=int(dev.max_compute_units), global_mem_bytes=int(dev.global_mem_size),
+        local_mem_bytes=int(dev.local_mem_size), max_work_group_size=int(dev.max_work_group_size),
+        jobs=jobs, kernel_variant=variant, platform=dev.platform.name.strip(), driver=dev.driver_version.strip(),
+    )  # fmt: skip
+
+
+@dataclass
+class DeviceRunner:
+    """One OpenCL device, set up once: context, queue, program, kernels, buffers."""
+
+    device: object
+    caps: DeviceCapabilities
+    fpga: bool = False
+    binary: bytes | None = None  # an offline-compiled program (.aocx, or a PoCL binary in tests)
+    score_real: str = "double"
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def __post_init__(self):
+        dev = self.device
+        if self.fpga and int(dev.max_work_group_size) < NORMALIZE_WG:
+            raise AccelJobError(f"{self.caps.name}: max work-group size {dev.max_work_group_size} < {NORMALIZE_WG}")
+        self.with_ransac = has_fp64(dev)
+        self.ctx = cl.Context([dev])
+        self.queue = cl.CommandQueue(self.ctx, dev, properties=cl.command_queue_properties.PROFILING_ENABLE)
+        self.constant_ransac = int(dev.max_constant_buffer_size) >= MAX_POINTS_BYTES
+        self.constant_normalize = int(dev.max_constant_buffer_size) >= CONSTANT_PTS_FOR_NORMALIZE
+        # one program; the ransac part reads points through __constant only where even the largest job fits
+        self.source = opencl_program_source(
+            fpga=self.fpga, with_ransac=self.with_ransac,
+            constant_points=self.constant_ransac if self.with_ransac else self.constant_normalize,
+            score_real=self.score_real, score_wg=SCORE_WG, select_wg=SELECT_WG,
+        )  # fmt: skip
+        if self.binary is not None:
+            prg = cl.Program(self.ctx, [dev], [self.binary])
+        else:
+            prg = cl.Program(self.ctx, self.source)
+        try:
+            self.program = prg.build(options=["-cl-std=CL1.2"])
+        except cl.Error as exc:
+            raise AccelJobError(f"{self.caps.name}: OpenCL program build failed: {exc}") from exc
+        self.k_norm = cl.Kernel(self.program, "normalize_frames")
+        self.k_norm.set_scalar_arg_dtypes([None, np.int32, np.int32, None, None, None, None])
+        if self.with_ransac:
+            self.k_norm_d = cl.Kernel(self.program, "normalize_frames_d")
+            self.k_norm_d.set_scalar_arg_dtypes([None, np.int32, np.int32, None, None, None, None])
+            self.k_hyp = cl.Kernel(self.program, "hypotheses")
+            self.k_hyp.set_scalar_arg_dtypes([None, np.int32, None, None, np.int32, None, None])
+            self.k_score = cl.Kernel(self.program, "score_hf")
+            self.k_score.set_scalar_arg_dtypes([None, np.int32, None, None, np.float64, np.int32, None])
+            self.k_select = cl.Kernel(self.program, "select_best")
+            self.k_select.set_scalar_arg_dtypes([None, np.int32, None, np.float64, np.int32, None, None])
+        self._buffers: dict[str, tuple[int, object]] = {}
+
+    def program_binary(self) -> bytes:
+        """The built program as the device's binary (what the fpga backend can load)."""
+        return self.program.get_info(cl.program_info.BINARIES)[0]
+
+    def _buffer(self, key: str, nbytes: int):
+        """A reusable device buffer of at least nbytes (grown, never shrunk)."""
+        have = self._buffers.get(key)
+        if have is None or have[0] < nbytes:
+            size = max(nbytes, 64)
+            have = (size, cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, size))
+            self._buffers[key] = have
+        return have[1]
+
+    def _local_bytes(self, n: int, itemsize: int) -> int:
+        need = (n + NORMALIZE_WG) * itemsize
+        if need > int(self.device.local_mem_size):
+            raise AccelJobError(
+                f"{self.caps.name}: {n} points need {need} bytes of local memory, the device has {self.device.local_mem_size}"
+            )
+        return need
+
+    @staticmethod
+    def _kernel_ms(events) -> float:
+        return sum((e.profile.end - e.profile.start) for e in events) * 1e-6
+
+    def normalize(self, job: NormalizeJob) -> NormalizeResult:
+        p1, p2 = validate_normalize(job)
+        n1, n2 = p1.shape[0], 0 if p2 is None else p2.shape[0]
+        pts = (p1 if p2 is None else np.vstack([p1, p2])).astype(np.float32)
+        frames = 1 if p2 is None else 2
+        with self.lock:
+            q = self.queue
+            b_in = self._buffer("n_in", pts.nbytes)
+            b_out = self._buffer("n_out", pts.nbytes)
+            b_par = self._buffer("n_par", 8 * 4)
+            cl.enqueue_copy(q, b_in, pts, is_blocking=False)
+            self._local_bytes(max(n1, n2), 8)
+            self.k_norm.set_args(b_in, n1, n2, b_out, b_par, cl.LocalMemory(max(n1, n2, 1) * 8), cl.LocalMemory(NORMALIZE_WG * 8))
+            ev = cl.enqueue_nd_range_kernel(q, self.k_norm, (frames * NORMALIZE_WG,), (NORMALIZE_WG,))
+            out = np.empty_like(pts)
+            par = np.empty(8, dtype=np.float32)
+            cl.enqueue_copy(q, out, b_out, is_blocking=False)
+            cl.enqueue_copy(q, par, b_par, is_blocking=True)
+            kms = self._kernel_ms([ev])
+        par = par.astype(np.float64)
+
+        def tmat(p):
+            return np.array([[p[2], 0.0, -p[0] * p[2]], [0.0, p[3], -p[1] * p[3]], [0.0, 0.0, 1.0]])
+
+        out = out.astype(np.float64)
+        return NormalizeResult(
+            points1n=out[:n1], points2n=None if p2 is None else out[n1:], T1=tmat(par[:4]),
+            T2=None if p2 is None else tmat(par[4:]), backend=self.caps.backend, kernel_ms=kms,
+        )  # fmt: skip
+
+    def ransac(self, job: RansacJob):
+        if not self.with_ransac:
+            raise AccelJobError(f"{self.caps.name}: ransac_hf needs double precision (cl_khr_fp64), which this device lacks")
+        x1, x2, sets, sigma = validate_ransac(job)
+        n, it = x1.shape[0], sets.shape[0]
+        pts = np.ascontiguousarray(np.vstack([x1, x2]), dtype=np.float64)
+        csets = np.ascontiguousarray(canonical_sets(sets), dtype=np.int32)
+        self._local_bytes(n, 16)
+        out = np.empty(4 * it + 29, dtype=np.float64)
+        masks = np.empty(2 * n, dtype=np.uint8)
+        with self.lock:
+            q = self.queue
+            b_pts = self._buffer("r_pts", pts.nbytes)
+            b_pn = self._buffer("r_pn", pts.nbytes)
+            b_par = self._buffer("r_par", 8 * 8)
+            b_sets = self._buffer("r_sets", csets.nbytes)
+            b_models = self._buffer("r_models", it * 27 * 8)
+            b_valid = self._buffer("r_valid", it * 2 * 4)
+            b_out = self._buffer("r_out", out.nbytes)
+            b_masks = self._buffer("r_masks", masks.nbytes)
+            cl.enqueue_copy(q, b_pts, pts, is_blocking=False)
+            cl.enqueue_copy(q, b_sets, csets, is_blocking=False)
+            if self.score_real == "double":
+                b_x = b_pts
+            else:
+                ptsf = pts.astype(np.float32)
+                b_x = self._buffer("r_ptsf", ptsf.nbytes)
+                cl.enqueue_copy(q, b_x, ptsf, is_blocking=False)
+            self.k_norm_d.set_args(b_pts, n, n, b_pn, b_par, cl.LocalMemory(n * 16), cl.LocalMemory(NORMALIZE_WG * 16))
+            evs = [cl.enqueue_nd_range_kernel(q, self.k_norm_d, (2 * NORMALIZE_WG,), (NORMALIZE_WG,))]
+            self.k_hyp.set_args(b_pn, n, b_par, b_sets, it, b_models, b_valid)
+            g = -(-it // HYP_WG) * HYP_WG
+            evs.append(cl.enqueue_nd_range_kernel(q, self.k_hyp, (g,), (HYP_WG,)))
+            inv_s2 = 1.0 / (sigma * sigma)
+            self.k_score.set_args(b_x, n, b_models, b_valid, inv_s2, it, b_out)
+            evs.append(cl.enqueue_nd_range_kernel(q, self.k_score, (it * SCORE_WG,), (SCORE_WG,)))
+            self.k_select.set_args(b_x, n, b_models, inv_s2, it, b_out, b_masks)
+            evs.append(cl.enqueue_nd_range_kernel(q, self.k_select, (SELECT_WG,), (SELECT_WG,)))
+            cl.enqueue_copy(q, masks, b_masks, is_blocking=False)
+            cl.enqueue_copy(q, out, b_out, is_blocking=True)
+            kms = self._kernel_ms(evs)
+        return result_from_device(x1, sets, out, masks, self.caps.backend, kms)
+
+
+_RUNNERS: dict[tuple, DeviceRunner] = {}
+_RUNNERS_LOCK = threading.Lock()
+
+
+def runner_for(key: tuple, make) -> DeviceRunner:
+    """The cached runner for key, made (device set-up + program build) on first use only."""
+    with _RUNNERS_LOCK:
+        r = _RUNNERS.get(key)
+        if r is None:
+            t0 = time.perf_counter()
+            r = make()
+            r.setup_s = time.perf_counter() - t0
+            _RUNNERS[key] = r
+        return r
+
+
+def run_on(runner: DeviceRunner, job):
+    if isinstance(job, NormalizeJob):
+        return runner.normalize(job)
+    if isinstance(job, RansacJob):
+        return runner.ransac(job)
+    raise AccelJobError(f"not an accel job: {type(job).__name__}")

@@ -61,12 +61,16 @@ def _header(fmt: str) -> str | None:
     return EUROC_HEADER if fmt == "euroc" else None
 
 
-def write_trajectory(path: str | os.PathLike, stamps, T_wc, fmt: str = "tum") -> Path:
-    """Write poses T_wc (N,4,4) with stamps (N,) in seconds. KITTI drops the stamps, EuRoC writes ns."""
+def write_trajectory(path: str | os.PathLike, stamps, T_wc, fmt: str = "tum", comment: str | None = None) -> Path:
+    """Write poses T_wc (N,4,4) with stamps (N,) in seconds. KITTI drops the stamps, EuRoC writes ns.
+    `comment` (TUM only, which allows '#' lines) goes first, each of its lines prefixed with '# '."""
     fmt = _check_fmt(fmt)
     s, T = _check_poses(stamps, T_wc)
     path = Path(path)
-    lines = [h for h in [_header(fmt)] if h] + [format_line(fmt, s[i], T[i]) for i in range(len(T))]
+    if comment and fmt != "tum":
+        raise TrajectoryError(f"{fmt} trajectory files have no comment lines; only tum does")
+    head = [f"# {c}" for c in comment.splitlines()] if comment else []
+    lines = head + [h for h in [_header(fmt)] if h] + [format_line(fmt, s[i], T[i]) for i in range(len(T))]
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text("".join(line + "\n" for line in lines))

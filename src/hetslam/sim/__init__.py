@@ -1,1 +1,16 @@
+"""Synthetic sequences: textured scenes, a pinhole camera on known paths, exact ground truth (TUM layout)."""
 
+from hetslam.sim.scenarios import (
+    CAMERA,
+    SCENARIOS,
+    SimulatorError,
+    build_scene,
+    kidnap_frames,
+    look_at,
+    render_scenario,
+    scenario_poses,
+    settings_text,
+)
+
+__all__ = ["CAMERA", "SCENARIOS", "SimulatorError", "build_scene", "kidnap_frames", "look_at",
+           "render_scenario", "scenario_poses", "settings_text"]

@@ -1,0 +1,245 @@
+"""Simulator scenarios: scene + camera path, rendered into the TUM RGB-D layout with exact ground truth.
+
+World frame: y down (gravity), so x-z is the floor plane and the top view. Camera frame: x right, y
+down, z forward. Every path moves at most a few cm and well under 2 degrees per frame at 30 fps, and
+(except `static`) translates tens of cm sideways within the first 20 frames, which gives a monocular
+initializer several degrees of parallax at 2-5 m depth.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import cv2
+import numpy as np
+
+from hetslam.camera.pinhole import PinholeCamera
+from hetslam.errors import HetslamError
+from hetslam.io.trajectory import write_trajectory
+from hetslam.sim.render import Renderer, finish_image
+from hetslam.sim.scene import Quad, Scene, box, room, textured_quad
+
+FPS = 30.0
+CAMERA = PinholeCamera(fx=500.0, fy=500.0, cx=319.5, cy=239.5, width=640, height=480, fps=FPS, rgb=True)
+ROOM_SIZE = (6.0, 3.0, 6.0)  # x, y (height), z in metres; floor at y = +1.5, camera near y = 0
+
+
+class SimulatorError(HetslamError):
+    """Unknown scenario or bad simulator arguments."""
+
+
+def look_at(position, target) -> np.ndarray:
+    """T_wc of a camera at `position` looking at `target`, no roll (camera x stays horizontal)."""
+    c = np.asarray(position, dtype=np.float64)
+    z = np.asarray(target, dtype=np.float64) - c
+    z /= np.linalg.norm(z)
+    x = np.cross([0.0, 1.0, 0.0], z)  # world down x forward = right
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, y, z])
+    T[:3, 3] = c
+    return T
+
+
+def _room_with_boxes(rng: np.random.Generator) -> Scene:
+    floor = ROOM_SIZE[1] / 2
+    quads: list[Quad] = room(*ROOM_SIZE, rng)
+    # (centre x, z, size x, y, z, yaw): boxes on the floor at 2-5 m from the cameras, one shelf in the air
+    for k, (x, z, sx, sy, sz, yaw) in enumerate([
+        (-1.2, 1.0, 0.8, 0.8, 0.8, 20), (0.9, 1.8, 0.7, 1.2, 0.7, -15), (0.2, 0.2, 0.5, 0.5, 0.5, 40),
+        (-2.0, -1.5, 0.9, 1.0, 0.6, 10), (2.0, -1.0, 0.6, 0.7, 0.9, -30), (-0.6, -2.3, 1.2, 0.6, 0.5, 0),
+    ]):
+        quads += box((x, floor - sy / 2, z), (sx, sy, sz), rng, f"box{k}", yaw)
+    quads += box((1.8, -0.3, 2.5), (1.0, 0.3, 0.5), rng, "shelf", 0)
+    return Scene(quads)
+
+
+def _big_wall(rng: np.random.Generator) -> Scene:
+    # 10 m x 7 m wall at z = 2.5, seen from z < 2.5 (edge_u x edge_v = +z points away from the camera)
+    return Scene([textured_quad((-5.0, -3.5, 2.5), (10.0, 0, 0), (0, 7.0, 0), rng, "wall")])
+
+
+def _sway(t: float) -> np.ndarray:
+    """A smooth Lissajous-like sideways sway through the room, looking at the boxes."""
+    w = 2 * np.pi
+    pos = (1.0 * np.sin(w * t / 10), -0.1 + 0.1 * np.sin(w * t / 6), -1.8 + 0.3 * (1 - np.cos(w * t / 8)))
+    target = (0.3 * np.sin(w * t / 9), 0.6, 2.0)
+    return look_at(pos, target)
+
+
+def _planar_path(n: int) -> np.ndarray:
+    w = 2 * np.pi
+    poses = []
+    for i in range(n):
+        t = i / FPS
+        pos = (0.8 * np.sin(w * t / 10), 0.15 * np.sin(w * t / 7), 0.2 * (1 - np.cos(w * t / 9)))
+        poses.append(look_at(pos, (0.3 * np.sin(w * t / 8), 0.1 * np.sin(w * t / 5), 2.5)))
+    return np.asarray(poses)
+
+
+def _nonplanar_path(n: int) -> np.ndarray:
+    return np.asarray([_sway(i / FPS) for i in range(n)])
+
+
+def _loop_path(n: int) -> np.ndarray:
+    # a circle of radius 1 m facing outward (slightly down); the last pose equals the first
+    poses = []
+    for phi in np.linspace(0.0, 2 * np.pi, n):
+        d = np.array([np.sin(phi), 0.0, np.cos(phi)])
+        pos = 1.0 * d + (0, -0.05, 0)
+        poses.append(look_at(pos, pos + d + (0, 0.25, 0)))
+    return np.asarray(poses)
+
+
+def kidnap_frames(n: int) -> tuple[int, int]:
+    """(frame of the jump, earlier frame it jumps back to)."""
+    jump = int(round(0.6 * n))
+    return jump, min(20, jump // 4)
+
+
+def _kidnap_sweep(i: float) -> np.ndarray:
+    # a straight sideways sweep, 1.5 cm per frame, with a gentle bob
+    x = -1.2 + 0.015 * i
+    pos = (x, -0.1 + 0.05 * np.sin(i / 15.0), -1.8 + 0.1 * np.sin(i / 25.0))
+    return look_at(pos, (0.5 * x, 0.6, 2.0))
+
+
+def _kidnap_path(n: int) -> np.ndarray:
+    jump, back = kidnap_frames(n)
+    return np.asarray([_kidnap_sweep(i if i < jump else back + i - jump) for i in range(n)])
+
+
+def _static_path(n: int) -> np.ndarray:
+    return np.repeat(_sway(0.0)[None], n, axis=0)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    scene: Callable[[np.random.Generator], Scene]
+    path: Callable[[int], np.ndarray]
+    frames: int
+
+
+SCENARIOS = {
+    s.name: s
+    for s in [
+        Scenario("planar", "a big textured wall seen from 2.3-2.7 m, camera swaying sideways", _big_wall, _planar_path, 200),
+        Scenario("nonplanar", "a room with boxes at 2-5 m, camera swaying sideways", _room_with_boxes, _nonplanar_path, 200),
+        Scenario("loop", "a 1 m circle facing outward in the room, ending at its first pose", _room_with_boxes, _loop_path, 300),
+        Scenario("kidnap", "a sideways sweep, then a jump back to a pose seen at frame 20", _room_with_boxes, _kidnap_path, 240),
+        Scenario("static", "the camera does not move at all", _room_with_boxes, _static_path, 90),
+    ]
+}
+
+
+def scenario_poses(name: str, frames: int | None = None) -> np.ndarray:
+    """Ground-truth T_wc (N,4,4) of a scenario, without rendering."""
+    sc = _scenario(name)
+    n = sc.frames if frames is None else int(frames)
+    if n < 2:
+        raise SimulatorError(f"frames must be at least 2, got {n}")
+    return sc.path(n)
+
+
+def build_scene(name: str, seed: int = 0) -> Scene:
+    return _scenario(name).scene(np.random.default_rng(seed))
+
+
+def _scenario(name: str) -> Scenario:
+    if name not in SCENARIOS:
+        raise SimulatorError(f"unknown scenario '{name}', expected one of {', '.join(SCENARIOS)}")
+    return SCENARIOS[name]
+
+
+def settings_text(camera: PinholeCamera = CAMERA, n_features: int = 1000) -> str:
+    """An ORB-SLAM2 settings file (OpenCV FileStorage YAML) for the simulator's camera."""
+    return f"""%YAML:1.0
+
+# hetslam simulator camera: pinhole, no distortion, {camera.width}x{camera.height} gray images
+Camera.fx: {camera.fx}
+Camera.fy: {camera.fy}
+Camera.cx: {camera.cx}
+Camera.cy: {camera.cy}
+
+Camera.k1: 0.0
+Camera.k2: 0.0
+Camera.p1: 0.0
+Camera.p2: 0.0
+
+Camera.width: {camera.width}
+Camera.height: {camera.height}
+
+# Camera frames per second
+Camera.fps: {camera.fps}
+
+# Color order of the images (0: BGR, 1: RGB. It is ignored if images are grayscale)
+Camera.RGB: 1
+
+ORBextractor.nFeatures: {n_features}
+ORBextractor.scaleFactor: 1.2
+ORBextractor.nLevels: 8
+ORBextractor.iniThFAST: 20
+ORBextractor.minThFAST: 7
+"""
+
+
+def render_scenario(name: str, out_dir: str | os.PathLike, seed: int = 0, frames: int | None = None,
+                    depth: bool = False, noise_sigma: float = 1.0, progress: Callable[[int, int], None] | None = None) -> Path:
+    """Render a scenario into out_dir in the TUM RGB-D layout; returns out_dir.
+
+    Writes rgb/NNNNNN.png, rgb.txt, groundtruth.txt (TUM format, T_wc), settings.yaml (ORB-SLAM2
+    format), scenario.json, and with depth=True depth/NNNNNN.png (16-bit, metres x 5000) + depth.txt.
+    """
+    sc = _scenario(name)
+    poses = scenario_poses(name, frames)
+    n = len(poses)
+    out = Path(out_dir)
+    rgb_dir = out / "rgb"
+    try:
+        rgb_dir.mkdir(parents=True, exist_ok=True)
+        if depth:
+            (out / "depth").mkdir(exist_ok=True)
+    except OSError as exc:
+        raise SimulatorError(f"{out}: cannot create output folder ({exc.strerror})") from None
+    start = time.perf_counter()
+    scene = sc.scene(np.random.default_rng(seed))
+    renderer = Renderer(scene, CAMERA.K, CAMERA.width, CAMERA.height)
+    noise_rng = np.random.default_rng([seed, 1])
+    stamps = np.arange(n) / FPS
+    rgb_lines, depth_lines = [], []
+    for i, T_wc in enumerate(poses):
+        image, z = renderer.render(np.linalg.inv(T_wc))
+        name_i = f"{i:06d}.png"
+        cv2.imwrite(str(rgb_dir / name_i), finish_image(image, noise_rng, noise_sigma=noise_sigma),
+                    [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        rgb_lines.append(f"{stamps[i]:.6f} rgb/{name_i}")
+        if depth:
+            cv2.imwrite(str(out / "depth" / name_i), np.clip(np.round(z * 5000.0), 0, 65535).astype(np.uint16))
+            depth_lines.append(f"{stamps[i]:.6f} depth/{name_i}")
+        if progress is not None:
+            progress(i + 1, n)
+    head = f"hetslam sim {name} --seed {seed} --frames {n}: {sc.description}"
+    (out / "rgb.txt").write_text(f"# color images\n# {head}\n# timestamp filename\n" + "\n".join(rgb_lines) + "\n")
+    if depth:
+        (out / "depth.txt").write_text(
+            f"# depth maps (16-bit, metres x 5000)\n# {head}\n# timestamp filename\n" + "\n".join(depth_lines) + "\n")
+    write_trajectory(out / "groundtruth.txt", stamps, poses, "tum",
+                     comment=f"ground truth trajectory: T_wc, world y down, camera x right y down z forward\n{head}\n"
+                             "timestamp tx ty tz qx qy qz qw")
+    (out / "settings.yaml").write_text(settings_text())
+    meta = {"scenario": name, "description": sc.description, "seed": seed, "frames": n, "fps": FPS,
+            "camera": {"fx": CAMERA.fx, "fy": CAMERA.fy, "cx": CAMERA.cx, "cy": CAMERA.cy,
+                       "width": CAMERA.width, "height": CAMERA.height},
+            "noise_sigma": noise_sigma, "render_seconds": round(time.perf_counter() - start, 3)}
+    if name == "kidnap":
+        meta["kidnap_frame"], meta["kidnap_back_to_frame"] = kidnap_frames(n)
+    (out / "scenario.json").write_text(json.dumps(meta, indent=2) + "\n")
+    return out

@@ -1,0 +1,113 @@
+"""`hetslam bench accel`: every accel job on every device found, side by side, in one run.
+
+Host-observed times are wall-clock around run_job (validation, transfers, launches, result
+assembly); kernel times are the sum of OpenCL profiling events (CUDA events) where a backend has
+them. The map-initialization row uses hetslam.initializer, a layer above accel: this benchmark is
+tooling, imported only by the CLI, never by library code.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+import numpy as np
+
+from hetslam.accel.backends import list_devices, run_job
+from hetslam.accel.errors import AccelJobError
+from hetslam.accel.jobs import NormalizeJob, RansacJob
+from hetslam.accel.scenes import K_TUM1, two_view_scene
+
+ORBSLAM2_MS = {"ransac_hf": 11.5, "initialize": 31.0}  # FACTS.md: FindHomography 6.0 + FindFundamental 5.5; Initialize()
+PAPER_TABLE3 = {"Laptop CPU (i5-4300U)": 0.133, "Laptop GPU (920MX)": 0.073, "TX1 CPU": 0.365, "TX1 GPU": 0.384}
+PAPER_TABLE4 = {"DE1-SoC FPGA": 0.160, "TX1 GPU": 0.220, "Laptop GPU (920MX)": 0.026}
+
+
+def _time(fn, repeats: int, warmup: int = 3):
+    for _ in range(warmup):
+        fn()
+    host, kern = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        r = fn()
+        host.append((time.perf_counter() - t0) * 1e3)
+        k = getattr(r, "kernel_ms", None)
+        if k is not None:
+            kern.append(k)
+    return {
+        "median_ms": float(np.median(host)),
+        "p90_ms": float(np.percentile(host, 90)),
+        "kernel_median_ms": float(np.median(kern)) if kern else None,
+    }
+
+
+def _targets():
+    """(label, backend, device) of every device found, with the FPGA variant on its PoCL emulator."""
+    from hetslam.accel import fpga_backend
+
+    if not fpga_backend.devices():
+        fpga_backend.configure(emulate=True)
+    return [(f"{d.backend}:{d.name}", d.backend, d.name, d) for d in list_devices()]
+
+
+def _cv2_ransac(x1, x2, iterations):
+    import cv2
+
+    def run():
+        cv2.findHomography(x1, x2, cv2.RANSAC, 5.991**0.5, maxIters=iterations)
+        cv2.findFundamentalMat(x1, x2, cv2.FM_RANSAC, 3.841**0.5, 0.99, iterations)
+
+    return run
+
+
+def run_benchmarks(repeats: int = 30, as_json: bool = False, matches: int = 2000) -> int:
+    x1, x2, _ = two_view_scene(matches, planar=0.0, outliers=0.2, noise_px=1.0, seed=0)
+    job = RansacJob(x1, x2, iterations=200, sigma=1.0, seed=0)
+    rows = []
+    targets = _targets()
+    for label, backend, dev, caps in targets:
+        if "ransac_hf" not in caps.jobs:
+            continue
+        try:
+            t = _time(lambda: run_job(job, backend=backend, device=dev), repeats)
+        except AccelJobError as exc:
+            rows.append({"job": "ransac_hf", "target": label, "error": str(exc)})
+            continue
+        rows.append({"job": "ransac_hf", "target": label, **t, "orbslam2_ms": ORBSLAM2_MS["ransac_hf"]})
+    rows.append({"job": "ransac_hf", "target": "cv2.findHomography+findFundamentalMat (RANSAC, 200 it)",
+                 **_time(_cv2_ransac(x1.astype(np.float32), x2.astype(np.float32), 200), repeats),
+                 "orbslam2_ms": ORBSLAM2_MS["ransac_hf"]})  # fmt: skip
+    try:
+        from hetslam.initializer import initialize
+    except ImportError:
+        initialize = None
+    if initialize is not None:
+        for label, backend, dev, caps in targets:
+            if "ransac_hf" not in caps.jobs:
+                continue
+            t = _time(lambda: initialize(x1, x2, K_TUM1, backend=backend, device=dev), max(5, repeats // 3), warmup=1)
+            rows.append({"job": "initialize", "target": label, **t, "orbslam2_ms": ORBSLAM2_MS["initialize"]})
+    rng = np.random.default_rng(1)
+    two = NormalizeJob(rng.uniform(0, 640, (2048, 2)), rng.uniform(0, 480, (2048, 2)))
+    one = NormalizeJob(rng.uniform(0, 640, (1024, 2)), None)
+    for name, njob in (("normalize 2x2048", two), ("normalize 1x1024", one)):
+        for label, backend, dev, caps in targets:
+            t = _time(lambda: run_job(njob, backend=backend, device=dev), repeats)
+            rows.append({"job": name, "target": label, **t})
+    if as_json:
+        json.dump({"matches": matches, "iterations": 200, "rows": rows}, sys.stdout)
+        sys.stdout.write("\n")
+        return 0
+    print(f"ransac_hf scene: {matches} matches, 20 % outliers, 1 px noise, 200 iterations, both models")
+    print(f"{'job':18s} {'target':62s} {'median ms':>10s} {'p90 ms':>8s} {'kernel ms':>10s} {'ORB-SLAM2 ms':>13s}")
+    for r in rows:
+        if "error" in r:
+            print(f"{r['job']:18s} {r['target'][:62]:62s} error: {r['error']}")
+            continue
+        k = "-" if r.get("kernel_median_ms") is None else f"{r['kernel_median_ms']:.3f}"
+        o = "-" if r.get("orbslam2_ms") is None else f"{r['orbslam2_ms']:.1f}"
+        print(f"{r['job']:18s} {r['target'][:62]:62s} {r['median_ms']:10.3f} {r['p90_ms']:8.3f} {k:>10s} {o:>13s}")
+    print("\nPaper Table 3 (Normalize, 2 frames x 2048 keypoints, ms):", ", ".join(f"{k} {v}" for k, v in PAPER_TABLE3.items()))
+    print("Paper Table 4 (Normalize, 1 frame x 1024 keypoints, ms):", ", ".join(f"{k} {v}" for k, v in PAPER_TABLE4.items()))
+    return 0

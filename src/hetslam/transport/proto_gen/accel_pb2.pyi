@@ -173,8 +173,15 @@ class Device(_message.Message):
     def __init__(self, backend: _Optional[str] = ..., name: _Optional[str] = ..., type: _Optional[str] = ..., slug: _Optional[str] = ..., vendor: _Optional[str] = ..., compute_units: _Optional[int] = ..., global_mem_bytes: _Optional[int] = ..., local_mem_bytes: _Optional[int] = ..., max_work_group_size: _Optional[int] = ..., jobs: _Optional[_Iterable[str]] = ..., kernel_variant: _Optional[str] = ..., platform: _Optional[str] = ..., driver: _Optional[str] = ...) -> None: ...
 
 class WorkerStats(_message.Message):
-    __slots__ = ("served", "failed", "mean_job_ms", "in_flight", "rejected_busy", "served_by_op")
+    __slots__ = ("served", "failed", "mean_job_ms", "in_flight", "rejected_busy", "served_by_op", "failed_by_code")
     class ServedByOpEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: int
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[int] = ...) -> None: ...
+    class FailedByCodeEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
         VALUE_FIELD_NUMBER: _ClassVar[int]
@@ -187,13 +194,15 @@ class WorkerStats(_message.Message):
     IN_FLIGHT_FIELD_NUMBER: _ClassVar[int]
     REJECTED_BUSY_FIELD_NUMBER: _ClassVar[int]
     SERVED_BY_OP_FIELD_NUMBER: _ClassVar[int]
+    FAILED_BY_CODE_FIELD_NUMBER: _ClassVar[int]
     served: int
     failed: int
     mean_job_ms: float
     in_flight: int
     rejected_busy: int
     served_by_op: _containers.ScalarMap[str, int]
-    def __init__(self, served: _Optional[int] = ..., failed: _Optional[int] = ..., mean_job_ms: _Optional[float] = ..., in_flight: _Optional[int] = ..., rejected_busy: _Optional[int] = ..., served_by_op: _Optional[_Mapping[str, int]] = ...) -> None: ...
+    failed_by_code: _containers.ScalarMap[str, int]
+    def __init__(self, served: _Optional[int] = ..., failed: _Optional[int] = ..., mean_job_ms: _Optional[float] = ..., in_flight: _Optional[int] = ..., rejected_busy: _Optional[int] = ..., served_by_op: _Optional[_Mapping[str, int]] = ..., failed_by_code: _Optional[_Mapping[str, int]] = ...) -> None: ...
 
 class WorkerCapabilities(_message.Message):
     __slots__ = ("worker_id", "host", "pid", "devices", "ops", "concurrency", "queue_limit", "stats", "started_at", "status", "schemas")

@@ -1,0 +1,45 @@
+"""Opening Zenoh sessions the way every hetslam process does.
+
+Multicast scouting is off: processes find each other through the endpoints they are given (the
+router's), so two topologies on one host (or two test runs) never join each other by accident.
+"""
+
+from __future__ import annotations
+
+import json
+
+from hetslam.transport.errors import ServiceConfigError
+
+MODES = ("client", "peer", "router")
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+
+def zenoh_config(mode: str = "client", connect: list[str] | tuple = (), listen: list[str] | tuple = (), connect_timeout_s: float = 10.0):
+    """A zenoh.Config for `mode` with explicit endpoints. A client keeps trying to reach its router
+    for connect_timeout_s, so start-up order between router and services does not matter."""
+    import zenoh
+
+    if mode not in MODES:
+        raise ServiceConfigError(f"zenoh mode {mode!r} is not one of {', '.join(MODES)}")
+    if mode == "client" and not connect:
+        raise ServiceConfigError("a zenoh client needs at least one connect endpoint (the router's)")
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps(mode))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    if connect:
+        cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        cfg.insert_json5("connect/timeout_ms", json.dumps({mode: int(connect_timeout_s * 1000)}))
+    if listen:
+        cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    return cfg
+
+
+def open_session(mode: str = "client", connect: list[str] | tuple = (DEFAULT_ROUTER,), listen: list[str] | tuple = (),
+                 connect_timeout_s: float = 10.0):  # fmt: skip
+    import zenoh
+
+    cfg = zenoh_config(mode, connect, listen, connect_timeout_s)
+    try:
+        return zenoh.open(cfg)
+    except zenoh.ZError as exc:
+        raise ServiceConfigError(f"cannot open a zenoh {mode} session (connect {list(connect)}, listen {list(listen)}): {exc}") from None

@@ -159,6 +159,7 @@ class VideoDataset(Dataset):
     layout = "video"
 
     def __init__(self, path: Path, fps: float | None = None):
+        self._cap: cv2.VideoCapture | None = None
         cap = cv2.VideoCapture(str(path))
         try:
             if not cap.isOpened():
@@ -177,7 +178,6 @@ class VideoDataset(Dataset):
         self.fps = float(fps or (native_fps if native_fps and native_fps > 0 else DEFAULT_FPS))
         super().__init__(path, np.arange(count) / self.fps)
         self._size = (first.shape[1], first.shape[0])
-        self._cap: cv2.VideoCapture | None = None
         self._pos = 0  # index of the frame the open capture reads next
 
     def _load(self, index: int) -> tuple[np.ndarray, Path]:
@@ -193,7 +193,7 @@ class VideoDataset(Dataset):
         return _to_gray(image), self.root
 
     def close(self) -> None:
-        if self._cap is not None:
+        if getattr(self, "_cap", None) is not None:
             self._cap.release()
             self._cap = None
 

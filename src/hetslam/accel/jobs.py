@@ -137,16 +137,21 @@ def _as_points(name: str, a, max_n: int, min_n: int) -> np.ndarray:
     return arr
 
 
-def _check_spread(name: str, p: np.ndarray) -> None:
-    """Zero mean absolute deviation makes eq. 4 divide by zero; collinear points make every H and F
-    hypothesis degenerate. Both are job errors, not silent zero scores."""
-    dev = np.abs(p - p.mean(axis=0)).mean(axis=0)
+def _check_deviation(name: str, p: np.ndarray) -> None:
+    """Zero mean absolute deviation makes eq. 4 divide by zero: a job error, not an Inf."""
+    dev = np.abs(p - p.mean(axis=0)).sum(axis=0)
     for axis, d in zip("xy", dev):
         if not d > 0:
             raise AccelJobError(f"{name}: zero deviation in {axis} (all points have the same {axis})")
+
+
+def _check_not_collinear(name: str, p: np.ndarray) -> None:
+    """All points on one line make every H and F hypothesis degenerate: say so instead of scoring 0."""
     c = p - p.mean(axis=0)
-    s = np.linalg.svd(c / np.abs(c).max(), compute_uv=False)
-    if s[1] <= 1e-9 * s[0]:
+    c = c / np.abs(c).max()
+    cov = c.T @ c  # 2x2: its smaller eigenvalue is ~0 exactly when the points are collinear
+    ev = np.linalg.eigvalsh(cov)
+    if ev[0] <= 1e-18 * max(ev[1], 1e-300):
         raise AccelJobError(f"{name}: all points are collinear")
 
 
@@ -154,11 +159,11 @@ def validate_normalize(job: NormalizeJob) -> tuple[np.ndarray, np.ndarray | None
     if not isinstance(job, NormalizeJob):
         raise AccelJobError(f"expected a NormalizeJob, got {type(job).__name__}")
     p1 = _as_points("normalize job points1", job.points1, MAX_NORMALIZE_POINTS, 2)
-    _check_spread("normalize job points1", p1)
+    _check_deviation("normalize job points1", p1)
     p2 = None
     if job.points2 is not None:
         p2 = _as_points("normalize job points2", job.points2, MAX_NORMALIZE_POINTS, 2)
-        _check_spread("normalize job points2", p2)
+        _check_deviation("normalize job points2", p2)
     return p1, p2
 
 
@@ -200,8 +205,9 @@ def validate_ransac(job: RansacJob) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     distinct = np.unique(np.hstack([x1, x2]), axis=0).shape[0]
     if distinct < SAMPLE_SIZE:
         raise AccelJobError(f"ransac job: only {distinct} distinct matches (duplicated points), at least 8 needed")
-    _check_spread("ransac job x1", x1)
-    _check_spread("ransac job x2", x2)
+    for name, p in (("ransac job x1", x1), ("ransac job x2", x2)):
+        _check_deviation(name, p)
+        _check_not_collinear(name, p)
     try:
         sigma = float(job.sigma)
     except (TypeError, ValueError):

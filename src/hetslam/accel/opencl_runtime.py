@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import threading
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -118,7 +119,10 @@ class DeviceRunner:
         else:
             prg = cl.Program(self.ctx, self.source)
         try:
-            self.program = prg.build(options=["-cl-std=CL1.2"])
+            with warnings.catch_warnings():
+                if self.fpga:  # non-Intel compilers warn about num_simd_work_items: expected, not news
+                    warnings.simplefilter("ignore", cl.CompilerWarning)
+                self.program = prg.build(options=["-cl-std=CL1.2"])
         except cl.Error as exc:
             raise AccelJobError(f"{self.caps.name}: OpenCL program build failed: {exc}") from exc
         self.k_norm = cl.Kernel(self.program, "normalize_frames")

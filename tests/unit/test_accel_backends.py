@@ -1,0 +1,186 @@
+"""Every device backend agrees with the numpy reference (same sample sets), devices are listed with
+capabilities, the FPGA binary-loading path works, and the CLI prints the contract's fields."""
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+from accel_helpers import DEVICE_BACKENDS, assert_same_ransac
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hetslam.accel import (
+    AccelJobError, DeviceCapabilities, NormalizeJob, RansacJob, backend_unavailable_reason, fpga_backend, list_devices,
+    run_job, sample_sets,
+)  # fmt: skip
+from hetslam.accel.scenes import two_view_scene
+
+needs_device = pytest.mark.skipif(not DEVICE_BACKENDS, reason="no OpenCL/CUDA device on this machine")
+warnings.filterwarnings("ignore", message="Non-empty compiler output")
+
+
+def _both_or_error(job, backend):
+    try:
+        ref = run_job(job, backend="numpy")
+    except AccelJobError as exc:  # every hypothesis degenerate: the device must say so too
+        with pytest.raises(AccelJobError, match="degenerate"):
+            run_job(job, backend=backend)
+        return None, None, str(exc)
+    return ref, run_job(job, backend=backend), None
+
+
+@needs_device
+@pytest.mark.parametrize("backend", DEVICE_BACKENDS)
+@pytest.mark.parametrize("planar,outliers,noise", [(0.0, 0.0, 1.0), (1.0, 0.2, 0.5), (0.95, 0.5, 1.0), (0.0, 0.3, 1.0)])
+def test_backend_matches_reference_on_scenes(backend, planar, outliers, noise):
+    x1, x2, _ = two_view_scene(2000, planar=planar, outliers=outliers, noise_px=noise, seed=11)
+    job = RansacJob(x1, x2, iterations=200, sigma=1.0, seed=3)
+    ref, got, _ = _both_or_error(job, backend)
+    assert_same_ransac(ref, got, 2000)
+    assert got.backend == backend and got.kernel_ms is not None and got.kernel_ms > 0
+
+
+@needs_device
+@pytest.mark.parametrize("backend", DEVICE_BACKENDS)
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    n=st.sampled_from([8, 9, 13, 64, 500, 4096]),
+    planar=st.floats(0.0, 1.0),
+    outliers=st.floats(0.0, 0.5),
+    sigma=st.sampled_from([0.5, 1.0, 2.0]),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_property_backend_matches_reference(backend, n, planar, outliers, sigma, seed):
+    x1, x2, _ = two_view_scene(n, planar=planar, outliers=outliers, noise_px=1.0, seed=seed % 1000)
+    iterations = 30 if n > 1000 else 60
+    job = RansacJob(x1, x2, iterations=iterations, sigma=sigma, sample_sets=sample_sets(n, iterations, seed))
+    ref, got, err = _both_or_error(job, backend)
+    if err is None:
+        assert_same_ransac(ref, got, n)
+
+
+@needs_device
+@pytest.mark.parametrize("backend", DEVICE_BACKENDS)
+@pytest.mark.parametrize("n1,n2", [(2048, 2048), (1024, None), (2, 4096), (4096, 3)])
+def test_normalize_matches_reference(backend, n1, n2):
+    rng = np.random.default_rng(n1)
+    p1 = rng.uniform(0, 1241, (n1, 2))
+    p2 = None if n2 is None else rng.uniform(0, 376, (n2, 2))
+    ref = run_job(NormalizeJob(p1, p2))
+    got = run_job(NormalizeJob(p1, p2), backend=backend)
+    np.testing.assert_allclose(got.points1n, ref.points1n, rtol=1e-5, atol=1e-5)  # float32, as the paper
+    np.testing.assert_allclose(got.T1, ref.T1, rtol=1e-5, atol=1e-4)
+    if n2 is None:
+        assert got.points2n is None and got.T2 is None
+    else:
+        np.testing.assert_allclose(got.points2n, ref.points2n, rtol=1e-5, atol=1e-5)
+
+
+def test_list_devices_and_capabilities_round_trip():
+    devs = list_devices()
+    assert devs[0].backend == "numpy"
+    for d in devs:
+        assert d.type in ("cpu", "gpu", "fpga") and "normalize" in d.jobs
+        again = DeviceCapabilities.from_dict(json.loads(json.dumps(d.to_dict())))
+        assert again == d
+    backends = {d.backend for d in devs}
+    for b in ("opencl", "fpga", "cuda"):
+        assert (b in backends) == (backend_unavailable_reason(b) is None)
+
+
+@needs_device
+def test_device_setup_is_cached_once_per_process():
+    from hetslam.accel import opencl_backend
+
+    assert opencl_backend.get_runner() is opencl_backend.get_runner()
+
+
+@pytest.mark.skipif(backend_unavailable_reason("opencl") is not None, reason="no OpenCL CPU device to build with")
+def test_fpga_backend_loads_an_offline_program_binary(tmp_path):
+    binary = fpga_backend.build_emulator_binary(tmp_path / "hetslam_accel.aocx")
+    assert binary.stat().st_size > 0
+    try:
+        fpga_backend.configure(binary=binary, emulate=True)
+        runner = fpga_backend.get_runner()
+        assert runner.binary == binary.read_bytes()
+        assert runner.caps.kernel_variant == "fpga-emulated"
+        x1, x2, _ = two_view_scene(300, planar=0.5, outliers=0.2, seed=2)
+        job = RansacJob(x1, x2, iterations=50, seed=4)
+        assert_same_ransac(run_job(job), run_job(job, backend="fpga"), 300)
+        bad = tmp_path / "empty.aocx"
+        bad.write_bytes(b"")
+        fpga_backend.configure(binary=bad, emulate=True)
+        with pytest.raises(AccelJobError, match="empty"):
+            run_job(job, backend="fpga")
+        fpga_backend.configure(binary=tmp_path / "missing.aocx", emulate=True)
+        with pytest.raises(AccelJobError, match="does not exist"):
+            run_job(job, backend="fpga")
+    finally:
+        fpga_backend.configure(emulate=True)
+
+
+def test_fpga_backend_without_device_or_emulation_says_why():
+    try:
+        fpga_backend.configure(emulate=False)
+        if fpga_backend.devices():
+            pytest.skip("a real FPGA is present")
+        assert "ACCELERATOR" in backend_unavailable_reason("fpga")
+        with pytest.raises(AccelJobError, match="ACCELERATOR"):
+            run_job(NormalizeJob(np.arange(8.0).reshape(4, 2) ** 2, None), backend="fpga")
+    finally:
+        fpga_backend.configure(emulate=True)
+
+
+CUDA_WHY = backend_unavailable_reason("cuda")
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(CUDA_WHY is not None, reason=f"cuda backend unavailable: {CUDA_WHY}")
+def test_cuda_matches_reference():
+    x1, x2, _ = two_view_scene(2000, planar=0.3, outliers=0.2, seed=1)
+    job = RansacJob(x1, x2, iterations=200, seed=0)
+    assert_same_ransac(run_job(job), run_job(job, backend="cuda"), 2000)
+    p = np.random.default_rng(0).uniform(0, 640, (2048, 2))
+    np.testing.assert_allclose(run_job(NormalizeJob(p, p), backend="cuda").points1n, run_job(NormalizeJob(p, p)).points1n, atol=1e-5)
+
+
+def test_cuda_unavailable_is_an_error_naming_the_reason():
+    if CUDA_WHY is None:
+        pytest.skip("an NVIDIA GPU is present")
+    with pytest.raises(AccelJobError, match="cuda backend"):
+        run_job(NormalizeJob(np.arange(8.0).reshape(4, 2) ** 2, None), backend="cuda")
+
+
+def _cli(argv, capsys):
+    import argparse
+
+    from hetslam.accel import cli
+
+    p = argparse.ArgumentParser(prog="hetslam")
+    cli.add_commands(p.add_subparsers(dest="command"))
+    args = p.parse_args(argv)
+    rc = args.func(args)
+    return rc, capsys.readouterr().out
+
+
+def test_cli_ransac_normalize_devices(tmp_path, capsys):
+    x1, x2, _ = two_view_scene(120, outliers=0.1, seed=6)
+    m = tmp_path / "matches.txt"
+    np.savetxt(m, np.hstack([x1, x2]))
+    sets = sample_sets(120, 10, seed=2)
+    s = tmp_path / "sets.txt"
+    np.savetxt(s, sets, fmt="%d")
+    rc, out = _cli(["accel", "ransac", str(m), "--sets", str(s), "--json"], capsys)
+    d = json.loads(out)
+    ref = run_job(RansacJob(x1, x2, iterations=10, sample_sets=sets))
+    assert rc == 0 and d["model"] == ref.model and d["best_iter_h"] == ref.best_iter_h
+    assert d["inliers_f"] == ref.inliers_f.astype(int).tolist() and len(d["scores_h"]) == 10
+    p1 = tmp_path / "p1.txt"
+    np.savetxt(p1, x1)
+    rc, out = _cli(["accel", "normalize", str(p1), str(p1), "--json"], capsys)
+    assert rc == 0 and np.allclose(json.loads(out)["T1"], run_job(NormalizeJob(x1, x1)).T1)
+    rc, out = _cli(["accel", "devices", "--json"], capsys)
+    assert rc == 0 and json.loads(out)["devices"][0]["backend"] == "numpy"
+    with pytest.raises(AccelJobError, match="expected 4"):
+        _cli(["accel", "ransac", str(p1)], capsys)

@@ -1,0 +1,109 @@
+import gtsam
+import numpy as np
+import pytest
+
+from hetslam.errors import OptimizationError
+from hetslam.geometry import invert_pose, make_pose, rotation_angle_deg, so3_exp
+from hetslam.geometry.synthetic import IMAGE_SIZE, K_TUM1
+from hetslam.optimize import optimize_pose
+from hetslam.optimize.pose import projection_residuals
+from hetslam.optimize.robust import huber_residuals
+
+
+def frame_scene(m=400, noise=1.0, outlier_ratio=0.2, seed=0):
+    rng = np.random.default_rng(seed)
+    T_cw = make_pose(so3_exp([0.1, -0.2, 0.05]), [0.3, 0.1, -0.5])
+    T_wc = invert_pose(T_cw)
+    uv0 = rng.uniform([0, 0], IMAGE_SIZE, size=(m, 2))
+    rays = np.column_stack([(uv0 - K_TUM1[:2, 2]) / np.diag(K_TUM1)[:2], np.ones(m)])
+    Xw = (rays * rng.uniform(2, 10, size=(m, 1))) @ T_wc[:3, :3].T + T_wc[:3, 3]
+    level = rng.integers(0, 3, size=m)
+    sigma = 1.2 ** level
+    uv = uv0 + rng.normal(0, 1, size=(m, 2)) * (noise * sigma)[:, None]
+    out = rng.random(m) < outlier_ratio
+    uv[out] += rng.uniform(10, 50, size=(int(out.sum()), 2)) * rng.choice([-1, 1], size=(int(out.sum()), 2))
+    return T_cw, Xw, uv, 1.0 / sigma**2, out
+
+
+def pose_error(T, T_true):
+    return rotation_angle_deg(T[:3, :3] @ T_true[:3, :3].T), np.linalg.norm(invert_pose(T)[:3, 3] - invert_pose(T_true)[:3, 3])
+
+
+def test_perturbed_pose_with_outliers_converges_and_flags_them():
+    T_cw, Xw, uv, w, out = frame_scene(seed=1)
+    T0 = T_cw @ make_pose(so3_exp([0.02, -0.03, 0.01]), [0.1, -0.05, 0.08])
+    assert pose_error(T0, T_cw)[0] > 1.0
+    T, outlier, n_in = optimize_pose(T0, Xw, uv, w, K_TUM1)
+    rot, trans = pose_error(T, T_cw)
+    assert rot < 0.05 and trans < 0.01
+    assert outlier[out].all()
+    assert outlier[~out].mean() < 0.1  # chi2 > 5.991 rejects ~5 % of true inliers by design
+    assert n_in == int((~outlier).sum())
+
+
+def test_outlier_mask_is_re_evaluated():
+    T_cw, Xw, uv, w, out = frame_scene(seed=2, outlier_ratio=0.1)
+    # a bad starting mask: all true outliers in, all but 50 true inliers out
+    wrong = ~out
+    wrong[np.flatnonzero(~out)[:50]] = False
+    T, outlier, _ = optimize_pose(T_cw, Xw, uv, w, K_TUM1, outlier=wrong)
+    assert pose_error(T, T_cw)[0] < 0.1
+    assert outlier[out].all() and outlier[~out].mean() < 0.1
+
+
+def test_gtsam_convention_matches_generic_projection_factor():
+    """Our vectorized residual (variable T_wc) equals GTSAM's own projection factor error."""
+    T_cw, Xw, uv, w, _ = frame_scene(m=20, seed=3)
+    T_wc = invert_pose(T_cw)
+    e, _ = projection_residuals(T_wc, Xw, uv, np.ones(20), K_TUM1, robust=False, want_jacobian=False)
+    cal = gtsam.Cal3_S2(K_TUM1[0, 0], K_TUM1[1, 1], 0.0, K_TUM1[0, 2], K_TUM1[1, 2])
+    values = gtsam.Values()
+    values.insert(gtsam.symbol("x", 0), gtsam.Pose3(T_wc))
+    noise = gtsam.noiseModel.Unit.Create(2)
+    for i in range(20):
+        values.insert(gtsam.symbol("l", i), Xw[i])
+        f = gtsam.GenericProjectionFactorCal3_S2(uv[i], noise, gtsam.symbol("x", 0), gtsam.symbol("l", i), cal)
+        np.testing.assert_allclose(f.unwhitenedError(values), e[2 * i:2 * i + 2], atol=1e-9)
+
+
+@pytest.mark.parametrize("robust", [False, True])
+def test_jacobian_matches_numerical_derivative_on_gtsam_retract(robust):
+    T_cw, Xw, uv, w, _ = frame_scene(m=30, seed=4, outlier_ratio=0.3)
+    T_wc = invert_pose(T_cw) @ make_pose(so3_exp([0.01, 0.0, -0.01]), [0.02, 0.0, 0.01])
+    sw = np.sqrt(w)
+    e0, J = projection_residuals(T_wc, Xw, uv, sw, K_TUM1, robust, True)
+    Jn = np.zeros_like(J)
+    h = 1e-7
+    for k in range(6):
+        d = np.zeros(6)
+        d[k] = h
+        ep, _ = projection_residuals(gtsam.Pose3(T_wc).retract(d).matrix(), Xw, uv, sw, K_TUM1, robust, False)
+        em, _ = projection_residuals(gtsam.Pose3(T_wc).retract(-d).matrix(), Xw, uv, sw, K_TUM1, robust, False)
+        Jn[:, k] = (ep - em) / (2 * h)
+    np.testing.assert_allclose(J, Jn, rtol=1e-5, atol=1e-4)
+
+
+def test_huber_residual_norm_is_twice_the_huber_loss():
+    e = np.array([[0.5, 0.5], [3.0, 4.0], [-10.0, 0.0]])
+    r, _ = huber_residuals(e, None, delta=2.0)
+    n = np.linalg.norm(e, axis=1)
+    loss = np.where(n <= 2.0, 0.5 * n**2, 2.0 * n - 2.0)
+    np.testing.assert_allclose(0.5 * np.sum(r**2, axis=1), loss)
+    np.testing.assert_allclose(r[0], e[0])
+
+
+def test_few_points_return_input_pose():
+    T_cw, Xw, uv, w, _ = frame_scene(m=2, seed=5)
+    T, outlier, n = optimize_pose(T_cw, Xw, uv, w, K_TUM1)
+    np.testing.assert_array_equal(T, T_cw)
+    assert n == 0 and outlier.shape == (2,)
+
+
+def test_bad_input_is_named():
+    T_cw, Xw, uv, w, _ = frame_scene(m=10, seed=6)
+    with pytest.raises(OptimizationError, match="uv"):
+        optimize_pose(T_cw, Xw, uv[:5], w, K_TUM1)
+    with pytest.raises(OptimizationError, match="outlier mask"):
+        optimize_pose(T_cw, Xw, uv, w, K_TUM1, outlier=np.zeros(3, bool))
+    with pytest.raises(OptimizationError, match="inv_sigma2 positive"):
+        optimize_pose(T_cw, Xw, uv, -w, K_TUM1)

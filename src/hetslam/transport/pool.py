@@ -6,8 +6,9 @@ Discovery: a liveliness subscriber with history on hetslam/accel/workers/** keep
 workers and their devices (one token per device; a worker is gone when its last token is).
 Routing: Zenoh would deliver a query on a shared key to every worker (FACTS.md), so each job goes
 to one worker's own key hetslam/accel/jobs/<worker-id>/<op>. The worker is the one that has the
-preferred device type/backend (if any does), then the fewest jobs in flight from this pool, then
-the fewest jobs sent (so sequential jobs alternate).
+preferred device type/backend (if any does), then one that has not failed in the last
+suspect_s seconds (a hung worker keeps its token until the lease ends), then the fewest jobs in
+flight from this pool, then the fewest jobs sent (so sequential jobs alternate).
 Failure: zero replies (the worker died mid-job or is not routable yet), a Zenoh timeout, or a
 retryable error reply (BUSY, INTERNAL, SHUTTING_DOWN, WRONG_VERSION) -> the next worker, up to
 max_attempts; with no worker left the job runs in-process (numpy) unless fallback is off.
@@ -44,6 +45,7 @@ class WorkerLoad:
     errors: int = 0  # retryable error replies and undecodable replies
     in_flight: int = 0
     total_ms: float = 0.0  # round trips of ok jobs
+    suspect_until: float = 0.0  # monotonic time; after a loss or timeout, others are preferred until then
 
     @property
     def mean_ms(self) -> float:
@@ -73,6 +75,7 @@ class WorkerPool:
         backend: str = "",
         fallback: bool = True,
         fallback_backend: str = "numpy",
+        suspect_s: float = 10.0,
     ):
         import zenoh
 
@@ -83,6 +86,7 @@ class WorkerPool:
         self.backend = backend
         self.fallback = fallback
         self.fallback_backend = fallback_backend
+        self.suspect_s = suspect_s
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
         self._workers: dict[str, _Worker] = {}
@@ -137,9 +141,11 @@ class WorkerPool:
             if not live:
                 return None
 
+            now = time.monotonic()
+
             def rank(w: _Worker):
                 miss = (bool(device_type) and device_type not in w.device_types()) + (bool(backend) and backend not in w.backends())
-                return (miss, w.load.in_flight, w.load.sent, w.worker_id)
+                return (miss, w.load.suspect_until > now, w.load.in_flight, w.load.sent, w.worker_id)
 
             best = min(live, key=rank)
             best.load.in_flight += 1
@@ -207,6 +213,8 @@ class WorkerPool:
             ms = (time.perf_counter() - t0) * 1e3
             with self._lock:
                 load.in_flight -= 1
+                if outcome in ("lost", "timeout", "error"):
+                    load.suspect_until = time.monotonic() + self.suspect_s
                 if outcome == "ok":
                     load.ok += 1
                     load.total_ms += ms
@@ -241,8 +249,15 @@ class WorkerPool:
     # -- statistics ---------------------------------------------------------------------------
     def stats(self) -> dict:
         with self._lock:
+            now = time.monotonic()
+
+            def view(wid: str, load: WorkerLoad) -> dict:
+                d = asdict(load)
+                d["suspect"] = d.pop("suspect_until") > now
+                return dict(d, mean_ms=load.mean_ms, live=wid in self._workers)
+
             return {
-                "workers": {wid: dict(asdict(l), mean_ms=l.mean_ms, live=wid in self._workers) for wid, l in self._loads.items()},
+                "workers": {wid: view(wid, load) for wid, load in self._loads.items()},
                 "local_fallbacks": self.local_fallbacks,
                 "retries": self.retries,
             }

@@ -1,0 +1,224 @@
+"""Router + accel-worker processes + worker-pool client, all real, on loopback.
+
+Jobs are small (400 matches, 60 iterations) so each test stays short on a 2-core machine.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+zenoh = pytest.importorskip("zenoh", reason="eclipse-zenoh (the 'services' extra) is not installed")
+
+from zenoh_procs import client_session, start_router, start_worker  # noqa: E402
+
+from hetslam.accel import AccelJobError, NormalizeJob, RansacJob, run_job  # noqa: E402
+from hetslam.accel.scenes import two_view_scene  # noqa: E402
+from hetslam.transport import accel_messages as am  # noqa: E402
+from hetslam.transport import codec, keys  # noqa: E402
+from hetslam.transport.directory import query_capabilities  # noqa: E402
+from hetslam.transport.errors import WorkerPoolError  # noqa: E402
+from hetslam.transport.pool import WorkerPool  # noqa: E402
+from hetslam.transport.proto_gen import accel_pb2  # noqa: E402
+
+
+def _job(seed: int) -> RansacJob:
+    x1, x2, _ = two_view_scene(400, outliers=0.2, seed=seed)
+    return RansacJob(x1, x2, iterations=60, sigma=1.0, seed=seed)
+
+
+def _same(a, b) -> bool:
+    return a.model == b.model and a.best_iter_h == b.best_iter_h and a.best_iter_f == b.best_iter_f and \
+        np.array_equal(a.inliers_h, b.inliers_h) and np.array_equal(a.inliers_f, b.inliers_f)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def topology(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("pool")
+    router, endpoint = start_router(tmp)
+    workers = [start_worker(tmp, endpoint, wid) for wid in ("wa", "wb")]
+    session = client_session(endpoint)
+    pool = WorkerPool(session, timeout_s=10.0)
+    try:
+        assert pool.wait_for_workers(2, 30.0) == 2, [w.log() for w in workers]
+        yield endpoint, session, pool, workers
+    finally:
+        pool.close()
+        session.close()
+        codes = [w.stop() for w in workers]
+        router.stop()
+    assert codes == [0, 0], "workers must exit 0 on SIGTERM"
+
+
+def test_jobs_are_served_by_both_workers(topology):
+    _, session, pool, _ = topology
+    before = {wid: s["ok"] for wid, s in pool.stats()["workers"].items()}
+    for seed in range(6):
+        job = _job(seed)
+        assert _same(pool.run_job(job), run_job(job))
+    stats = pool.stats()["workers"]
+    assert all(stats[w]["ok"] - before.get(w, 0) >= 2 for w in ("wa", "wb")), stats
+    caps = {c.worker_id: c for c in query_capabilities(session)}
+    assert set(caps) == {"wa", "wb"}
+    assert all(c.stats.served >= 2 and c.stats.mean_job_ms > 0 and c.status == "serving" for c in caps.values())
+    assert caps["wa"].devices[0].backend == "numpy" and caps["wa"].devices[0].slug == "cpu0"
+
+
+def test_normalize_job_through_the_pool(topology):
+    _, _, pool, _ = topology
+    x1, x2, _ = two_view_scene(300, seed=3)
+    job = NormalizeJob(x1, x2)
+    got, want = pool.run_job(job), run_job(job)
+    assert np.array_equal(got.points1n, want.points1n) and np.array_equal(got.T2, want.T2)
+
+
+def test_bad_job_gets_an_error_reply_and_the_worker_keeps_serving(topology):
+    _, session, pool, _ = topology
+    job = _job(1)
+    x1 = job.x1.copy()
+    x1[5, 1] = np.nan
+    with pytest.raises(AccelJobError, match=r"worker w[ab]: ransac job x1: NaN or Inf coordinates at rows \[5\]"):
+        pool.run_job(RansacJob(x1, job.x2, iterations=60, seed=1))
+    with pytest.raises(AccelJobError, match=r"shape \(4, 3\), expected \(N, 2\)"):
+        pool.run_job(NormalizeJob(np.ones((4, 3)), None))
+    assert _same(pool.run_job(job), run_job(job))
+    failed = sum(c.stats.failed_by_code.get("BAD_JOB", 0) for c in query_capabilities(session))
+    assert failed >= 2
+
+
+def _raw_query(session, key: str, payload: bytes, encoding: str):
+    replies = list(session.get(key, payload=payload, encoding=encoding, timeout=10.0))
+    assert len(replies) == 1, f"expected one reply on {key}, got {len(replies)}"
+    return replies[0]
+
+
+@pytest.mark.parametrize(
+    "payload_kind, encoding, code",
+    [
+        ("garbage", codec.encoding_of(accel_pb2.AccelJob), "MALFORMED"),
+        ("job", "application/protobuf;hetslam.AccelJob/v9", "WRONG_VERSION"),
+        ("job", codec.encoding_of(accel_pb2.AccelResult), "MALFORMED"),
+        ("job", "text/plain", "MALFORMED"),
+        ("normalize_on_ransac_key", codec.encoding_of(accel_pb2.AccelJob), "WRONG_OP"),
+        ("empty", codec.encoding_of(accel_pb2.AccelJob), "MALFORMED"),
+    ],
+)
+def test_malformed_or_wrong_version_on_the_job_key(topology, payload_kind, encoding, code):
+    _, session, _, _ = topology
+    good = am.job_to_proto(_job(2), "raw-1").SerializeToString()
+    payload = {
+        "garbage": b"\xff\xfe\x00garbage",
+        "job": good,
+        "normalize_on_ransac_key": am.job_to_proto(NormalizeJob(np.eye(3)[:, :2] * 5 + 1, None)).SerializeToString(),
+        "empty": b"",
+    }[payload_kind]
+    reply = _raw_query(session, keys.job("wa", "ransac_hf"), payload, encoding)
+    assert reply.ok is None
+    err = codec.decode(reply.err.payload, reply.err.encoding, accel_pb2.AccelError)
+    assert am.error_code_name(err) == code and err.worker_id == "wa" and err.message
+    # and the worker still serves a well-formed job on the same key
+    reply = _raw_query(session, keys.job("wa", "ransac_hf"), good, codec.encoding_of(accel_pb2.AccelJob))
+    res = codec.decode(reply.ok.payload, reply.ok.encoding, accel_pb2.AccelResult)
+    assert res.job_id == "raw-1" and res.worker_id == "wa" and res.compute_ms > 0
+
+
+def test_killed_and_hung_workers_lose_no_job(tmp_path):
+    router, endpoint = start_router(tmp_path)
+    workers = {wid: start_worker(tmp_path, endpoint, wid) for wid in ("wk", "wl", "wm")}
+    session = client_session(endpoint)
+    pool = WorkerPool(session, timeout_s=1.5, max_attempts=3)
+    try:
+        assert pool.wait_for_workers(3, 30.0) == 3
+        jobs = [_job(s) for s in range(4)]
+        want = [run_job(j) for j in jobs]
+        results: list = []
+        errors: list = []
+
+        def stream(offset: int) -> None:
+            try:
+                for i in range(10):
+                    k = (i + offset) % len(jobs)
+                    results.append((k, pool.run_job(jobs[k])))
+            except Exception as exc:  # reported below
+                errors.append(exc)
+
+        threads = [threading.Thread(target=stream, args=(o,)) for o in range(2)]
+        for t in threads:
+            t.start()
+        deadline = time.monotonic() + 20
+        while pool.stats()["workers"].get("wk", {}).get("in_flight", 0) == 0 and time.monotonic() < deadline:
+            time.sleep(0.001)
+        workers["wk"].signal(signal.SIGKILL)  # dies with a job in flight: zero replies
+        for t in threads:
+            t.join(60)
+        assert not errors, errors
+        assert len(results) == 20 and all(_same(r, want[k]) for k, r in results)
+        stats = pool.stats()
+        assert stats["retries"] >= 1 and stats["workers"]["wk"]["lost"] >= 1, stats
+        deadline = time.monotonic() + 5
+        while "wk" in pool.workers() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert "wk" not in pool.workers(), "a killed worker's liveliness token must go"
+
+        # a hung worker keeps its liveliness token until the lease: its job times out, another serves it
+        workers["wl"].signal(signal.SIGSTOP)
+        for k in range(2):
+            assert _same(pool.run_job(jobs[k]), want[k])
+        assert pool.stats()["workers"]["wl"]["timeouts"] >= 1
+        workers["wl"].signal(signal.SIGKILL)
+        workers["wl"].signal(signal.SIGCONT)
+    finally:
+        pool.close()
+        session.close()
+        for w in workers.values():
+            w.stop()
+        router.stop()
+
+
+def test_no_worker_means_local_fallback(tmp_path):
+    router, endpoint = start_router(tmp_path)
+    session = client_session(endpoint)
+    try:
+        with WorkerPool(session, timeout_s=1.0) as pool:
+            job = _job(7)
+            assert _same(pool.run_job(job), run_job(job))
+            assert pool.stats()["local_fallbacks"] == 1
+        with WorkerPool(session, timeout_s=1.0, fallback=False) as strict:
+            with pytest.raises(WorkerPoolError, match="no live worker"):
+                strict.run_job(job)
+    finally:
+        session.close()
+        router.stop()
+
+
+def test_sigterm_finishes_in_flight_jobs_and_exits_cleanly(tmp_path):
+    router, endpoint = start_router(tmp_path)
+    worker = start_worker(tmp_path, endpoint, "wt")
+    session = client_session(endpoint)
+    try:
+        with WorkerPool(session, timeout_s=10.0, fallback=False) as pool:
+            assert pool.wait_for_workers(1, 30.0) == 1
+            x1, x2, _ = two_view_scene(2000, outliers=0.2, seed=9)
+            job = RansacJob(x1, x2, iterations=200, seed=9)
+            out = {}
+            t = threading.Thread(target=lambda: out.setdefault("r", pool.run_job(job)))
+            t.start()
+            deadline = time.monotonic() + 20
+            while time.monotonic() < deadline:  # until the worker itself reports the job running
+                caps = query_capabilities(session, "wt", 2.0)
+                if caps and caps[0].stats.in_flight >= 1:
+                    break
+            worker.signal(signal.SIGTERM)
+            t.join(30)
+            assert _same(out["r"], run_job(job))
+            assert worker.popen.wait(15) == 0
+        log = worker.log()
+        assert '"event": "stopping"' in log and '"event": "stopped"' in log and '"reason": "SIGTERM"' in log
+    finally:
+        session.close()
+        worker.stop()
+        router.stop()

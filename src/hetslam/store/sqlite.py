@@ -89,9 +89,9 @@ class SqliteStore:
         if conn is None:
             try:
                 if self.readonly:
-                    conn = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, timeout=self._busy_ms / 1000)
+                    conn = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, timeout=self._busy_ms / 1000, check_same_thread=False)
                 else:
-                    conn = sqlite3.connect(self.path, timeout=self._busy_ms / 1000)
+                    conn = sqlite3.connect(self.path, timeout=self._busy_ms / 1000, check_same_thread=False)
                     conn.execute("PRAGMA journal_mode=WAL")
                     conn.execute("PRAGMA synchronous=NORMAL")
                 conn.execute(f"PRAGMA busy_timeout={self._busy_ms}")

@@ -1,0 +1,79 @@
+"""Serve the REST API with uvicorn: YAML config < HETSLAM_API_* environment < CLI flags.
+
+    python -m hetslam.api --db runs.db [--connect tcp/127.0.0.1:7447] [--host 127.0.0.1 --port 8000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from hetslam.errors import HetslamError
+
+ENV_PREFIX = "HETSLAM_API_"
+
+
+class ApiConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    db: str = Field("hetslam-runs.db", description="SQLite store written by the mapper (opened read-only)")
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    connect: list[str] = Field(default_factory=list, description="Zenoh router endpoints; empty: /workers answers 503")
+    mode: Literal["client", "peer"] = "client"
+    workers_timeout_s: float = Field(1.0, gt=0)
+    log_level: str = "INFO"
+
+
+def main(argv: list[str] | None = None) -> int:
+    import uvicorn
+
+    from hetslam.api.app import create_app
+    from hetslam.api.workers import ZenohWorkers
+    from hetslam.store import SqliteStore
+    from hetslam.transport.config import load_config
+    from hetslam.transport.logs import log_event, setup_json_logging
+    from hetslam.transport.session import open_session
+
+    p = argparse.ArgumentParser(prog="hetslam-api", description="hetslam REST API")
+    p.add_argument("--config")
+    p.add_argument("--db")
+    p.add_argument("--host")
+    p.add_argument("--port", type=int)
+    p.add_argument("--connect", action="append")
+    p.add_argument("--mode", choices=["client", "peer"])
+    p.add_argument("--workers-timeout-s", type=float)
+    p.add_argument("--log-level")
+    args = p.parse_args(argv)
+    session = None
+    try:
+        cfg = load_config(ApiConfig, args.config, ENV_PREFIX, {k: v for k, v in vars(args).items() if k != "config"})
+        log = setup_json_logging("api", cfg.log_level)
+        if not Path(cfg.db).exists():
+            SqliteStore(cfg.db).close()  # an empty store: the API may start before the mapper
+        store = SqliteStore(cfg.db, readonly=True)
+        workers = None
+        if cfg.connect:
+            session = open_session(cfg.mode, cfg.connect)
+            workers = ZenohWorkers(session, cfg.workers_timeout_s)
+    except HetslamError as exc:
+        print(f"hetslam-api: error: {exc}", file=sys.stderr)
+        return 2
+    log_event(log, "ready", host=cfg.host, port=cfg.port, db=cfg.db, connect=cfg.connect)
+    try:
+        # uvicorn handles SIGTERM/SIGINT itself: it stops accepting, finishes requests, returns
+        uvicorn.run(create_app(store, workers), host=cfg.host, port=cfg.port, log_config=None, log_level=cfg.log_level.lower())
+    finally:
+        store.close()
+        if session is not None:
+            session.close()
+        log_event(log, "stopped")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

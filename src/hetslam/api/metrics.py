@@ -1,0 +1,75 @@
+"""Prometheus text exposition (format 0.0.4) of the API's own counters, the runs and the workers."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections import Counter
+
+log = logging.getLogger("hetslam.api.metrics")
+
+
+class RequestCounter:
+    """Requests by (route template, method, status), counted by a middleware."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.counts: Counter = Counter()
+
+    def add(self, route: str, method: str, status: int) -> None:
+        with self._lock:
+            self.counts[(route, method, status)] += 1
+
+    def snapshot(self) -> dict:
+        with self._lock:
+            return dict(self.counts)
+
+
+def _label(v) -> str:
+    return str(v).replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
+
+
+def _family(out: list[str], name: str, kind: str, help_: str, samples: list[tuple[dict, float]]) -> None:
+    out.append(f"# HELP {name} {help_}")
+    out.append(f"# TYPE {name} {kind}")
+    for labels, value in samples:
+        lab = ",".join(f'{k}="{_label(v)}"' for k, v in labels.items())
+        out.append(f"{name}{{{lab}}} {value}" if lab else f"{name} {value}")
+
+
+def render_metrics(app, store) -> str:
+    out: list[str] = []
+    reqs = app.state.request_counter.snapshot()
+    _family(out, "hetslam_api_requests_total", "counter", "HTTP requests served",
+            [({"route": r, "method": m, "status": s}, n) for (r, m, s), n in sorted(reqs.items())])  # fmt: skip
+    runs = store.list_runs()
+    _family(out, "hetslam_runs", "gauge", "runs in the store", [({}, len(runs))])
+    for name, attr, help_ in (
+        ("hetslam_run_frames", "frames", "frames with a stored record"),
+        ("hetslam_run_posed_frames", "posed_frames", "frames with a pose"),
+        ("hetslam_run_keyframes", "keyframes", "keyframes"),
+        ("hetslam_run_map_points", "map_points", "map points"),
+    ):
+        _family(out, name, "gauge", help_, [({"run": r.run}, getattr(r, attr)) for r in runs])
+    lost = []
+    for r in runs:
+        st = store.status(r.run)
+        if st is not None:
+            lost.append(({"run": r.run}, st.frames_lost))
+    _family(out, "hetslam_run_frames_lost", "gauge", "frames the tracker reported LOST", lost)
+    source = app.state.workers_source
+    if source is not None:
+        try:
+            workers = source()
+        except Exception as exc:  # metrics must not fail because one worker query did
+            log.warning("workers query for metrics failed: %s", exc)
+            workers = []
+        _family(out, "hetslam_workers", "gauge", "reachable accel workers", [({}, len(workers))])
+        for name, key, kind, help_ in (
+            ("hetslam_worker_jobs_served_total", "jobs_served", "counter", "jobs a worker served"),
+            ("hetslam_worker_failures_total", "failures", "counter", "error replies a worker sent"),
+            ("hetslam_worker_mean_job_ms", "mean_job_ms", "gauge", "mean job time on the worker (ms)"),
+            ("hetslam_worker_in_flight", "in_flight", "gauge", "jobs running or waiting on the worker"),
+        ):
+            _family(out, name, kind, help_, [({"worker": w["worker_id"]}, w[key]) for w in workers])
+    return "\n".join(out) + "\n"

@@ -1,0 +1,114 @@
+"""Response models (they make the OpenAPI schema say what each endpoint returns)."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel
+
+
+class RunItem(BaseModel):
+    run: str
+    frames: int
+    posed_frames: int
+    keyframes: int
+    map_points: int
+    first_timestamp: float | None
+    last_timestamp: float | None
+    state: str | None
+    updated_at: float
+
+
+class PoseItem(BaseModel):
+    frame_index: int
+    timestamp: float
+    state: str
+    reason: str
+    keyframe_id: int
+    T_wc: list[list[float]] | None
+    t: list[float] | None
+    q_xyzw: list[float] | None
+
+
+class TrajectoryJson(BaseModel):
+    run: str
+    keyframes: bool
+    count: int
+    poses: list[PoseItem]
+
+
+class KeyframeItem(BaseModel):
+    kf_id: int
+    frame_index: int
+    timestamp: float
+    T_wc: list[list[float]]
+    t: list[float]
+    q_xyzw: list[float]
+
+
+class KeyframesJson(BaseModel):
+    run: str
+    count: int
+    keyframes: list[KeyframeItem]
+
+
+class MapPointItem(BaseModel):
+    id: int
+    xyz: list[float]
+
+
+class MapJson(BaseModel):
+    run: str
+    count: int
+    points: list[MapPointItem]
+
+
+class StatusJson(BaseModel):
+    run: str
+    state: str | None
+    reason: str
+    frames_seen: int
+    frames_lost: int
+    keyframes: int
+    map_points: int
+    last_frame_index: int
+    timestamp: float | None
+    updated_at: float | None
+    source: str  # "tracker": as the tracker last reported; "store": counted from stored records
+
+
+class DeviceItem(BaseModel):
+    backend: str
+    name: str
+    type: str
+    slug: str
+    vendor: str
+    compute_units: int
+    global_mem_bytes: int
+    jobs: list[str]
+    kernel_variant: str
+
+
+class WorkerItem(BaseModel):
+    worker_id: str
+    host: str
+    pid: int
+    status: str
+    ops: list[str]
+    concurrency: int
+    queue_limit: int
+    started_at: float
+    devices: list[DeviceItem]
+    jobs_served: int
+    failures: int
+    mean_job_ms: float
+    in_flight: int
+    rejected_busy: int
+    served_by_op: dict[str, int]
+    failed_by_code: dict[str, int]
+    schemas: dict[str, str]
+
+
+class HealthJson(BaseModel):
+    status: str
+    store: str
+    runs: int
+    zenoh: str

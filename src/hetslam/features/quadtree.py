@@ -1,0 +1,130 @@
+"""ORB-SLAM2's ORBextractor::DistributeOctTree, vectorized.
+
+ORB-SLAM2 keeps a list of nodes (boxes): it starts with vertical strips about as wide as the region is
+high, splits every node holding more than one corner into four (ExtractorNode::DivideNode, halves
+rounded up), drops empty children, and repeats until there are at least as many nodes as wanted
+features; when one more full round would overshoot, it splits the most populated nodes first and
+stops as soon as the count is reached. Then it keeps the corner with the highest response per node.
+
+Every node a corner passes through is fixed by the corner's position alone, so we compute each corner's
+path down the tree once (two bits per depth) and sort corners by path: the nodes at depth r are then
+runs of equal path prefixes, and how many nodes ORB-SLAM2 would hold after any round follows from the
+depth at which neighbouring corners part ways. No node list is ever built.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+
+@lru_cache(maxsize=64)
+def _path_tables(width: int, height: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Lookup tables for the quadtree path of a corner at (x, y): code = x_part[x] + y_part[y], where
+    code = strip * 4**depth + the path (at each level 1 if right half, +2 if lower half; top level in
+    the most significant bits). The x and y splits are independent, so a table per axis suffices."""
+    n_ini = max(int(np.floor(width / height + 0.5)), 1)  # round(), as ORB-SLAM2
+    h_x = width / n_ini
+    depth = int(np.ceil(np.log2(max(h_x, height, 2)))) + 1  # every box is 1 px wide by then
+
+    def halving(v, lo, hi):
+        part = np.zeros_like(v)
+        for _ in range(depth):
+            mid = lo + (hi - lo + 1) // 2  # the first half gets ceil(size/2), as DivideNode
+            upper = v >= mid
+            part = part * 4 + upper
+            lo = np.where(upper, mid, lo)
+            hi = np.where(upper, hi, mid)
+        return part
+
+    xs = np.arange(width, dtype=np.int64)
+    strip = np.minimum((xs / h_x).astype(np.int64), n_ini - 1)  # ORB-SLAM2: vpIniNodes[kp.pt.x / hX]
+    x_part = halving(xs, (h_x * strip).astype(np.int64), (h_x * (strip + 1)).astype(np.int64))
+    x_part += strip * 4**depth
+    ys = np.arange(height, dtype=np.int64)
+    y_part = 2 * halving(ys, np.zeros_like(ys), np.full_like(ys, height))
+    x_part.setflags(write=False)
+    y_part.setflags(write=False)
+    return x_part, y_part, depth
+
+
+def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """[start, stop) of the runs of True in a 1-D bool array."""
+    edges = np.diff(np.concatenate(([0], mask.view(np.int8), [0])))
+    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+
+
+def distribute_quadtree(x: np.ndarray, y: np.ndarray, response: np.ndarray, width: int, height: int,
+                        n_wanted: int) -> np.ndarray:
+    """Indices of the corners to keep: one per final quadtree node, the one with the highest response.
+
+    x, y: integer corner positions in [0,width) x [0,height), all distinct. The result may hold a few
+    more than n_wanted (ORB-SLAM2 stops splitting once it has n_wanted nodes) or fewer when there are
+    not enough corners."""
+    n = len(x)
+    if n == 0 or n_wanted <= 0:
+        return np.zeros(0, np.int64)
+    x = np.asarray(x, np.int64)
+    y = np.asarray(y, np.int64)
+    x_part, y_part, depth = _path_tables(int(width), int(height))
+    code = x_part[x] + y_part[y]
+    response = np.asarray(response)
+    if np.issubdtype(response.dtype, np.floating) and response.min() >= 0 and response.max() < 256 \
+            and np.array_equal(response, np.floor(response)):
+        # FAST scores are small integers: one integer sort by (path, strongest first)
+        order = np.argsort(code * 256 + (255 - response.astype(np.int64)), kind="stable")
+    else:
+        order = np.lexsort((-response.astype(np.float64), code))
+    code = code[order]
+    # shared[i]: deepest level at which sorted corners i and i+1 are still in one node (-1: two strips).
+    diff = code[1:] ^ code[:-1]
+    bits = np.frexp(diff.astype(np.float64))[1]  # bit length of the xor (exact, codes are < 2**53)
+    shared = np.where(diff == 0, depth, depth - (bits + 1) // 2)
+
+    # Over all depths r at once: nodes[r] = number of nodes at depth r; multi[r] = how many of them
+    # hold more than one corner (runs of shared >= r, counted at the corner where each run starts).
+    nodes = 1 + np.cumsum(np.bincount(shared + 1, minlength=depth + 2))[: depth + 2]
+    prev = np.concatenate(([-1], shared[:-1]))
+    lo, hi = prev + 1, shared + 1  # a run of shared >= r starts at i for r in [lo, hi)
+    run_start = lo < hi
+    multi = np.cumsum(np.bincount(lo[run_start], minlength=depth + 2)[: depth + 2]
+                      - np.bincount(hi[run_start], minlength=depth + 2)[: depth + 2])
+
+    def groups(r: int) -> tuple[np.ndarray, np.ndarray]:
+        """Nodes at depth r with more than one corner, as [start, stop) into the sorted corners."""
+        start, stop = _runs(shared >= r)
+        return start, stop + 1
+
+    final_depth = np.zeros(n, np.int64)  # per sorted corner: depth of the node it ends in
+    r = 0
+    while multi[r] > 0:
+        r += 1
+        final_depth[:] = r
+        n_now = int(nodes[r])
+        if n_now >= n_wanted or n_now == nodes[r - 1]:
+            break
+        if n_now + 3 * int(multi[r]) > n_wanted:
+            # Split the most populated nodes first (ORB-SLAM2 sorts them by size) until enough.
+            start, stop = groups(r)
+            while len(start):
+                pick = np.argsort(start - stop, kind="stable")  # biggest first
+                start, stop = start[pick], stop[pick]
+                splits = np.concatenate(([0], np.cumsum(shared == r)))
+                gain = splits[stop - 1] - splits[start]  # children - 1 per node
+                total = n_now + np.cumsum(gain)
+                reached = np.flatnonzero(total >= n_wanted)
+                k = reached[0] + 1 if len(reached) else len(start)
+                inside = np.cumsum(np.bincount(start[:k], minlength=n + 1) - np.bincount(stop[:k], minlength=n + 1))
+                final_depth[inside[:n] > 0] = r + 1
+                if len(reached) or total[-1] == n_now:
+                    break
+                n_now = int(total[-1])
+                r += 1
+                start, stop = groups(r)
+            break
+
+    # Node boundaries between neighbours in path order; the first corner of a node is its strongest.
+    first = np.ones(n, bool)
+    first[1:] = shared < np.minimum(final_depth[1:], final_depth[:-1])
+    return order[first]

@@ -29,6 +29,33 @@ class ApiConfig(BaseModel):
     log_level: str = "INFO"
 
 
+def _server_class():
+    import contextlib
+    import signal
+
+    import uvicorn
+
+    class Server(uvicorn.Server):
+        """uvicorn stops on SIGTERM (stop accepting, finish requests, shut the app down), then
+        re-raises the signal, so the process would die by it; a clean stop should exit 0."""
+
+        @contextlib.contextmanager
+        def capture_signals(self):
+            def handler(signum, _frame):
+                if self.should_exit and signum == signal.SIGINT:
+                    self.force_exit = True  # a second Ctrl-C: do not wait for open connections
+                self.should_exit = True
+
+            old = {sig: signal.signal(sig, handler) for sig in (signal.SIGTERM, signal.SIGINT)}
+            try:
+                yield
+            finally:
+                for sig, h in old.items():
+                    signal.signal(sig, h)
+
+    return Server
+
+
 def main(argv: list[str] | None = None) -> int:
     import uvicorn
 
@@ -38,6 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     from hetslam.transport.config import load_config
     from hetslam.transport.logs import log_event, setup_json_logging
     from hetslam.transport.session import open_session
+
+    _Server = _server_class()
 
     p = argparse.ArgumentParser(prog="hetslam-api", description="hetslam REST API")
     p.add_argument("--config")
@@ -65,8 +94,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     log_event(log, "ready", host=cfg.host, port=cfg.port, db=cfg.db, connect=cfg.connect)
     try:
-        # uvicorn handles SIGTERM/SIGINT itself: it stops accepting, finishes requests, returns
-        uvicorn.run(create_app(store, workers), host=cfg.host, port=cfg.port, log_config=None, log_level=cfg.log_level.lower())
+        server = _Server(uvicorn.Config(create_app(store, workers), host=cfg.host, port=cfg.port, log_config=None,
+                                        log_level=cfg.log_level.lower()))  # fmt: skip
+        server.run()
     finally:
         store.close()
         if session is not None:

@@ -217,6 +217,14 @@ class SqliteStore:
             conn.execute("UPDATE runs SET map_seq = ? WHERE run = ?", (int(seq), run))
         return True
 
+    def reset_map(self, run: str) -> None:
+        """Drop a run's keyframes and map points (the tracker restarted its map); poses stay."""
+        conn = self._write()
+        with conn:
+            self._touch(conn, run, time.time())
+            conn.execute("DELETE FROM keyframes WHERE run = ?", (run,))
+            conn.execute("DELETE FROM map_points WHERE run = ?", (run,))
+
     def put_status(self, status: RunStatus) -> None:
         check_state(status.state)
         now = time.time()

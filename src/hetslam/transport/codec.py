@@ -88,6 +88,17 @@ def decode(payload, encoding, expected: type[Message]) -> Message:
     return msg
 
 
+def decode_one_of(payload, encoding, expected: tuple[type[Message], ...]) -> Message:
+    """For a key that carries several message types (hetslam/run/<run>/keyframes): the type is the
+    one the encoding names; anything else is a WrongSchemaError listing what the key accepts."""
+    _, name, _ = parse_encoding(encoding)
+    for t in expected:
+        if t.DESCRIPTOR.full_name == name:
+            return decode(payload, encoding, t)
+    accepted = ", ".join(schema_of(t) for t in expected)
+    raise WrongSchemaError(f"expected one of {accepted}, got encoding {str(encoding)!r}")
+
+
 def _as_bytes(payload) -> bytes:
     if payload is None:
         return b""

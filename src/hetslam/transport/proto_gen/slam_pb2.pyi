@@ -16,12 +16,14 @@ class TrackingState(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     NOT_INITIALIZED: _ClassVar[TrackingState]
     OK: _ClassVar[TrackingState]
     LOST: _ClassVar[TrackingState]
+    INITIALIZING: _ClassVar[TrackingState]
 TRACKING_STATE_UNSPECIFIED: TrackingState
 SYSTEM_NOT_READY: TrackingState
 NO_IMAGES_YET: TrackingState
 NOT_INITIALIZED: TrackingState
 OK: TrackingState
 LOST: TrackingState
+INITIALIZING: TrackingState
 
 class KeyframeState(_message.Message):
     __slots__ = ("id", "frame_index", "timestamp", "T_cw", "uv", "uvu", "octave", "angle", "desc", "point_ids", "parent")
@@ -104,6 +106,12 @@ class InitialMap(_message.Message):
     keyframes: _containers.RepeatedCompositeFieldContainer[KeyframeState]
     points: _containers.RepeatedCompositeFieldContainer[MapPointState]
     def __init__(self, run: _Optional[str] = ..., keyframes: _Optional[_Iterable[_Union[KeyframeState, _Mapping]]] = ..., points: _Optional[_Iterable[_Union[MapPointState, _Mapping]]] = ...) -> None: ...
+
+class ResetMap(_message.Message):
+    __slots__ = ("run",)
+    RUN_FIELD_NUMBER: _ClassVar[int]
+    run: str
+    def __init__(self, run: _Optional[str] = ...) -> None: ...
 
 class MapUpdate(_message.Message):
     __slots__ = ("run", "seq", "keyframes", "points", "removed_points", "removed_keyframes", "replaced_points", "processed_keyframe")

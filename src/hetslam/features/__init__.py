@@ -2,7 +2,7 @@
 
 from hetslam.features.errors import FeatureError
 from hetslam.features.grid import FeatureGrid
-from hetslam.features.hamming import hamming, hamming_matrix, hamming_pairs, hamming_rows
+from hetslam.features.distance import hamming, hamming_matrix, hamming_pairs, hamming_rows
 from hetslam.features.keypoints import Keypoints, undistort_keypoints
 from hetslam.features.matching import (
     TH_HIGH,

@@ -10,7 +10,7 @@ import numpy as np
 
 from hetslam.features.errors import FeatureError
 from hetslam.features.grid import FeatureGrid
-from hetslam.features.hamming import _as_desc, hamming_rows
+from hetslam.features.distance import _as_desc, hamming_rows
 from hetslam.features.keypoints import Keypoints
 from hetslam.features.rotation import rotation_consistent
 from hetslam.features.selection import NO_DIST, best_two, unique_targets

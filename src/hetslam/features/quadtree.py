@@ -69,13 +69,8 @@ def distribute_quadtree(x: np.ndarray, y: np.ndarray, response: np.ndarray, widt
     y = np.asarray(y, np.int64)
     x_part, y_part, depth = _path_tables(int(width), int(height))
     code = x_part[x] + y_part[y]
-    response = np.asarray(response)
-    if np.issubdtype(response.dtype, np.floating) and response.min() >= 0 and response.max() < 256 \
-            and np.array_equal(response, np.floor(response)):
-        # FAST scores are small integers: one integer sort by (path, strongest first)
-        order = np.argsort(code * 256 + (255 - response.astype(np.int64)), kind="stable")
-    else:
-        order = np.lexsort((-response.astype(np.float64), code))
+    response = np.asarray(response, np.float64)
+    order = np.argsort(code, kind="stable")  # corners by path: every node is a run
     code = code[order]
     # shared[i]: deepest level at which sorted corners i and i+1 are still in one node (-1: two strips).
     diff = code[1:] ^ code[:-1]
@@ -124,7 +119,17 @@ def distribute_quadtree(x: np.ndarray, y: np.ndarray, response: np.ndarray, widt
                 start, stop = groups(r)
             break
 
-    # Node boundaries between neighbours in path order; the first corner of a node is its strongest.
+    # Node boundaries between neighbours in path order, then the strongest corner of every node
+    # (the first one on ties, as ORB-SLAM2's strict '>').
     first = np.ones(n, bool)
     first[1:] = shared < np.minimum(final_depth[1:], final_depth[:-1])
-    return order[first]
+    node = np.cumsum(first) - 1
+    r_sorted = response[order]
+    if r_sorted.min() >= 0 and r_sorted.max() < 256 and np.array_equal(r_sorted, np.floor(r_sorted)):
+        # FAST scores are small integers: one integer sort by (node, strongest first)
+        best = np.argsort(node * 256 + (255 - r_sorted.astype(np.int64)), kind="stable")
+    else:
+        best = np.lexsort((-r_sorted, node))
+    head = np.ones(n, bool)
+    head[1:] = node[best][1:] != node[best][:-1]
+    return order[best[head]]

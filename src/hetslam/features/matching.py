@@ -159,15 +159,20 @@ def search_for_triangulation(kp1: Keypoints, kp2: Keypoints, F12: np.ndarray, ep
     if len(i1) == 0 or len(i2) == 0:
         return empty
     lines = np.column_stack([kp1.points[i1], np.ones(len(i1))]) @ F12  # (a, b, c) per kp1
-    den = lines[:, 0] ** 2 + lines[:, 1] ** 2
-    p2h = np.column_stack([p2, np.ones(len(i2))])
-    band2 = CHI2_EPIPOLAR * level_sigma2[kp2.octave[i2]]
+    norm = np.hypot(lines[:, 0], lines[:, 1])
+    # unit-normal lines give the point-line distance directly; a degenerate line (den == 0) matches nothing
+    lines = np.where(norm[:, None] > 0, lines / np.where(norm > 0, norm, 1.0)[:, None], np.nan)
+    x2, y2 = p2[:, 0], p2[:, 1]
+    band2 = np.sqrt(CHI2_EPIPOLAR * level_sigma2[kp2.octave[i2]])  # dsqr < 3.84 sigma2  <=>  |d| < sqrt(.)
     qs, ks = [], []
     for s in range(0, len(i1), chunk):
-        num = lines[s:s + chunk] @ p2h.T
-        ok = num * num < band2[None, :] * den[s:s + chunk, None]  # dsqr = num^2 / den < 3.84 sigma2
-        ok &= den[s:s + chunk, None] > 0
-        q, k = np.nonzero(ok)
+        ln = lines[s:s + chunk]
+        # broadcasting, not a BLAS product: a 3-wide matmul gains nothing and BLAS threads stall on a busy box
+        dist_line = ln[:, 0:1] * x2
+        dist_line += ln[:, 1:2] * y2
+        dist_line += ln[:, 2:3]
+        np.abs(dist_line, out=dist_line)
+        q, k = np.nonzero(dist_line < band2)
         qs.append(q + s)
         ks.append(k)
     q, k = np.concatenate(qs), np.concatenate(ks)

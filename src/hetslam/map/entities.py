@@ -27,9 +27,14 @@ class KeyFrame:
 
     @property
     def center(self) -> np.ndarray:
-        """Camera centre in the world (Ow = -R^T t)."""
-        R, t = self.T_cw[:3, :3], self.T_cw[:3, 3]
-        return -R.T @ t
+        """Camera centre in the world (Ow = -R^T t), cached per pose object: poses are replaced, never
+        modified in place."""
+        cache = self.__dict__.get("_center")
+        if cache is None or cache[0] is not self.T_cw:
+            R, t = self.T_cw[:3, :3], self.T_cw[:3, 3]
+            cache = (self.T_cw, -R.T @ t)
+            self.__dict__["_center"] = cache
+        return cache[1]
 
     def tracked_points(self) -> np.ndarray:
         return self.point_ids[self.point_ids >= 0]
@@ -62,5 +67,8 @@ class KeypointsView:
     """A keyframe or frame seen through the Keypoints interface the matchers take (undistorted pixels)."""
 
     def __init__(self, f) -> None:
-        self.uv = self.uvu = f.uvu
+        self.uv = self.uvu = self.points = f.uvu
         self.octave, self.angle, self.desc = f.octave, f.angle, f.desc
+
+    def __len__(self) -> int:
+        return len(self.uvu)

@@ -6,7 +6,7 @@ import numpy as np
 
 from hetslam.camera import PinholeCamera
 from hetslam.errors import DegenerateGeometryError
-from hetslam.features import search_for_triangulation
+from hetslam.features.triangulation_search import search_for_triangulation_knn
 from hetslam.geometry import fundamental_from_poses, triangulate
 from hetslam.map import IdAllocator, KeyFrame, Map, MapPoint
 from hetslam.map.entities import KeypointsView
@@ -42,7 +42,7 @@ def create_new_points(the_map: Map, kf: KeyFrame, camera: PinholeCamera, point_i
         if abs(ep[2]) < 1e-12:
             continue
         epipole = ep[:2] / ep[2]
-        pairs = search_for_triangulation(KeypointsView(kf), KeypointsView(kf2), F12, epipole, pyr.level_sigma2, pyr.scale_factors,
+        pairs = search_for_triangulation_knn(KeypointsView(kf), KeypointsView(kf2), F12, epipole, pyr.level_sigma2, pyr.scale_factors,
                                          kf.point_ids < 0, kf2.point_ids < 0)
         if len(pairs) == 0:
             continue

@@ -44,10 +44,11 @@ def _print_summary(s: RunSummary) -> None:
 
 
 def _evaluate(traj: Path, gt: Path, out: Path) -> dict:
-    from hetslam.eval import evaluate, plot_trajectories
+    from hetslam.eval import evaluate, plot_result
 
-    result = evaluate(traj, gt)
-    plot = plot_trajectories(traj, gt, out / "trajectory.png")
+    result = evaluate(traj, gt, keep_aligned=True)
+    plot = plot_result(result, out / "trajectory.png")
+    result = {k: v for k, v in result.items() if not k.startswith("_")}
     result["plot"] = str(plot)
     (out / "eval.json").write_text(json.dumps(result, indent=2))
     print(f"ATE RMSE (Sim(3)-aligned): {result['ate_rmse_m']:.4f} m = {result['ate_percent']:.2f} % of "

@@ -65,7 +65,9 @@ def build_initial_map(
             f"initial map too weak after BA ({len(kf1.tracked_points())} points tracked, need {MIN_TRACKED_AFTER_INIT})"
         )
     inv_median = 1.0 / float(np.median(depths))
-    kf1.T_cw[:3, 3] *= inv_median
+    T1 = kf1.T_cw.copy()
+    T1[:3, 3] *= inv_median
+    kf1.T_cw = T1
     for p in the_map.points.values():
         p.pos = p.pos * inv_median
     for pid in list(the_map.points):

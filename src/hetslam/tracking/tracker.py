@@ -14,6 +14,7 @@ from typing import Callable
 import numpy as np
 
 from hetslam.camera import PinholeCamera
+from hetslam.errors import HetslamError
 from hetslam.features import ORBExtractor, match_by_descriptors, search_by_projection, search_for_initialization
 from hetslam.initializer import initialize
 from hetslam.map import TRACKER, IdAllocator, InitialMap, Map, MapUpdate, NewKeyFrame, ResetMap, ScalePyramid
@@ -166,8 +167,12 @@ class Tracker:
         self.prev_matched[ok] = frame.uvu[matches[ok]]
         i1 = np.flatnonzero(ok)
         kwargs = {"run_job": self.run_job} if self.run_job is not None else {}
-        res = initialize(self.init_ref.uvu[i1], frame.uvu[matches[i1]], self.camera.K, sigma=1.0,
-                         iterations=cfg.init_iterations, seed=cfg.init_seed, **kwargs)
+        try:
+            res = initialize(self.init_ref.uvu[i1], frame.uvu[matches[i1]], self.camera.K, sigma=1.0,
+                             iterations=cfg.init_iterations, seed=cfg.init_seed, **kwargs)
+        except HetslamError as exc:  # a degenerate match set is a failed attempt, not a crash
+            self.reason = f"initialization with the reference frame failed: {exc}"
+            return
         if not res.ok:
             self.reason = f"initialization with the reference frame failed: {res.reason}"
             return
@@ -180,7 +185,7 @@ class Tracker:
         try:
             kf0, kf1 = build_initial_map(self.map, self.init_ref, frame, full_matches, res.R21, res.t21, pts, tri,
                                          self.camera, self.kf_ids, self.point_ids)
-        except InitialMapError as exc:
+        except (InitialMapError, HetslamError) as exc:
             self.reset()
             self.reason = f"initialization rejected: {exc}"
             return

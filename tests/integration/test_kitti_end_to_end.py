@@ -1,0 +1,47 @@
+"""End to end on 160 real KITTI frames (sequence 07): initialization, tracking, accuracy against ground truth."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+
+import pytest
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def kitti_run(kitti07, tmp_path_factory):
+    out = tmp_path_factory.mktemp("kitti07")
+    cmd = [sys.executable, "-m", "hetslam.cli", "run", str(kitti07), "--settings", "KITTI04-12", "--out", str(out),
+           "--sync", "--no-progress", "--eval"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1500)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out, proc.stdout
+
+
+def test_initializes_early_and_never_loses_track(kitti_run):
+    out, _ = kitti_run
+    with open(out / "states.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 160
+    ok = [int(r["frame"]) for r in rows if r["state"] == "OK"]
+    assert ok, "never initialized"
+    first = min(ok)
+    assert first < 20, f"initialized only at frame {first}"
+    after = [r for r in rows if int(r["frame"]) > first]
+    lost = [(r["frame"], r["state"], r["reason"]) for r in after if r["state"] != "OK"]
+    assert not lost, f"tracking not OK after initialization: {lost[:5]}"
+
+
+def test_ate_within_one_percent_of_distance(kitti_run):
+    import json
+
+    out, _ = kitti_run
+    result = json.loads((out / "eval.json").read_text())
+    assert result["matched_poses"] >= 140
+    assert result["ate_percent"] <= 1.0, result
+    assert (out / "trajectory.png").stat().st_size > 0
+    for name in ("trajectory.tum", "keyframes.tum", "map.ply", "timing.md", "timing.json"):
+        assert (out / name).stat().st_size > 0

@@ -1,0 +1,30 @@
+# mapper: local mapping (and loop closing) of a hetslam run; writes trajectories, keyframes and map points to the SQLite store on the volume /data.
+# Built by compose.yaml from the repository root:  docker compose build mapper
+# BASE_IMAGE: any Debian-based Python 3.11 image; docker/base-image.sh makes one without a registry.
+ARG BASE_IMAGE=python:3.11-slim
+FROM ${BASE_IMAGE}
+
+# Down to the package install, every hetslam image has the same layers: built and stored once.
+ENV PYTHONUNBUFFERED=1 PYTHONDONTWRITEBYTECODE=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    VIRTUAL_ENV=/opt/hetslam PATH=/opt/hetslam/bin:$PATH
+RUN python3 -m venv /opt/hetslam \
+ && useradd --system --uid 10001 --user-group --create-home --home-dir /home/hetslam hetslam \
+ && install -d -o hetslam -g hetslam /data /etc/hetslam
+# Dependencies only (from pyproject.toml), before the source: a code change does not reinstall them.
+ARG EXTRAS=services
+COPY pyproject.toml docker/pyproject_deps.py docker/constraints.txt /tmp/hetslam-deps/
+RUN python /tmp/hetslam-deps/pyproject_deps.py /tmp/hetslam-deps/pyproject.toml "$EXTRAS" > /tmp/hetslam-deps/requirements.txt \
+ && pip install -r /tmp/hetslam-deps/requirements.txt -c /tmp/hetslam-deps/constraints.txt \
+ && rm -rf /tmp/hetslam-deps
+# The hetslam package itself (not editable; its dependencies are already there).
+COPY pyproject.toml README.md /tmp/hetslam-src/
+COPY src /tmp/hetslam-src/src
+RUN pip install --no-deps /tmp/hetslam-src && rm -rf /tmp/hetslam-src
+
+COPY settings /opt/hetslam/settings
+ENV HETSLAM_SETTINGS_DIR=/opt/hetslam/settings
+USER hetslam
+WORKDIR /home/hetslam
+VOLUME /data
+# TODO(services): the mapper's entry point, e.g. ["python", "-m", "hetslam.mapping.service"]
+CMD ["python", "-c", "raise SystemExit('hetslam mapper: entry point not yet set in services/mapper/Dockerfile')"]

@@ -20,12 +20,15 @@ def _defines(d: dict) -> str:
 
 
 def opencl_program_source(*, fpga: bool, with_ransac: bool, constant_points: bool, score_real: str,
-                          score_wg: int, select_wg: int) -> str:  # fmt: skip
+                          score_vector: int, score_vectors: int, select_wg: int) -> str:  # fmt: skip
     """One OpenCL program for one device: the float normalize job kernel (the paper's), and where the
     device has fp64 the double normalize used inside ransac_hf plus the ransac kernels.
 
     Same sources for every device type; `fpga` only adds the Intel FPGA SDK attributes (and is what
-    an offline .aocx compile of this source would be built with)."""
+    an offline .aocx compile of this source would be built with). score_real is the precision of the
+    per-match scoring ("float" or "double"), score_vector the matches per explicit vector in
+    score_hf (1 on SIMT GPUs, the native SIMD width on CPUs), score_vectors the vectors per
+    work-item."""
     space = "__constant" if constant_points else "__global"
     common = {"NWG": NORMALIZE_WG, "PTS_SPACE": space}
     if fpga:
@@ -38,7 +41,13 @@ def opencl_program_source(*, fpga: bool, with_ransac: bool, constant_points: boo
         parts.append("#undef NREAL\n#undef NREAL2\n#undef NORMALIZE_KERNEL\n")
         parts.append(_defines({"NREAL": "double", "NREAL2": "double2", "NORMALIZE_KERNEL": "normalize_frames_d"}))
         parts.append(kernel_text("normalize.cl"))
-        parts.append(_defines({"HF_FN": "inline", "SREAL": score_real, "SWG": score_wg, "BWG": select_wg}))
+        if score_real not in ("float", "double"):
+            raise ValueError(f"score_real must be 'float' or 'double', not {score_real!r}")
+        if score_vector not in (1, 2, 4, 8, 16):
+            raise ValueError(f"score_vector must be 1, 2, 4, 8 or 16, not {score_vector}")
+        sint = "int" if score_real == "float" else "long"
+        parts.append(_defines({"HF_FN": "inline", "SREAL": score_real, "SINT": sint, "SVW": score_vector,
+                               "SNV": score_vectors, "BWG": select_wg}))  # fmt: skip
         parts.append(kernel_text("hf_math.cl"))
         parts.append(kernel_text("ransac.cl"))
     return "\n".join(parts)

@@ -25,11 +25,26 @@ try:  # pyopencl is a dependency, but an installation without an ICD must still 
 except ImportError:  # pragma: no cover - exercised only where pyopencl is missing
     cl = None
 
-SCORE_WG = 32  # work-items per hypothesis in score_hf
-SELECT_WG = 256
-HYP_WG = 16
+SELECT_WG = 256  # work-group size of select_best
+HYP_WG = 8  # work-items per work-group in hypotheses (one per iteration and model)
+SCORE_CHUNK_CPU = 256  # matches per score_hf work-item on CPUs (a few KB of private arrays, in L1)
+SCORE_ITEMS_PER_CHUNK = 8  # score_hf splits the iterations into this many blocks per chunk of matches
 MAX_POINTS_BYTES = 8192 * 2 * 16  # the largest ransac job's double2 keypoints, both frames
 CONSTANT_PTS_FOR_NORMALIZE = 2 * 4096 * 16
+
+
+RANSAC_KERNELS = ("normalize", "hypotheses", "score_hf", "select_best", "inlier_masks")
+
+
+def score_layout(dev, score_real: str) -> tuple[int, int]:
+    """(matches per vector, vectors per work-item) of score_hf: on a CPU the native SIMD width of
+    score_real (PoCL: 16 floats with AVX-512) and SCORE_CHUNK_CPU matches per work-item; on GPUs
+    and accelerators scalar work-items (SIMT hardware vectorizes across them) of 4 matches."""
+    if device_type_name(dev) != "cpu":
+        return 1, 4
+    width = int(dev.native_vector_width_float if score_real == "float" else dev.native_vector_width_double)
+    width = max(w for w in (1, 2, 4, 8, 16) if w <= max(1, width))
+    return width, max(1, SCORE_CHUNK_CPU // width)
 
 
 def opencl_import_error() -> str | None:
@@ -96,7 +111,7 @@ class DeviceRunner:
     caps: DeviceCapabilities
     fpga: bool = False
     binary: bytes | None = None  # an offline-compiled program (.aocx, or a PoCL binary in tests)
-    score_real: str = "double"
+    score_real: str = "double"  # precision of the per-match scoring (models are always solved in double)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def __post_init__(self):
@@ -108,11 +123,14 @@ class DeviceRunner:
         self.queue = cl.CommandQueue(self.ctx, dev, properties=cl.command_queue_properties.PROFILING_ENABLE)
         self.constant_ransac = int(dev.max_constant_buffer_size) >= MAX_POINTS_BYTES
         self.constant_normalize = int(dev.max_constant_buffer_size) >= CONSTANT_PTS_FOR_NORMALIZE
+        self.score_vector, self.score_vectors = score_layout(dev, self.score_real)
+        self.score_chunk = self.score_vector * self.score_vectors
         # one program; the ransac part reads points through __constant only where even the largest job fits
         self.source = opencl_program_source(
             fpga=self.fpga, with_ransac=self.with_ransac,
             constant_points=self.constant_ransac if self.with_ransac else self.constant_normalize,
-            score_real=self.score_real, score_wg=SCORE_WG, select_wg=SELECT_WG,
+            score_real=self.score_real, score_vector=self.score_vector, score_vectors=self.score_vectors,
+            select_wg=SELECT_WG,
         )  # fmt: skip
         if self.binary is not None:
             prg = cl.Program(self.ctx, [dev], [self.binary])
@@ -131,11 +149,14 @@ class DeviceRunner:
             self.k_norm_d = cl.Kernel(self.program, "normalize_frames_d")
             self.k_norm_d.set_scalar_arg_dtypes([None, np.int32, np.int32, None, None, None, None])
             self.k_hyp = cl.Kernel(self.program, "hypotheses")
-            self.k_hyp.set_scalar_arg_dtypes([None, np.int32, None, None, np.int32, None, None])
+            self.k_hyp.set_scalar_arg_dtypes([None, np.int32, None, None, np.int32, np.float64, None, None, None])
             self.k_score = cl.Kernel(self.program, "score_hf")
-            self.k_score.set_scalar_arg_dtypes([None, np.int32, None, None, np.float64, np.int32, None])
+            self.k_score.set_scalar_arg_dtypes([None, np.int32, None, np.float64, None, np.int32, np.int32, None, None])
             self.k_select = cl.Kernel(self.program, "select_best")
-            self.k_select.set_scalar_arg_dtypes([None, np.int32, None, np.float64, np.int32, None, None])
+            self.k_select.set_scalar_arg_dtypes([None, None, np.int32, None, np.int32, None, None])
+            self.k_masks = cl.Kernel(self.program, "inlier_masks")
+            self.k_masks.set_scalar_arg_dtypes([None, np.int32, None, np.float64, None, np.int32, None, None])
+            self.is_cpu = device_type_name(dev) == "cpu"
         self._buffers: dict[str, tuple[int, object]] = {}
 
     def program_binary(self) -> bytes:
@@ -198,9 +219,13 @@ class DeviceRunner:
             raise AccelJobError(f"{self.caps.name}: ransac_hf needs double precision (cl_khr_fp64), which this device lacks")
         x1, x2, sets, sigma = validate_ransac(job)
         n, it = x1.shape[0], sets.shape[0]
-        pts = np.ascontiguousarray(np.vstack([x1, x2]), dtype=np.float64)
-        csets = np.ascontiguousarray(canonical_sets(sets), dtype=np.int32)
+        pts = np.concatenate([x1, x2]).ravel()  # float64, both frames, (x, y) interleaved
+        csets = canonical_sets(sets).astype(np.int32, copy=False)
         self._local_bytes(n, 16)
+        nchunks = -(-n // self.score_chunk)
+        hyp_per_item = -(-it // SCORE_ITEMS_PER_CHUNK)
+        nblocks = -(-it // hyp_per_item)
+        sreal = 4 if self.score_real == "float" else 8
         out = np.empty(4 * it + 29, dtype=np.float64)
         masks = np.empty(2 * n, dtype=np.uint8)
         with self.lock:
@@ -209,31 +234,31 @@ class DeviceRunner:
             b_pn = self._buffer("r_pn", pts.nbytes)
             b_par = self._buffer("r_par", 8 * 8)
             b_sets = self._buffer("r_sets", csets.nbytes)
-            b_models = self._buffer("r_models", it * 27 * 8)
+            b_md = self._buffer("r_models_d", it * 27 * 8)
+            b_ms = self._buffer("r_models_s", it * 27 * sreal)
             b_valid = self._buffer("r_valid", it * 2 * 4)
+            b_psc = self._buffer("r_psc", it * nchunks * 2 * 4)
+            b_pcnt = self._buffer("r_pcnt", it * nchunks * 2 * 4)
             b_out = self._buffer("r_out", out.nbytes)
             b_masks = self._buffer("r_masks", masks.nbytes)
             cl.enqueue_copy(q, b_pts, pts, is_blocking=False)
             cl.enqueue_copy(q, b_sets, csets, is_blocking=False)
-            if self.score_real == "double":
-                b_x = b_pts
-            else:
-                ptsf = pts.astype(np.float32)
-                b_x = self._buffer("r_ptsf", ptsf.nbytes)
-                cl.enqueue_copy(q, b_x, ptsf, is_blocking=False)
             self.k_norm_d.set_args(b_pts, n, n, b_pn, b_par, cl.LocalMemory(n * 16), cl.LocalMemory(NORMALIZE_WG * 16))
             evs = [cl.enqueue_nd_range_kernel(q, self.k_norm_d, (2 * NORMALIZE_WG,), (NORMALIZE_WG,))]
-            self.k_hyp.set_args(b_pn, n, b_par, b_sets, it, b_models, b_valid)
-            g = -(-it // HYP_WG) * HYP_WG
-            evs.append(cl.enqueue_nd_range_kernel(q, self.k_hyp, (g,), (HYP_WG,)))
-            inv_s2 = 1.0 / (sigma * sigma)
-            self.k_score.set_args(b_x, n, b_models, b_valid, inv_s2, it, b_out)
-            evs.append(cl.enqueue_nd_range_kernel(q, self.k_score, (it * SCORE_WG,), (SCORE_WG,)))
-            self.k_select.set_args(b_x, n, b_models, inv_s2, it, b_out, b_masks)
+            self.k_hyp.set_args(b_pn, n, b_par, b_sets, it, sigma, b_md, b_ms, b_valid)
+            evs.append(cl.enqueue_nd_range_kernel(q, self.k_hyp, (-(-2 * it // HYP_WG) * HYP_WG,), (HYP_WG,)))
+            inv_sigma = 1.0 / sigma
+            self.k_score.set_args(b_pts, n, b_par, inv_sigma, b_ms, it, hyp_per_item, b_psc, b_pcnt)
+            local = (1, 1) if self.is_cpu else None  # CPUs: one work-item per work-group, vectors inside
+            evs.append(cl.enqueue_nd_range_kernel(q, self.k_score, (nchunks, nblocks), local))
+            self.k_select.set_args(b_psc, b_pcnt, nchunks, b_valid, it, b_md, b_out)
             evs.append(cl.enqueue_nd_range_kernel(q, self.k_select, (SELECT_WG,), (SELECT_WG,)))
+            self.k_masks.set_args(b_pts, n, b_par, inv_sigma, b_ms, it, b_out, b_masks)
+            evs.append(cl.enqueue_nd_range_kernel(q, self.k_masks, (-(-n // 64) * 64,), None))
             cl.enqueue_copy(q, masks, b_masks, is_blocking=False)
             cl.enqueue_copy(q, out, b_out, is_blocking=True)
             kms = self._kernel_ms(evs)
+            self.last_kernel_ms = dict(zip(RANSAC_KERNELS, (self._kernel_ms([e]) for e in evs)))
         return result_from_device(x1, sets, out, masks, self.caps.backend, kms)
 
 

@@ -2,72 +2,184 @@
 // this file to both. It is written in the common subset of OpenCL C and CUDA C (plain doubles,
 // private arrays, no vector types); HF_FN is defined by the host ("inline" / "__device__ inline").
 //
-// The null vector of the DLT (16x9) and 8-point (8x9) systems is the eigenvector of A^T A with the
-// smallest eigenvalue: the last right singular vector ORB-SLAM2 takes from cv::SVDecomp. It is
-// found by cyclic Jacobi with a fixed sweep count (no data-dependent loop, so the OpenCL compiler
-// can vectorize across work-items, one hypothesis each). Everything here is double precision.
-
-#ifndef JACOBI_SWEEPS
-#define JACOBI_SWEEPS 7
-#endif
+// The null vector of the DLT (16x9) and 8-point (8x9) systems is the eigenvector of M = A^T A with
+// the smallest eigenvalue: the last right singular vector ORB-SLAM2 takes from cv::SVDecomp. It is
+// found the way LAPACK's symmetric eigensolvers do (Golub & Van Loan, ch. 8.3): Householder
+// tridiagonalization, eigenvalues by implicit QR steps with the Wilkinson shift, then the one
+// eigenvector needed by inverse iteration on the tridiagonal matrix, mapped back through the
+// Householder reflectors. About 5 kflop per 9x9 solve, where cyclic Jacobi with fixed sweeps took
+// 40 kflop. Everything here is double precision.
 // ORB-SLAM2 would return an arbitrary vector of a >1-dimensional null space; we score it 0 instead.
 // sqrt(lambda_second_smallest / lambda_max) <= DEGENERATE_SV_RATIO, the same rule as reference.py.
 #define DEGENERATE_SV_RATIO 1e-6
 #define SINGULAR_DET 1e-12
+#define EIG_EPS 2.220446049250313e-16
+// |x|, max and sqrt inline: PoCL calls its fabs/fmax/sqrt builtins out of line, in the inner loops
+// (__builtin_sqrt is clang's correctly rounded IEEE sqrt, the same value as sqrt).
+#define HF_ABS(x) ((x) < 0.0 ? -(x) : (x))
+#define HF_MAX(a, b) ((a) > (b) ? (a) : (b))
+#if defined(__OPENCL_VERSION__) && defined(__clang__)
+#define HF_SQRT(x) __builtin_sqrt(x)
+#else
+#define HF_SQRT(x) sqrt(x)
+#endif
+#define EIG_MAXN 9                  // the largest matrix solved here (9x9)
+#define EIG_MAX_QR_STEPS 30         // per eigenvalue; typically 1-3 (cubic convergence)
 
-// Symmetric n x n M (row-major) -> eigenvalues on its diagonal, eigenvectors in the columns of V.
-HF_FN void jacobi_eig(double *M, double *V, const int n)
+// Householder tridiagonalization of the symmetric n x n A (row-major, full storage), GvL alg. 8.3.1:
+// Q^T A Q = T with Q = H_0 H_1 ... H_{n-3}. d = diag(T), e = sub-diagonal (n-1). The reflector
+// vectors v_k are left in column k of A below the sub-diagonal row (A[i][k], i > k), beta_k in bet.
+HF_FN void householder_tridiagonal(double *A, const int n, double *d, double *e, double *bet)
 {
-    for (int i = 0; i < n * n; i++) V[i] = (i % (n + 1) == 0) ? 1.0 : 0.0;
-    for (int sweep = 0; sweep < JACOBI_SWEEPS; sweep++) {
-        for (int p = 0; p < n - 1; p++) {
-            for (int q = p + 1; q < n; q++) {
-                // symmetric Schur 2x2 (Golub & Van Loan, alg. 8.4.1), written branch-free
-                const double apq = M[p * n + q];
-                const int rotate = apq != 0.0;
-                const double apq_safe = rotate ? apq : 1.0;
-                const double tau = (M[q * n + q] - M[p * n + p]) / (2.0 * apq_safe);
-                const double tt = (tau >= 0.0 ? 1.0 : -1.0) / (fabs(tau) + sqrt(1.0 + tau * tau));
-                const double t = rotate ? tt : 0.0;
-                const double c = 1.0 / sqrt(1.0 + t * t);
-                const double s = t * c;
-                for (int k = 0; k < n; k++) {  // M <- M J
-                    const double mkp = M[k * n + p], mkq = M[k * n + q];
-                    M[k * n + p] = c * mkp - s * mkq;
-                    M[k * n + q] = s * mkp + c * mkq;
-                }
-                for (int k = 0; k < n; k++) {  // M <- J^T M
-                    const double mpk = M[p * n + k], mqk = M[q * n + k];
-                    M[p * n + k] = c * mpk - s * mqk;
-                    M[q * n + k] = s * mpk + c * mqk;
-                }
-                for (int k = 0; k < n; k++) {  // V <- V J
-                    const double vkp = V[k * n + p], vkq = V[k * n + q];
-                    V[k * n + p] = c * vkp - s * vkq;
-                    V[k * n + q] = s * vkp + c * vkq;
-                }
+    double w[EIG_MAXN];
+    for (int k = 0; k < n - 2; k++) {
+        double sigma = 0.0;
+        for (int i = k + 2; i < n; i++) sigma += A[i * n + k] * A[i * n + k];
+        const double x0 = A[(k + 1) * n + k];
+        double beta = 0.0, alpha = x0;
+        if (sigma > 0.0) {
+            const double mu = HF_SQRT(x0 * x0 + sigma);
+            alpha = x0 <= 0.0 ? mu : -mu;  // H x = alpha e1, sign opposite to x0: no cancellation in v0
+            const double v0 = x0 - alpha;
+            beta = 2.0 / (v0 * v0 + sigma);
+            A[(k + 1) * n + k] = v0;
+        }
+        bet[k] = beta;
+        e[k] = alpha;
+        if (beta == 0.0) continue;
+        // A22 <- H A22 H = A22 - v w^T - w v^T, p = beta A22 v, w = p - (beta p^T v / 2) v
+        double pv = 0.0;
+        for (int i = k + 1; i < n; i++) {
+            double s = 0.0;
+            for (int j = k + 1; j < n; j++) s += A[i * n + j] * A[j * n + k];
+            w[i] = beta * s;
+            pv += w[i] * A[i * n + k];
+        }
+        const double c = 0.5 * beta * pv;
+        for (int i = k + 1; i < n; i++) w[i] -= c * A[i * n + k];
+        for (int i = k + 1; i < n; i++)
+            for (int j = k + 1; j < n; j++) A[i * n + j] -= A[i * n + k] * w[j] + w[i] * A[j * n + k];
+    }
+    for (int i = 0; i < n; i++) d[i] = A[i * n + i];
+    e[n - 2] = A[(n - 1) * n + (n - 2)];
+}
+
+// z <- Q z = H_0 (H_1 (... H_{n-3} z)): an eigenvector of T to one of A.
+HF_FN void householder_apply(const double *A, const int n, const double *bet, double *z)
+{
+    for (int k = n - 3; k >= 0; k--) {
+        double s = 0.0;
+        for (int i = k + 1; i < n; i++) s += A[i * n + k] * z[i];
+        s *= bet[k];
+        for (int i = k + 1; i < n; i++) z[i] -= s * A[i * n + k];
+    }
+}
+
+// Eigenvalues of the symmetric tridiagonal (d, e), into d (unordered); d and e are overwritten.
+// Implicit symmetric QR steps with the Wilkinson shift on the trailing unreduced block (GvL alg.
+// 8.3.2), deflating where |e_k| <= eps (|d_k| + |d_k+1|); the step count is bounded.
+HF_FN void tridiagonal_eigenvalues(double *d, double *e, const int n)
+{
+    int hi = n - 1;
+    for (int step = 0; step < EIG_MAX_QR_STEPS * n && hi > 0; step++) {
+        if (HF_ABS(e[hi - 1]) <= EIG_EPS * (HF_ABS(d[hi - 1]) + HF_ABS(d[hi]))) {
+            hi--;
+            continue;
+        }
+        int lo = hi - 1;
+        while (lo > 0 && HF_ABS(e[lo - 1]) > EIG_EPS * (HF_ABS(d[lo - 1]) + HF_ABS(d[lo]))) lo--;
+        const double dd = 0.5 * (d[hi - 1] - d[hi]);
+        const double e2 = e[hi - 1] * e[hi - 1];
+        const double mu = d[hi] - e2 / (dd + (dd >= 0.0 ? 1.0 : -1.0) * HF_SQRT(dd * dd + e2));
+        double x = d[lo] - mu, z = e[lo];
+        for (int k = lo; k < hi; k++) {
+            // Givens rotation in the (k, k+1) plane zeroing z (the bulge, or the shifted first column)
+            const double r = HF_SQRT(x * x + z * z);
+            const double ir = r > 0.0 ? 1.0 / r : 0.0;
+            const double c = r > 0.0 ? x * ir : 1.0, s = z * ir;
+            if (k > lo) e[k - 1] = r;
+            const double dk = d[k], dk1 = d[k + 1], ek = e[k];
+            d[k] = c * c * dk + 2.0 * c * s * ek + s * s * dk1;
+            d[k + 1] = s * s * dk - 2.0 * c * s * ek + c * c * dk1;
+            e[k] = c * s * (dk1 - dk) + (c * c - s * s) * ek;
+            if (k + 1 < hi) {
+                z = s * e[k + 1];  // the bulge at (k+2, k)
+                e[k + 1] *= c;
+                x = e[k];
             }
         }
     }
 }
 
-// After jacobi_eig on A^T A: the smallest eigenvector into out[n]; returns 1 if the null space is
-// one-dimensional (a usable hypothesis), 0 if degenerate.
-HF_FN int smallest_eigvec(const double *M, const double *V, const int n, double *out)
+// One eigenvector z of the tridiagonal (d, e) for the eigenvalue lambda: two steps of inverse
+// iteration, (T - lambda I) z_new = z, by Gaussian elimination with partial pivoting (LAPACK
+// dgtsv's scheme); an exactly zero pivot is replaced by eps ||T||, as inverse iteration allows.
+HF_FN void tridiagonal_eigvec(const double *d, const double *e, const int n, const double lambda, double *z)
 {
+    double u0[EIG_MAXN], u1[EIG_MAXN], u2[EIG_MAXN], f[EIG_MAXN];
+    int swp[EIG_MAXN];
+    double tnorm = 0.0;
+    for (int i = 0; i < n; i++) tnorm = HF_MAX(tnorm, HF_ABS(d[i]) + (i > 0 ? HF_ABS(e[i - 1]) : 0.0) + (i < n - 1 ? HF_ABS(e[i]) : 0.0));
+    const double tiny = EIG_EPS * (tnorm > 0.0 ? tnorm : 1.0);
+    for (int i = 0; i < n; i++) { u0[i] = d[i] - lambda; u1[i] = i < n - 1 ? e[i] : 0.0; u2[i] = 0.0; }
+    for (int i = 0; i < n - 1; i++) {  // row i+1 holds (e[i], u0[i+1], u1[i+1]) at columns i, i+1, i+2
+        const double sub = e[i];
+        swp[i] = HF_ABS(sub) > HF_ABS(u0[i]);
+        if (!swp[i]) {
+            if (u0[i] == 0.0) u0[i] = tiny;
+            f[i] = sub / u0[i];
+            u0[i + 1] -= f[i] * u1[i];
+        } else {
+            f[i] = u0[i] / sub;
+            u0[i] = sub;
+            const double t = u0[i + 1];
+            u0[i + 1] = u1[i] - f[i] * t;
+            u1[i] = t;
+            if (i < n - 2) {
+                u2[i] = u1[i + 1];
+                u1[i + 1] = -f[i] * u2[i];
+            }
+        }
+    }
+    if (u0[n - 1] == 0.0) u0[n - 1] = tiny;
+    for (int i = 0; i < n; i++) z[i] = 1.0 + 0.25 * (double)i;  // any start not orthogonal to the eigenvector
+    for (int pass = 0; pass < 2; pass++) {
+        for (int i = 0; i < n - 1; i++) {
+            if (swp[i]) { const double t = z[i]; z[i] = z[i + 1]; z[i + 1] = t; }
+            z[i + 1] -= f[i] * z[i];
+        }
+        z[n - 1] /= u0[n - 1];
+        z[n - 2] = (z[n - 2] - u1[n - 2] * z[n - 1]) / u0[n - 2];
+        for (int i = n - 3; i >= 0; i--) z[i] = (z[i] - u1[i] * z[i + 1] - u2[i] * z[i + 2]) / u0[i];
+        double m = 0.0;
+        for (int i = 0; i < n; i++) m = HF_MAX(m, HF_ABS(z[i]));
+        for (int i = 0; i < n; i++) z[i] /= m;
+    }
+}
+
+// The unit eigenvector of the symmetric n x n M (destroyed) with the smallest eigenvalue, into out.
+// Returns 1 if the null space is one-dimensional (a usable hypothesis), 0 if degenerate: the
+// second-smallest eigenvalue <= DEGENERATE_SV_RATIO^2 * the largest (singular values squared).
+HF_FN int smallest_eigvec(double *M, const int n, double *out)
+{
+    double d[EIG_MAXN], e[EIG_MAXN], lam[EIG_MAXN], le[EIG_MAXN], bet[EIG_MAXN];
+    householder_tridiagonal(M, n, d, e, bet);
+    for (int i = 0; i < n; i++) { lam[i] = d[i]; le[i] = i < n - 1 ? e[i] : 0.0; }
+    tridiagonal_eigenvalues(lam, le, n);
     int kmin = 0;
-    double lmax = M[0];
+    double lmax = lam[0];
     for (int k = 1; k < n; k++) {
-        const double l = M[k * n + k];
-        kmin = l < M[kmin * n + kmin] ? k : kmin;
-        lmax = l > lmax ? l : lmax;
+        kmin = lam[k] < lam[kmin] ? k : kmin;
+        lmax = lam[k] > lmax ? lam[k] : lmax;
     }
     double second = 1e300;
-    for (int k = 0; k < n; k++) {
-        const double l = M[k * n + k];
-        second = (k != kmin && l < second) ? l : second;
-    }
-    for (int k = 0; k < n; k++) out[k] = V[k * n + kmin];
+    for (int k = 0; k < n; k++) second = (k != kmin && lam[k] < second) ? lam[k] : second;
+    tridiagonal_eigvec(d, e, n, lam[kmin], out);
+    householder_apply(M, n, bet, out);
+    double nrm = 0.0;
+    for (int i = 0; i < n; i++) nrm += out[i] * out[i];
+    nrm = 1.0 / HF_SQRT(nrm);
+    for (int i = 0; i < n; i++) out[i] *= nrm;
     return second > DEGENERATE_SV_RATIO * DEGENERATE_SV_RATIO * lmax;
 }
 
@@ -114,7 +226,7 @@ HF_FN void t_transpose(const double *p, double *T)
 HF_FN int homography_hypothesis(const double *a, const double *b, const double *par1, const double *par2,
                                 double *H21, double *H12)
 {
-    double M[81], V[81], h[9], r[9], T[9], tmp[9];
+    double M[81], h[9], r[9], T[9], tmp[9];
     for (int i = 0; i < 81; i++) M[i] = 0.0;
     for (int i = 0; i < 8; i++) {
         const double u1 = a[2 * i], v1 = a[2 * i + 1], u2 = b[2 * i], v2 = b[2 * i + 1];
@@ -125,9 +237,8 @@ HF_FN int homography_hypothesis(const double *a, const double *b, const double *
         r[6] = -u2 * u1; r[7] = -u2 * v1; r[8] = -u2;
         add_outer9(M, r);
     }
-    jacobi_eig(M, V, 9);
-    int ok = smallest_eigvec(M, V, 9, h);
-    ok = ok && fabs(det3(h)) > SINGULAR_DET;
+    int ok = smallest_eigvec(M, 9, h);
+    ok = ok && HF_ABS(det3(h)) > SINGULAR_DET;
     t_matrix(par1, T);
     matmul3(h, T, tmp);
     t_inverse(par2, T);
@@ -153,7 +264,7 @@ HF_FN int homography_hypothesis(const double *a, const double *b, const double *
 HF_FN int fundamental_hypothesis(const double *a, const double *b, const double *par1, const double *par2,
                                  double *F21)
 {
-    double M[81], V[81], f[9], r[9], T[9], tmp[9], N[9], W[9], v3[3], fv[3];
+    double M[81], f[9], r[9], T[9], tmp[9], N[9], v3[3], fv[3];
     for (int i = 0; i < 81; i++) M[i] = 0.0;
     for (int i = 0; i < 8; i++) {
         const double u1 = a[2 * i], v1 = a[2 * i + 1], u2 = b[2 * i], v2 = b[2 * i + 1];
@@ -161,12 +272,10 @@ HF_FN int fundamental_hypothesis(const double *a, const double *b, const double 
         r[6] = u1; r[7] = v1; r[8] = 1.0;
         add_outer9(M, r);
     }
-    jacobi_eig(M, V, 9);
-    const int ok = smallest_eigvec(M, V, 9, f);
+    const int ok = smallest_eigvec(M, 9, f);
     for (int i = 0; i < 3; i++)
         for (int j = 0; j < 3; j++) N[i * 3 + j] = f[i] * f[j] + f[3 + i] * f[3 + j] + f[6 + i] * f[6 + j];
-    jacobi_eig(N, W, 3);
-    smallest_eigvec(N, W, 3, v3);
+    smallest_eigvec(N, 3, v3);
     for (int i = 0; i < 3; i++) fv[i] = f[i * 3] * v3[0] + f[i * 3 + 1] * v3[1] + f[i * 3 + 2] * v3[2];
     for (int i = 0; i < 3; i++)
         for (int j = 0; j < 3; j++) f[i * 3 + j] -= fv[i] * v3[j];

@@ -131,10 +131,22 @@ def _as_points(name: str, a, max_n: int, min_n: int) -> np.ndarray:
     if n > max_n:
         raise AccelJobError(f"{name}: {n} points, at most {max_n} supported")
     arr = arr.astype(np.float64)
-    bad = ~np.isfinite(arr).all(axis=1)
-    if bad.any():
+    if not np.isfinite(arr).all():  # one reduction on the good path; the rows only for the message
+        bad = ~np.isfinite(arr).all(axis=1)
         raise AccelJobError(f"{name}: NaN or Inf coordinates at rows {np.flatnonzero(bad)[:10].tolist()}")
     return arr
+
+
+def _distinct_matches_if_few(rows: np.ndarray, k: int) -> int | None:
+    """None when there are at least k distinct rows, else their number. Fast path: pairwise equality
+    among the first 64 rows (np.unique over all rows costs ~1 ms per 2000-match job)."""
+    head = rows[:64]
+    same = (head[:, None, :] == head[None, :, :]).all(axis=2)
+    first_seen = ~np.tril(same, -1).any(axis=1)  # row i equals no earlier row
+    if int(first_seen.sum()) >= k:
+        return None
+    distinct = np.unique(rows, axis=0).shape[0]
+    return None if distinct >= k else distinct
 
 
 def _check_deviation(name: str, p: np.ndarray) -> None:
@@ -151,6 +163,19 @@ def _check_not_collinear(name: str, p: np.ndarray) -> None:
     c = c / np.abs(c).max()
     cov = c.T @ c  # 2x2: its smaller eigenvalue is ~0 exactly when the points are collinear
     ev = np.linalg.eigvalsh(cov)
+    if ev[0] <= 1e-18 * max(ev[1], 1e-300):
+        raise AccelJobError(f"{name}: all points are collinear")
+
+
+def _check_spread(name: str, p: np.ndarray) -> None:
+    """_check_deviation and _check_not_collinear in one pass over the centred points (same rules)."""
+    c = p - p.mean(axis=0)
+    dev = np.abs(c).sum(axis=0)
+    for axis, d in zip("xy", dev):
+        if not d > 0:
+            raise AccelJobError(f"{name}: zero deviation in {axis} (all points have the same {axis})")
+    c = c / np.abs(c).max()
+    ev = np.linalg.eigvalsh(c.T @ c)
     if ev[0] <= 1e-18 * max(ev[1], 1e-300):
         raise AccelJobError(f"{name}: all points are collinear")
 
@@ -202,12 +227,11 @@ def validate_ransac(job: RansacJob) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     if x1.shape != x2.shape:
         raise AccelJobError(f"ransac job: x1 has {x1.shape[0]} points but x2 has {x2.shape[0]}")
     n = x1.shape[0]
-    distinct = np.unique(np.hstack([x1, x2]), axis=0).shape[0]
-    if distinct < SAMPLE_SIZE:
+    distinct = _distinct_matches_if_few(np.hstack([x1, x2]), SAMPLE_SIZE)
+    if distinct is not None:
         raise AccelJobError(f"ransac job: only {distinct} distinct matches (duplicated points), at least 8 needed")
     for name, p in (("ransac job x1", x1), ("ransac job x2", x2)):
-        _check_deviation(name, p)
-        _check_not_collinear(name, p)
+        _check_spread(name, p)
     try:
         sigma = float(job.sigma)
     except (TypeError, ValueError):

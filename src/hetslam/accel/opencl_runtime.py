@@ -246,7 +246,7 @@ class DeviceRunner:
             self.k_norm_d.set_args(b_pts, n, n, b_pn, b_par, cl.LocalMemory(n * 16), cl.LocalMemory(NORMALIZE_WG * 16))
             evs = [cl.enqueue_nd_range_kernel(q, self.k_norm_d, (2 * NORMALIZE_WG,), (NORMALIZE_WG,))]
             self.k_hyp.set_args(b_pn, n, b_par, b_sets, it, sigma, b_md, b_ms, b_valid)
-            evs.append(cl.enqueue_nd_range_kernel(q, self.k_hyp, (-(-2 * it // HYP_WG) * HYP_WG,), (HYP_WG,)))
+            evs.append(cl.enqueue_nd_range_kernel(q, self.k_hyp, (2 * -(-it // HYP_WG) * HYP_WG,), (HYP_WG,)))
             inv_sigma = 1.0 / sigma
             self.k_score.set_args(b_pts, n, b_par, inv_sigma, b_ms, it, hyp_per_item, b_psc, b_pcnt)
             local = (1, 1) if self.is_cpu else None  # CPUs: one work-item per work-group, vectors inside

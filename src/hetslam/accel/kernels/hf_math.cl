@@ -221,6 +221,91 @@ HF_FN void t_transpose(const double *p, double *T)
     T[6] = -p[0] * p[2];  T[7] = -p[1] * p[3];  T[8] = 1.0;
 }
 
+// Exactly 8 equations in 9 unknowns (the 8-point F): the null vector directly, by Gaussian
+// elimination with complete pivoting (~500 flop) instead of an eigen-solve of A^T A. For a rank-8 A
+// it is the SVD's last right singular vector up to sign, as backward-stable (error ~ eps s0 / s7).
+// A (8x9, row-major) is overwritten; out gets the unit null vector.
+HF_FN void null_vector_8x9(double *A, double *out)
+{
+    int col[9];
+    for (int j = 0; j < 9; j++) col[j] = j;
+    for (int k = 0; k < 8; k++) {
+        int pi = k, pj = k;
+        double best = -1.0;
+        for (int i = k; i < 8; i++)
+            for (int j = k; j < 9; j++) {
+                const double v = HF_ABS(A[9 * i + col[j]]);
+                if (v > best) { best = v; pi = i; pj = j; }
+            }
+        const int t = col[k]; col[k] = col[pj]; col[pj] = t;  // column swaps by permutation
+        for (int j = 0; j < 9; j++) { const double x = A[9 * k + j]; A[9 * k + j] = A[9 * pi + j]; A[9 * pi + j] = x; }
+        const double piv = A[9 * k + col[k]];
+        const double ip = piv != 0.0 ? 1.0 / piv : 0.0;  // a zero pivot: A is 0 below row k
+        for (int i = k + 1; i < 8; i++) {
+            const double m = A[9 * i + col[k]] * ip;
+            for (int j = k; j < 9; j++) A[9 * i + col[j]] -= m * A[9 * k + col[j]];
+        }
+    }
+    // U x = 0 with x[col[8]] = 1: back-substitution over the pivot columns
+    double x[9];
+    x[col[8]] = 1.0;
+    for (int k = 7; k >= 0; k--) {
+        double s = 0.0;
+        for (int j = k + 1; j < 9; j++) s += A[9 * k + col[j]] * x[col[j]];
+        const double piv = A[9 * k + col[k]];
+        x[col[k]] = piv != 0.0 ? -s / piv : 0.0;
+    }
+    double nrm = 0.0;
+    for (int j = 0; j < 9; j++) nrm += x[j] * x[j];
+    nrm = 1.0 / HF_SQRT(nrm);
+    for (int j = 0; j < 9; j++) out[j] = x[j] * nrm;
+}
+
+// The degeneracy rule of reference.py for an 8x9 A: usable iff s7 > DEGENERATE_SV_RATIO * s0.
+// The s_i^2 are the eigenvalues of the 8x8 Gram matrix G = A A^T, so s7^2 > tau = ratio^2 s0^2
+// iff G - tau I is positive definite (Sylvester's law of inertia): an LDL^T with all pivots > 0.
+// s0^2 = lambda_max(G) from a few power-iteration steps (the Rayleigh quotient; a relative error
+// of 1e-3 only moves the 1e-6 threshold by 0.05 %).
+HF_FN int null_space_is_1d_8x9(const double *A)
+{
+    double G[64], x[8], y[8];
+    for (int i = 0; i < 8; i++)
+        for (int j = i; j < 8; j++) {
+            double s = 0.0;
+            for (int k = 0; k < 9; k++) s += A[9 * i + k] * A[9 * j + k];
+            G[8 * i + j] = s;
+            G[8 * j + i] = s;
+        }
+    for (int i = 0; i < 8; i++) x[i] = 1.0 + 0.125 * (double)i;
+    double rho = 0.0;
+    for (int step = 0; step < 8; step++) {
+        double xx = 0.0, xy = 0.0;
+        for (int i = 0; i < 8; i++) {
+            double s = 0.0;
+            for (int j = 0; j < 8; j++) s += G[8 * i + j] * x[j];
+            y[i] = s;
+            xx += x[i] * x[i];
+            xy += x[i] * s;
+        }
+        rho = xy / xx;
+        double m = 0.0;
+        for (int i = 0; i < 8; i++) m = HF_MAX(m, HF_ABS(y[i]));
+        if (!(m > 0.0)) return 0;  // A = 0
+        for (int i = 0; i < 8; i++) x[i] = y[i] / m;
+    }
+    const double tau = DEGENERATE_SV_RATIO * DEGENERATE_SV_RATIO * rho;
+    for (int i = 0; i < 8; i++) G[9 * i] -= tau;
+    for (int k = 0; k < 8; k++) {  // in-place LDL^T (no pivoting: fine for a definite matrix; fails otherwise)
+        const double dk = G[9 * k];
+        if (!(dk > 0.0)) return 0;
+        for (int i = k + 1; i < 8; i++) {
+            const double l = G[8 * i + k] / dk;
+            for (int j = k + 1; j <= i; j++) G[8 * i + j] -= l * G[8 * j + k];
+        }
+    }
+    return 1;
+}
+
 // ComputeH21 (DLT, rows 2i and 2i+1 as in ORB-SLAM2) then H21 = inv(T2) Hn T1, H12 = inv(H21).
 // a = 8 normalized points of frame 1 (u,v interleaved), b = of frame 2. Returns validity.
 HF_FN int homography_hypothesis(const double *a, const double *b, const double *par1, const double *par2,
@@ -264,15 +349,15 @@ HF_FN int homography_hypothesis(const double *a, const double *b, const double *
 HF_FN int fundamental_hypothesis(const double *a, const double *b, const double *par1, const double *par2,
                                  double *F21)
 {
-    double M[81], f[9], r[9], T[9], tmp[9], N[9], v3[3], fv[3];
-    for (int i = 0; i < 81; i++) M[i] = 0.0;
+    double A[72], f[9], T[9], tmp[9], N[9], v3[3], fv[3];
     for (int i = 0; i < 8; i++) {
         const double u1 = a[2 * i], v1 = a[2 * i + 1], u2 = b[2 * i], v2 = b[2 * i + 1];
+        double *r = A + 9 * i;
         r[0] = u2 * u1; r[1] = u2 * v1; r[2] = u2; r[3] = v2 * u1; r[4] = v2 * v1; r[5] = v2;
         r[6] = u1; r[7] = v1; r[8] = 1.0;
-        add_outer9(M, r);
     }
-    const int ok = smallest_eigvec(M, 9, f);
+    const int ok = null_space_is_1d_8x9(A);  // before null_vector_8x9, which overwrites A
+    null_vector_8x9(A, f);
     for (int i = 0; i < 3; i++)
         for (int j = 0; j < 3; j++) N[i * 3 + j] = f[i] * f[j] + f[3 + i] * f[3 + j] + f[6 + i] * f[6 + j];
     smallest_eigvec(N, 3, v3);

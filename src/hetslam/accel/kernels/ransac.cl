@@ -1,6 +1,7 @@
 // ransac_hf on OpenCL: ORB-SLAM2's FindHomography + FindFundamental over the same sample sets.
 // Needs hf_math.cl before it (the host concatenates) and the double normalize kernel.
-//   1. hypotheses:   one work-item per (iteration, model): DLT H21/H12 or 8-point F21 (double).
+//   1. hypotheses:   one work-item per (iteration, model): DLT H21/H12 or 8-point F21 (double);
+//                    global size 2 * ceil(iterations / local size) * local size.
 //   2. score_hf:     one work-item per (block of matches, block of iterations): CheckHomography and
 //                    CheckFundamental fused, SVW matches at a time in explicit vectors (PoCL does
 //                    not vectorize a work-item loop that holds loops, so the kernel does it itself);
@@ -97,10 +98,12 @@ __kernel void hypotheses(__global const double *restrict pn, const int n, __glob
                          __global double *restrict models_d, __global SREAL *restrict models_s,
                          __global int *restrict valid)
 {
-    const int gid = get_global_id(0);
-    if (gid >= 2 * iterations) return;
-    const int model = gid < iterations ? 0 : 1;  // H work-items first, then F: alike neighbours on SIMT devices
-    const int it = gid - model * iterations;
+    // work-groups alternate H, F, H, F, ... over blocks of iterations: alike neighbours within a
+    // work-group (SIMT devices) and an even H/F mix for every CPU thread (H costs ~2x F)
+    const int wg = get_group_id(0), lsz = get_local_size(0);
+    const int model = wg & 1;
+    const int it = (wg >> 1) * lsz + get_local_id(0);
+    if (it >= iterations) return;
     double a[16], b[16], p1[4], p2[4], M1[9], M2[9], S[9];
     for (int j = 0; j < 8; j++) {
         const int idx = sets[it * 8 + j];

@@ -24,8 +24,10 @@ make_rootfs_tarball() {
     local root="$HETSLAM_CACHE/base/rootfs.$$"
     rm -rf "$root"; mkdir -p "$root"
     log "base: debootstrap $SUITE from $MIRROR (about 1-2 min)"
-    # python3-venv: the images make their own venv; python-is-python3: `python` as in the official image
-    debootstrap --variant=minbase --include=python3,python3-venv,python-is-python3,ca-certificates \
+    # python3-venv: the images make their own venv; python-is-python3: `python` as in the official
+    # image; binutils, libc6-dev, libgcc-12-dev: PoCL links OpenCL kernels with ld (the Dockerfiles
+    # add them to bases without them)
+    debootstrap --variant=minbase --include=python3,python3-venv,python-is-python3,ca-certificates,binutils,libc6-dev,libgcc-12-dev \
         "$SUITE" "$root" "$MIRROR" >"$HETSLAM_CACHE/base/debootstrap.log" 2>&1 \
         || { tail -20 "$HETSLAM_CACHE/base/debootstrap.log" >&2; die "debootstrap failed"; }
     # A host behind an intercepting proxy trusts extra CAs; without them pip in `docker build` fails.

@@ -7,7 +7,12 @@ FROM ${BASE_IMAGE}
 # Down to the package install, every hetslam image has the same layers: built and stored once.
 ENV PYTHONUNBUFFERED=1 PYTHONDONTWRITEBYTECODE=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 \
     VIRTUAL_ENV=/opt/hetslam PATH=/opt/hetslam/bin:$PATH
-RUN python3 -m venv /opt/hetslam \
+# PoCL (OpenCL on the CPU) links each kernel it compiles with ld against libc and libgcc: without
+# binutils, libc6-dev and libgcc-N-dev (N: the base's GCC) a worker dies on its first job.
+RUN pocl_link="binutils libc6-dev libgcc-$(dpkg-query -W -f='${Source}' libgcc-s1 | sed 's/^gcc-//')-dev" \
+ && if ! dpkg -s $pocl_link >/dev/null 2>&1; then apt-get update && apt-get install -y --no-install-recommends $pocl_link \
+        && rm -rf /var/lib/apt/lists/*; fi \
+ && python3 -m venv /opt/hetslam \
  && useradd --system --uid 10001 --user-group --create-home --home-dir /home/hetslam hetslam \
  && install -d -o hetslam -g hetslam /data /etc/hetslam
 # Dependencies only (from pyproject.toml), before the source: a code change does not reinstall them.
@@ -26,6 +31,6 @@ USER hetslam
 WORKDIR /home/hetslam
 EXPOSE 7447
 # The router answers on its TCP endpoint once its session is open.
-HEALTHCHECK --interval=10s --timeout=5s --start-period=10s --retries=3 \
+HEALTHCHECK --interval=5s --timeout=5s --start-period=20s --retries=3 \
     CMD ["python", "-c", "import socket; socket.create_connection(('127.0.0.1', 7447), 3).close()"]
 CMD ["python", "-m", "hetslam.transport.router", "--config", "/etc/hetslam/router.yaml"]

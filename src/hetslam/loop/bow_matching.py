@@ -11,8 +11,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from hetslam.features.hamming import hamming_matrix
-from hetslam.features.rotation import rotation_consistent
+from hetslam.features import hamming_matrix
+from hetslam.features import rotation_consistent
 from hetslam.vocab.errors import VocabularyError
 
 TH_LOW = 50       # ORBmatcher::TH_LOW

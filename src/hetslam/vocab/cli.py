@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from hetslam.features.orb_extractor import ORBExtractor
+from hetslam.features import ORBExtractor
 from hetslam.vocab.default import DEFAULT_FEATURES, DEFAULT_K, DEFAULT_LEVELS, train_default_vocabulary
 from hetslam.vocab.fileformat import default_vocabulary_path, load_vocabulary, save_vocabulary
 from hetslam.vocab.images import expand_image_paths, image_descriptors

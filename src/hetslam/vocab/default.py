@@ -12,7 +12,7 @@ import tempfile
 from pathlib import Path
 from typing import Callable
 
-from hetslam.features.orb_extractor import ORBExtractor
+from hetslam.features import ORBExtractor
 from hetslam.vocab.images import expand_image_paths, image_descriptors
 from hetslam.vocab.training import train_vocabulary
 from hetslam.vocab.tree import Vocabulary

@@ -8,7 +8,7 @@ from typing import Callable, Iterable
 import cv2
 import numpy as np
 
-from hetslam.features.orb_extractor import ORBExtractor
+from hetslam.features import ORBExtractor
 from hetslam.vocab.errors import VocabularyError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".pgm", ".ppm", ".tif", ".tiff")

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hetslam.features.distance import hamming_rows
+from hetslam.features import hamming_rows
 from hetslam.vocab.errors import VocabularyError
 
 DESCRIPTOR_BYTES = 32

@@ -1,0 +1,137 @@
+"""The shared device math (kernels/hf_math.cl, used by the OpenCL and CUDA kernels) against numpy's
+SVD: the symmetric eigen-solver, the 8x9 null vector and its degeneracy rule, and the H / F
+hypotheses of whole sample sets, compared with reference.py up to sign (and scale) to high
+precision. Runs the .cl code on the first OpenCL device with double precision (PoCL here)."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from hetslam.accel import reference as R
+from hetslam.accel.kernel_sources import kernel_text
+from hetslam.accel.opencl_runtime import all_devices, cl, has_fp64
+from hetslam.accel.sampling import sample_sets
+from hetslam.accel.scenes import two_view_scene
+
+HARNESS = r"""
+__kernel void eig(__global const double *Ms, const int n, __global double *vecs, __global int *ok) {
+    const int g = get_global_id(0);
+    double M[81], v[9];
+    for (int i = 0; i < n * n; i++) M[i] = Ms[g * n * n + i];
+    ok[g] = smallest_eigvec(M, n, v);
+    for (int i = 0; i < n; i++) vecs[g * n + i] = v[i];
+}
+__kernel void null8x9(__global const double *As, __global double *vecs, __global int *ok) {
+    const int g = get_global_id(0);
+    double A[72], v[9];
+    for (int i = 0; i < 72; i++) A[i] = As[g * 72 + i];
+    ok[g] = null_space_is_1d_8x9(A);
+    null_vector_8x9(A, v);
+    for (int i = 0; i < 9; i++) vecs[g * 9 + i] = v[i];
+}
+__kernel void hyp(__global const double *ab, __global const double *params, __global double *models, __global int *ok) {
+    const int g = get_global_id(0);
+    double a[16], b[16], p1[4], p2[4], m[27];
+    for (int i = 0; i < 16; i++) { a[i] = ab[g * 32 + i]; b[i] = ab[g * 32 + 16 + i]; }
+    for (int k = 0; k < 4; k++) { p1[k] = params[k]; p2[k] = params[4 + k]; }
+    ok[2 * g] = homography_hypothesis(a, b, p1, p2, m, m + 9);
+    ok[2 * g + 1] = fundamental_hypothesis(a, b, p1, p2, m + 18);
+    for (int i = 0; i < 27; i++) models[g * 27 + i] = m[i];
+}
+"""
+
+
+def _device():
+    devs = [d for d in all_devices() if has_fp64(d)]
+    return devs[0] if devs else None
+
+
+DEV = _device()
+pytestmark = pytest.mark.skipif(DEV is None, reason="no OpenCL device with double precision on this machine")
+
+
+@pytest.fixture(scope="module")
+def prog():
+    ctx = cl.Context([DEV])
+    src = "#pragma OPENCL EXTENSION cl_khr_fp64 : enable\n#define HF_FN inline\n" + kernel_text("hf_math.cl") + HARNESS
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return ctx, cl.CommandQueue(ctx), cl.Program(ctx, src).build()
+
+
+def _run(prog, name, inputs, outputs, *scalars):
+    ctx, q, p = prog
+    mf = cl.mem_flags
+    bufs = [cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a)) for a in inputs]
+    outs = [np.empty(shape, dtype) for shape, dtype in outputs]
+    obufs = [cl.Buffer(ctx, mf.WRITE_ONLY, max(o.nbytes, 8)) for o in outs]
+    args = bufs[:1] + [np.int32(s) for s in scalars] + bufs[1:] + obufs
+    cl.Kernel(p, name)(q, (outs[0].shape[0],), None, *args)
+    for o, b in zip(outs, obufs):
+        cl.enqueue_copy(q, o, b)
+    return outs
+
+
+def _sign_free_error(got, want):
+    """Distance between unit vectors up to sign, per row."""
+    got = got / np.linalg.norm(got, axis=-1, keepdims=True)
+    want = want / np.linalg.norm(want, axis=-1, keepdims=True)
+    return np.minimum(np.linalg.norm(got - want, axis=-1), np.linalg.norm(got + want, axis=-1))
+
+
+@pytest.mark.parametrize("n", [3, 9])
+@pytest.mark.parametrize("grading", [0.0, 3.0, 6.0])
+def test_smallest_eigvec_equals_the_last_right_singular_vector(prog, n, grading):
+    rng = np.random.default_rng(n * 10 + int(grading))
+    A = rng.normal(size=(300, n + 7, n)) * np.logspace(0, -grading, n)  # condition up to 1e6
+    vec, ok = _run(prog, "eig", [np.swapaxes(A, 1, 2) @ A], [((300, n), np.float64), ((300,), np.int32)], n)
+    _, s, vt = np.linalg.svd(A)
+    gap = (s[:, -2] ** 2 - s[:, -1] ** 2) / s[:, 0] ** 2  # the eigenvector's condition
+    err = _sign_free_error(vec, vt[:, -1])
+    assert np.all(err * gap < 1e-12), (err * gap).max()
+    assert np.all(ok == 1)
+
+
+def test_smallest_eigvec_flags_a_two_dimensional_null_space(prog):
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(50, 16, 9))
+    A[:, :, 8] = A[:, :, 7] * 2.0  # two null directions
+    A[:, :, 6] = A[:, :, 5] - A[:, :, 4]
+    _, ok = _run(prog, "eig", [np.swapaxes(A, 1, 2) @ A], [((50, 9), np.float64), ((50,), np.int32)], 9)
+    assert np.all(ok == 0)
+
+
+def test_null_vector_8x9_equals_svd_and_flags_degenerate_systems(prog):
+    rng = np.random.default_rng(7)
+    A = rng.normal(size=(400, 8, 9)) * np.logspace(0, -2, 9)
+    A[300:, 7] = A[300:, 6]  # repeated equation: rank 7
+    A[350:, 7] = A[350:, 6] * (1 + 1e-9)  # below the 1e-6 singular-value ratio too
+    vec, ok = _run(prog, "null8x9", [A], [((400, 9), np.float64), ((400,), np.int32)])
+    _, s, vt = np.linalg.svd(A, full_matrices=True)
+    degenerate = s[:, 7] <= R.DEGENERATE_SV_RATIO * s[:, 0]
+    assert np.array_equal(ok == 0, degenerate) and degenerate[300:].all() and not degenerate[:300].any()
+    err = _sign_free_error(vec[:300], vt[:300, 8])
+    assert err.max() < 1e-10 * (s[:300, 0] / s[:300, 7]).max()
+    assert np.abs(np.einsum("bij,bj->bi", A[:300], vec[:300])).max() < 1e-13
+
+
+@pytest.mark.parametrize("planar,outliers", [(0.0, 0.3), (1.0, 0.2), (0.9, 0.5)])
+def test_hypotheses_equal_reference_up_to_sign(prog, planar, outliers):
+    x1, x2, _ = two_view_scene(500, planar=planar, outliers=outliers, noise_px=1.0, seed=3)
+    p1n, T1 = R.normalize_points(x1)
+    p2n, T2 = R.normalize_points(x2)
+    sets = R.canonical_sets(sample_sets(500, 200, 9))
+    H21, H12, vh = R.homography_hypotheses(p1n, p2n, T1, T2, sets)
+    F21, vf = R.fundamental_hypotheses(p1n, p2n, T1, T2, sets)
+    ab = np.concatenate([p1n[sets].reshape(200, 16), p2n[sets].reshape(200, 16)], axis=1)
+
+    def par(T):
+        return [-T[0, 2] / T[0, 0], -T[1, 2] / T[1, 1], T[0, 0], T[1, 1]]
+
+    params = np.array(par(T1) + par(T2))
+    models, ok = _run(prog, "hyp", [ab, params], [((200, 27), np.float64), ((400,), np.int32)])
+    assert np.array_equal(ok[0::2] == 1, vh) and np.array_equal(ok[1::2] == 1, vf)
+    for got, want, valid in ((models[:, :9], H21, vh), (models[:, 9:18], H12, vh), (models[:, 18:], F21, vf)):
+        err = _sign_free_error(got[valid], want[valid].reshape(-1, 9))
+        assert err.max() < 1e-8, err.max()

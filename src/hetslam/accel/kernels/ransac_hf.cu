@@ -1,7 +1,10 @@
 // CUDA kernels equivalent to normalize.cl + ransac.cl (same math: hf_math.cl is prepended by the
 // host with HF_FN = "__device__ inline"). Host-defined: SREAL (scoring precision), SWG, BWG, NWG.
-// Launch shapes match the OpenCL ones: normalize one block per frame, hypotheses one thread per
-// iteration, score_hf one block per iteration, select_best one block.
+// The hypotheses are the OpenCL ones (the same hf_math.cl functions: tridiagonal-QR eigen-solve for
+// the DLT H, Gaussian elimination for the 8-point F), one thread per iteration. Scoring computes
+// the same chi2 and scores as the OpenCL score_hf, per hypothesis in pixels in SREAL (one block per
+// iteration); the OpenCL kernel instead scores in explicit vectors in a centred frame for CPUs.
+// Launch shapes: normalize one block per frame, score_hf one block per iteration, select_best one block.
 // NOTE: written for CuPy's RawModule (NVRTC); it has not run on an NVIDIA GPU in this project's
 // development (see docs/accelerators.md).
 

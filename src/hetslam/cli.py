@@ -16,6 +16,7 @@ COMMAND_MODULES = [
     "hetslam.sim.cli",  # sim
     "hetslam.eval.cli",  # eval
     "hetslam.accel.cli",  # accel, bench
+    "hetslam.vocab.cli",  # vocab
     "hetslam.transport.cli",  # up, feed, services
 ]
 

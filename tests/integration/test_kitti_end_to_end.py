@@ -15,7 +15,7 @@ pytestmark = pytest.mark.slow
 def kitti_run(kitti07, tmp_path_factory):
     out = tmp_path_factory.mktemp("kitti07")
     cmd = [sys.executable, "-m", "hetslam.cli", "run", str(kitti07), "--settings", "KITTI04-12", "--out", str(out),
-           "--sync", "--no-progress", "--eval"]
+           "--no-progress", "--eval"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1500)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return out, proc.stdout

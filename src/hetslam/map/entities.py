@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hetslam.features import FeatureGrid
+
 
 @dataclass
 class KeyFrame:
@@ -72,3 +74,12 @@ class KeypointsView:
 
     def __len__(self) -> int:
         return len(self.uvu)
+
+
+def grid_of(f, bounds) -> FeatureGrid:
+    """The keypoint assignment grid of a frame or keyframe, built once (keypoints never change)."""
+    g = f.__dict__.get("_grid")
+    if g is None:
+        g = FeatureGrid(f.uvu, f.octave, bounds)
+        f.__dict__["_grid"] = g
+    return g

@@ -28,6 +28,10 @@ class Map:
         # Keyframes culled from the map keep their pose relative to their parent, so frames that used
         # them as reference can still be placed (ORB-SLAM2's mTcp).
         self.culled_rel: dict[int, tuple[int, np.ndarray]] = {}
+        # Covisibility weights (shared points per keyframe pair), kept up to date on every observation
+        # change so neighbour queries cost a sort, not a pass over all points (ORB-SLAM2's connections).
+        self._covis: dict[int, Counter] = {}
+        self._merged_into: dict[int, int] = {}  # every replacement ever made, for resolve()
         self._seq = 0
         self._reset_changes()
 
@@ -95,7 +99,7 @@ class Map:
             self._set_associations(kf, ks.point_ids)
             self.parent[kf.id] = ks.parent
         for old, new in upd.replaced_points.items():
-            self.replaced[old] = new
+            self._merged_into[old] = new
         for pid in upd.removed_points:
             self.erase_point(pid)
         for kid in upd.removed_keyframes:
@@ -103,17 +107,43 @@ class Map:
                 self._drop_keyframe(kid)
 
     def _set_associations(self, kf: KeyFrame, point_ids: np.ndarray) -> None:
-        for idx in np.flatnonzero(kf.point_ids >= 0):
+        new = np.asarray(point_ids, np.int64).copy()
+        changed = np.flatnonzero(new != kf.point_ids)
+        for idx in changed:
             p = self.points.get(int(kf.point_ids[idx]))
             if p is not None and p.observations.get(kf.id) == idx:
-                del p.observations[kf.id]
-        kf.point_ids = np.asarray(point_ids, np.int64).copy()
-        for idx in np.flatnonzero(kf.point_ids >= 0):
-            p = self.points.get(int(kf.point_ids[idx]))
+                self._unlink(p, kf.id)
+        for idx in changed:
+            p = self.points.get(int(new[idx]))
             if p is None:
-                kf.point_ids[idx] = -1
+                new[idx] = -1
             else:
-                p.observations[kf.id] = int(idx)
+                self._link(p, kf.id, int(idx))
+        kf.point_ids = new
+
+    # ---- observations: the only place that changes them, so covisibility stays exact ----------
+    def _link(self, p: MapPoint, kf_id: int, idx: int) -> None:
+        if kf_id in p.observations:
+            p.observations[kf_id] = idx
+            return
+        mine = self._covis.setdefault(kf_id, Counter())
+        for other in p.observations:
+            mine[other] += 1
+            self._covis.setdefault(other, Counter())[kf_id] += 1
+        p.observations[kf_id] = idx
+
+    def _unlink(self, p: MapPoint, kf_id: int) -> int | None:
+        idx = p.observations.pop(kf_id, None)
+        if idx is None:
+            return None
+        mine = self._covis.get(kf_id)
+        for other in p.observations:
+            for a, b in ((mine, other), (self._covis.get(other), kf_id)):
+                if a is not None:
+                    a[b] -= 1
+                    if a[b] <= 0:
+                        del a[b]
+        return idx
 
     # ---- building ----------------------------------------------------------------------------
     def add_keyframe(self, kf: KeyFrame) -> None:
@@ -136,7 +166,7 @@ class Map:
 
     def add_observation(self, pt_id: int, kf_id: int, idx: int) -> None:
         p, kf = self.points[pt_id], self.keyframes[kf_id]
-        p.observations[kf_id] = idx
+        self._link(p, kf_id, idx)
         kf.point_ids[idx] = pt_id
         self.dirty_points.add(pt_id)
         self.dirty_kfs.add(kf_id)
@@ -146,7 +176,7 @@ class Map:
         p = self.points.get(pt_id)
         if p is None or kf_id not in p.observations:
             return
-        idx = p.observations.pop(kf_id)
+        idx = self._unlink(p, kf_id)
         kf = self.keyframes.get(kf_id)
         if kf is not None and kf.point_ids[idx] == pt_id:
             kf.point_ids[idx] = -1
@@ -162,7 +192,8 @@ class Map:
         if p is None:
             return
         p.bad = True
-        for kf_id, idx in p.observations.items():
+        for kf_id, idx in list(p.observations.items()):
+            self._unlink(p, kf_id)
             kf = self.keyframes.get(kf_id)
             if kf is not None and kf.point_ids[idx] == pt_id:
                 kf.point_ids[idx] = -1
@@ -176,22 +207,23 @@ class Map:
             return
         old, new = self.points[old_id], self.points[new_id]
         for kf_id, idx in list(old.observations.items()):
+            self._unlink(old, kf_id)
             kf = self.keyframes.get(kf_id)
             if kf is None:
                 continue
             if kf_id not in new.observations:
                 kf.point_ids[idx] = new_id
-                new.observations[kf_id] = idx
+                self._link(new, kf_id, idx)
             else:
                 kf.point_ids[idx] = -1
             self.dirty_kfs.add(kf_id)
-        old.observations = {}
         new.visible += old.visible
         new.found += old.found
         self.points.pop(old_id)
         old.bad = True
         self.removed_points.add(old_id)
         self.replaced[old_id] = new_id
+        self._merged_into[old_id] = new_id
         self.update_descriptor(new_id)
         self.dirty_points.add(new_id)
 
@@ -217,21 +249,16 @@ class Map:
         for idx in np.flatnonzero(kf.point_ids >= 0):
             p = self.points.get(int(kf.point_ids[idx]))
             if p is not None:
-                p.observations.pop(kf_id, None)
+                self._unlink(p, kf_id)
+        for other in self._covis.pop(kf_id, Counter()):
+            self._covis.get(other, Counter()).pop(kf_id, None)
         self.parent.pop(kf_id, None)
         self.dirty_kfs.discard(kf_id)
 
     # ---- queries -----------------------------------------------------------------------------
     def covisibility(self, kf_id: int) -> Counter:
         """Other keyframes sharing points with kf_id, with the number of shared points."""
-        kf = self.keyframes[kf_id]
-        weights: Counter = Counter()
-        for pid in kf.tracked_points():
-            p = self.points.get(int(pid))
-            if p is not None:
-                weights.update(p.observations.keys())
-        weights.pop(kf_id, None)
-        return weights
+        return Counter({k: w for k, w in self._covis.get(kf_id, Counter()).items() if k in self.keyframes})
 
     def best_covisibles(self, kf_id: int, n: int | None = None, min_weight: int = COVISIBILITY_MIN_WEIGHT) -> list[int]:
         """Covisible keyframes by decreasing weight; if none reaches min_weight, the best one (ORB-SLAM2)."""
@@ -247,8 +274,8 @@ class Map:
     def resolve(self, pt_id: int) -> int:
         """The id a (possibly replaced) point lives on as, or -1 if it is gone."""
         seen = 0
-        while pt_id in self.replaced and seen < 64:
-            pt_id, seen = self.replaced[pt_id], seen + 1
+        while pt_id in self._merged_into and seen < 64:
+            pt_id, seen = self._merged_into[pt_id], seen + 1
         return pt_id if pt_id in self.points else -1
 
     def keyframe_pose(self, kf_id: int) -> np.ndarray | None:

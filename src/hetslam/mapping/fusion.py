@@ -7,7 +7,7 @@ import numpy as np
 from hetslam.camera import PinholeCamera
 from hetslam.features import search_by_projection
 from hetslam.map import KeyFrame, Map
-from hetslam.map.entities import KeypointsView
+from hetslam.map.entities import KeypointsView, grid_of
 from hetslam.map.projection import project_points
 
 TH_LOW = 50
@@ -27,7 +27,8 @@ def fuse_into(the_map: Map, kf: KeyFrame, point_ids: list[int], camera: PinholeC
         return 0
     level = proj.level[vis]
     match, _ = search_by_projection(proj.uv[vis], FUSE_RADIUS * pyr.scale_factors[level], level - 1, level,
-                                    arr["desc"][vis], KeypointsView(kf), None, th=TH_LOW)
+                                    arr["desc"][vis], KeypointsView(kf), None, th=TH_LOW,
+                                    grid=grid_of(kf, camera.image_bounds()))
     fused = 0
     for q, idx in zip(vis[match >= 0], match[match >= 0]):
         err2 = float(np.sum((proj.uv[q] - kf.uvu[idx]) ** 2))

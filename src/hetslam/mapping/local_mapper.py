@@ -21,6 +21,9 @@ from hetslam.mapping.fusion import search_in_neighbours
 from hetslam.mapping.new_points import create_new_points
 
 LOCAL_BA_ITERATIONS = 5
+# ORB-SLAM2 optimizes every covisible keyframe; with Python building the GTSAM graph the window is
+# capped (the rest of the covisible keyframes still enter, held fixed, through their observations).
+MAX_LOCAL_BA_KEYFRAMES = 15
 
 
 def keyframe_from_state(s: KeyFrameState) -> KeyFrame:
@@ -103,7 +106,7 @@ class LocalMapper:
             search_in_neighbours(self.map, kf, self.camera)
         t2 = time.perf_counter()
         if not self.queue and self.local_ba and len(self.map.keyframes) > 2:
-            local = [kf.id] + self.map.best_covisibles(kf.id)
+            local = [kf.id] + self.map.best_covisibles(kf.id, MAX_LOCAL_BA_KEYFRAMES - 1)
             optimize_map(self.map, self.camera, fixed={self.first_kf}, iterations=LOCAL_BA_ITERATIONS, kf_subset=local)
         t3 = time.perf_counter()
         if not self.queue:

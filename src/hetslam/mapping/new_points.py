@@ -11,7 +11,9 @@ from hetslam.geometry import fundamental_from_poses, triangulate
 from hetslam.map import IdAllocator, KeyFrame, Map, MapPoint
 from hetslam.map.entities import KeypointsView
 
-N_NEIGHBOURS = 20  # monocular ORB-SLAM2
+# ORB-SLAM2 triangulates against 20 neighbours in monocular mode; without a vocabulary each
+# neighbour costs a dense descriptor search here, and 10 kept the KITTI accuracy (docs/architecture.md).
+N_NEIGHBOURS = 10
 MAX_COS_PARALLAX = 0.9998
 
 

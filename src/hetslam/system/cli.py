@@ -9,6 +9,7 @@ from pathlib import Path
 
 from hetslam.errors import DatasetError
 from hetslam.system.run import RunSummary, run_dataset
+from hetslam.system.slam import MODES
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -18,8 +19,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                                       "default: the dataset's own settings.yaml")
     p.add_argument("--out", default="out/run", help="output folder (default: out/run)")
     p.add_argument("--max-frames", type=int, help="stop after this many frames")
-    p.add_argument("--sync", action="store_true",
-                   help="map each keyframe before tracking the next frame (repeatable runs)")
+    p.add_argument("--mode", choices=MODES, default="offline",
+                   help="offline (default): mapper concurrent, a needed keyframe waits for it; realtime: never wait "
+                        "(live input); sync: map each keyframe before the next frame (repeatable runs)")
     p.add_argument("--stop-on-bad-frame", action="store_true", help="stop at an unreadable frame instead of skipping it")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--eval", action="store_true", help="evaluate against the dataset's ground truth afterwards")
@@ -58,7 +60,7 @@ def _evaluate(traj: Path, gt: Path, out: Path) -> dict:
 
 
 def cmd_run(args) -> int:
-    s = run_dataset(args.dataset, args.out, settings=args.settings, concurrent=not args.sync,
+    s = run_dataset(args.dataset, args.out, settings=args.settings, mode=args.mode,
                     max_frames=args.max_frames, stop_on_bad_frame=args.stop_on_bad_frame,
                     progress=not args.no_progress)
     _print_summary(s)
@@ -75,7 +77,7 @@ def cmd_demo(args) -> int:
     out = Path(args.out)
     print(f"rendering simulator scenario '{args.scenario}' ...", file=sys.stderr)
     seq = render_scenario(args.scenario, out / "sequence", seed=args.seed, frames=args.frames)
-    s = run_dataset(seq, out, concurrent=True)
+    s = run_dataset(seq, out)
     _print_summary(s)
     if s.groundtruth is not None and s.tracked > 2:
         _evaluate(s.files["trajectory"], s.groundtruth, out)

@@ -44,6 +44,7 @@ def timing_report(tracking: list[dict[str, float]], mapping: list[dict[str, floa
     return {
         "tracking": summarize(tracking, [k for k, _ in TRACKING_BLOCKS]),
         "local_mapping": summarize(mapping, [k for k, _ in MAPPING_BLOCKS]),
+        "waiting_for_mapper": summarize(tracking, ["waiting_for_mapper"])["waiting_for_mapper"],
         "paper_table1_laptop_mean_ms": PAPER_TABLE1_LAPTOP,
     }
 
@@ -57,6 +58,10 @@ def timing_markdown(report: dict) -> str:
             s = report[key][k]
             lines.append(f"| {thread} | {label} | {s['mean_ms']:.2f} | {s['median_ms']:.2f} | {s['count']} | "
                          f"{PAPER_TABLE1_LAPTOP[k]:.2f} |")
+    w = report.get("waiting_for_mapper")
+    if w and w["count"]:
+        lines += ["", f"Frames also waited for a busy mapper before inserting a keyframe (offline mode, not counted "
+                      f"above): mean {w['mean_ms']:.2f} ms, median {w['median_ms']:.2f} ms per frame."]
     return "\n".join(lines) + "\n"
 
 

@@ -40,7 +40,7 @@ def resolve_settings(dataset_root: Path, settings: str | None) -> Path:
                         "such as KITTI04-12")
 
 
-def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = None, concurrent: bool = True,
+def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = None, mode: str = "offline",
                 max_frames: int | None = None, stop_on_bad_frame: bool = False, progress: bool = True,
                 run_job=None, **tracker_overrides) -> RunSummary:
     ds = open_dataset(dataset)
@@ -48,7 +48,7 @@ def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = Non
     cfg = load_settings(settings_path)
     width, height = ds.image_size
     cfg = cfg.with_image_size(width, height)
-    system = SlamSystem(cfg, run=Path(dataset).name, concurrent=concurrent, run_job=run_job, **tracker_overrides)
+    system = SlamSystem(cfg, run=Path(dataset).name, mode=mode, run_job=run_job, **tracker_overrides)
     out = Path(out)
     bad, stopped = 0, ""
     n = len(ds) if max_frames is None else min(max_frames, len(ds))

@@ -43,28 +43,44 @@ class FrameRecord:
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
+MODES = ("offline", "realtime", "sync")
+
+
 class SlamSystem:
-    def __init__(self, settings: Settings, run: str = "default", concurrent: bool = True,
+    """mode: "offline" — mapper concurrent, a needed keyframe waits for it (datasets; the default);
+    "realtime" — mapper concurrent, no waiting (live input, as ORB-SLAM2's threads);
+    "sync" — the mapper processes each keyframe before the next frame (repeatable)."""
+
+    def __init__(self, settings: Settings, run: str = "default", mode: str = "offline",
                  run_job: Callable | None = None, local_ba: bool = True, **tracker_overrides) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.settings = settings
         self.run = run
-        self.concurrent = concurrent
+        self.mode = mode
+        self.concurrent = mode != "sync"
         self.to_mapper = InMemoryChannel()
         self.to_tracker = InMemoryChannel()
         self.tracker = Tracker(settings.camera, tracker_config(settings, **tracker_overrides), self.to_mapper.send,
-                               run=run, run_job=run_job, mapper_idle=self._mapper_idle)
+                               run=run, run_job=run_job, mapper_idle=self._mapper_idle,
+                               wait_for_mapper=self._wait_mapper_idle if mode == "offline" else None)
         self.mapper = LocalMapper(settings.camera, self.tracker.pyramid, self.to_tracker.send, run=run, local_ba=local_ba)
         self.records: list[FrameRecord] = []
         self._stop = threading.Event()
         self._error: BaseException | None = None
         self._thread: threading.Thread | None = None
-        if concurrent:
+        if self.concurrent:
             self._thread = threading.Thread(target=self._mapper_loop, name=f"mapper-{run}", daemon=True)
             self._thread.start()
 
     # ---- mapper side -------------------------------------------------------------------------
     def _mapper_idle(self) -> bool:
         return self.to_mapper.empty() and self.mapper.idle
+
+    def _wait_mapper_idle(self) -> None:
+        while not self._mapper_idle() and self._error is None:
+            self._stop.wait(0.001)
+        self._check_mapper()
 
     def _mapper_loop(self) -> None:
         try:
@@ -111,7 +127,7 @@ class SlamSystem:
         """Let the mapper process what is queued, then stop its thread."""
         if self._thread is not None:
             while not self._mapper_idle() and self._error is None and self._thread.is_alive():
-                self._stop.wait(0.01)
+                self._stop.wait(0.005)
             self._stop.set()
             self._thread.join(timeout=60)
         else:

@@ -18,7 +18,7 @@ from hetslam.errors import HetslamError
 from hetslam.features import ORBExtractor, match_by_descriptors, search_by_projection, search_for_initialization
 from hetslam.initializer import initialize
 from hetslam.map import TRACKER, IdAllocator, InitialMap, Map, MapUpdate, NewKeyFrame, ResetMap, ScalePyramid
-from hetslam.map.entities import KeypointsView
+from hetslam.map.entities import KeypointsView, grid_of
 from hetslam.optimize import optimize_pose
 from hetslam.tracking.frame import Frame
 from hetslam.tracking.initial_map import InitialMapError, build_initial_map, keyframe_from_frame
@@ -59,6 +59,7 @@ class Tracker:
         run_job: Callable | None = None,
         mapper_idle: Callable[[], bool] = lambda: True,
         relocalize: Callable[["Tracker", Frame], bool] | None = None,
+        wait_for_mapper: Callable[[], None] | None = None,
     ) -> None:
         self.camera = camera
         self.cfg = config
@@ -67,6 +68,8 @@ class Tracker:
         self.run_job = run_job
         self.mapper_idle = mapper_idle
         self.relocalize = relocalize
+        # Offline runs pass a wait: a needed keyframe waits for a busy mapper instead of being skipped
+        self.wait_for_mapper = wait_for_mapper
         self.pyramid = ScalePyramid(config.scale_factor, config.n_levels)
         self.extractor = ORBExtractor(config.n_features, config.scale_factor, config.n_levels,
                                       config.ini_th_fast, config.min_th_fast)
@@ -107,6 +110,7 @@ class Tracker:
     # ---- per frame ---------------------------------------------------------------------------
     def track(self, index: int, timestamp: float, image: np.ndarray) -> TrackResult:
         t0 = time.perf_counter()
+        self._waited = 0.0  # time spent waiting for a busy mapper: not tracking work
         self._apply_updates()
         initializing = self.state in (TrackingState.NOT_INITIALIZED, TrackingState.INITIALIZING)
         frame = self._make_frame(index, timestamp, image, self.init_extractor if initializing else self.extractor)
@@ -127,7 +131,7 @@ class Tracker:
                 self.state, self.reason = TrackingState.OK, ""
             else:
                 self._on_lost(frame, why)
-            t3 = time.perf_counter()
+            t3 = time.perf_counter() - self._waited
         self.last = frame
         ok = frame.T_cw is not None and self.state == TrackingState.OK
         T = frame.T_cw.copy() if ok else None
@@ -136,7 +140,8 @@ class Tracker:
             index, timestamp, self.state, self.reason, T, int(len(frame.matched())), new_kf,
             frame.ref_kf if ok else -1, T_cr,
             {"orb_extraction": (t1 - t0) * 1e3, "initial_pose_estimation": (t2 - t1) * 1e3,
-             "track_local_map": (t3 - t2) * 1e3, "tracking_total": (t3 - t0) * 1e3},
+             "track_local_map": (t3 - t2) * 1e3, "tracking_total": (t3 - t0) * 1e3,
+             "waiting_for_mapper": self._waited * 1e3},
         )
 
     def _make_frame(self, index: int, timestamp: float, image: np.ndarray, extractor: ORBExtractor) -> Frame:
@@ -158,7 +163,8 @@ class Tracker:
         if frame.n <= cfg.init_min_keypoints:
             self._restart_initialization(f"not enough keypoints ({frame.n} <= {cfg.init_min_keypoints})")
             return
-        matches = search_for_initialization(KeypointsView(self.init_ref), KeypointsView(frame), self.prev_matched, window=cfg.init_window)
+        matches = search_for_initialization(KeypointsView(self.init_ref), KeypointsView(frame), self.prev_matched,
+                                            window=cfg.init_window, grid2=grid_of(frame, self.camera.image_bounds()))
         n_matches = int((matches >= 0).sum())
         if n_matches < cfg.init_min_matches:
             self._restart_initialization(f"too few matches with the reference frame ({n_matches} < {cfg.init_min_matches})")
@@ -282,6 +288,7 @@ class Tracker:
         match, _ = search_by_projection(
             proj.uv[vis], np.asarray(radius)[vis], np.asarray(min_level)[vis], np.asarray(max_level)[vis], desc[vis],
             KeypointsView(frame), taken, th=th, nn_ratio=nn_ratio, query_angle=None if angles is None else angles[vis],
+            grid=grid_of(frame, self.camera.image_bounds()),
         )
         ok = match >= 0
         frame.point_ids[match[ok]] = ids[vis[ok]]
@@ -375,9 +382,17 @@ class Tracker:
         n_in = len(frame.matched())
         idle = self.mapper_idle()
         c1a = frame.index >= self.last_kf_frame + self.cfg.fps
-        c1b = idle
+        c1b = idle or self.wait_for_mapper is not None
         c2 = n_in < ref_matches * 0.9 and n_in > 15
-        return (c1a or c1b) and c2 and idle
+        if not ((c1a or c1b) and c2):
+            return False
+        if not idle:
+            if self.wait_for_mapper is None:
+                return False  # monocular ORB-SLAM2 inserts no keyframe while local mapping is busy
+            t = time.perf_counter()
+            self.wait_for_mapper()
+            self._waited += time.perf_counter() - t
+        return True
 
     def _create_keyframe(self, frame: Frame) -> int:
         kf = keyframe_from_frame(frame, self.kf_ids.next())

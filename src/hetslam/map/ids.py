@@ -17,5 +17,10 @@ class IdAllocator:
     def next(self) -> int:
         return (self.producer << PRODUCER_BITS) | next(self._counter)
 
+    def skip_past(self, used_id: int) -> None:
+        """Continue after an id already in use (of this producer), e.g. from a loaded map."""
+        if used_id >= 0 and used_id >> PRODUCER_BITS == self.producer:
+            self._counter = itertools.count((used_id & ((1 << PRODUCER_BITS) - 1)) + 1)
+
 
 TRACKER, MAPPER, LOOP = 0, 1, 2

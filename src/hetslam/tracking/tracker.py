@@ -47,6 +47,7 @@ class TrackerConfig:
     min_inliers_local_map: int = 30
     max_local_keyframes: int = 80
     reset_if_lost_with_keyframes: int = 5  # ORB-SLAM2 resets a young map that loses tracking
+    localize_only: bool = False  # track against the map without inserting keyframes (ORB-SLAM2's localization mode)
 
 
 class Tracker:
@@ -99,6 +100,17 @@ class Tracker:
         self.found_delta: Counter = Counter()
         self.n_resets = getattr(self, "n_resets", -1) + 1
 
+    def adopt_map(self, the_map: Map) -> None:
+        """Track against an existing map (a loaded one): start LOST, so the first frames relocalize."""
+        self.reset()
+        self.map = the_map
+        self.state, self.reason = TrackingState.LOST, "localizing in a loaded map: not relocalized yet"
+        if the_map.keyframes:
+            self.ref_kf = max(the_map.keyframes)
+        # new ids must not collide with the loaded ones
+        for alloc, ids in ((self.kf_ids, the_map.keyframes), (self.point_ids, the_map.points)):
+            alloc.skip_past(max(ids, default=-1))
+
     def on_map_update(self, upd: MapUpdate) -> None:
         self.pending_updates.append(upd)
 
@@ -126,7 +138,7 @@ class Tracker:
                 ok, why = self._track_local_map(frame)
             if ok:
                 self._update_motion(frame)
-                if self._need_new_keyframe(frame):
+                if not self.cfg.localize_only and self._need_new_keyframe(frame):
                     new_kf = self._create_keyframe(frame)
                 self.state, self.reason = TrackingState.OK, ""
             else:
@@ -409,7 +421,7 @@ class Tracker:
         return kf.id
 
     def _on_lost(self, frame: Frame, why: str) -> None:
-        if len(self.map.keyframes) <= self.cfg.reset_if_lost_with_keyframes:
+        if len(self.map.keyframes) <= self.cfg.reset_if_lost_with_keyframes and not self.cfg.localize_only:
             self.reset()
             self.reason = f"tracking lost soon after initialization, map reset ({why})"
             self.emit(ResetMap(self.run))

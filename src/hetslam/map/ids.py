@@ -17,10 +17,11 @@ class IdAllocator:
     def next(self) -> int:
         return (self.producer << PRODUCER_BITS) | next(self._counter)
 
-    def skip_past(self, used_id: int) -> None:
-        """Continue after an id already in use (of this producer), e.g. from a loaded map."""
-        if used_id >= 0 and used_id >> PRODUCER_BITS == self.producer:
-            self._counter = itertools.count((used_id & ((1 << PRODUCER_BITS) - 1)) + 1)
+    def skip_past(self, used_ids) -> None:
+        """Continue after the ids of this producer already in use, e.g. those of a loaded map."""
+        mine = [i & ((1 << PRODUCER_BITS) - 1) for i in used_ids if i >= 0 and i >> PRODUCER_BITS == self.producer]
+        if mine:
+            self._counter = itertools.count(max(mine) + 1)
 
 
 TRACKER, MAPPER, LOOP = 0, 1, 2

@@ -109,7 +109,7 @@ class Tracker:
             self.ref_kf = max(the_map.keyframes)
         # new ids must not collide with the loaded ones
         for alloc, ids in ((self.kf_ids, the_map.keyframes), (self.point_ids, the_map.points)):
-            alloc.skip_past(max(ids, default=-1))
+            alloc.skip_past(ids)
 
     def on_map_update(self, upd: MapUpdate) -> None:
         self.pending_updates.append(upd)

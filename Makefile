@@ -29,3 +29,8 @@ bench: $(STAMP)
 
 clean:
 	rm -rf out .pytest_cache
+
+# hetslam deployed with docker compose on a real engine (installs and starts one if none runs); docs/deploy.md
+.PHONY: system-test
+system-test: $(STAMP)
+	PYTHON=$(BIN)/python docker/system-test.sh

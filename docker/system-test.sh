@@ -1,0 +1,125 @@
+#!/usr/bin/env bash
+# The system test: hetslam deployed with `docker compose` on a real Docker engine, checked the way a
+# user would check it (REST on the published API port, Zenoh through the published router port).
+#   make system-test            # or: docker/system-test.sh
+# On a machine with no engine running (CI, as root) it installs Debian's docker.io and starts dockerd,
+# builds the Compose v2 plugin from the Go module proxy and a base image with debootstrap (no registry
+# is needed), each cached in $HETSLAM_CACHE; where Docker already runs, it uses that engine and the
+# official python:3.11-slim base. Every step prints its wall time; a summary table ends the run.
+# Environment: PYTHON (host interpreter with hetslam, default .venv/bin/python), SYSTEST_API_PORT
+# (18000), SYSTEST_ROUTER_PORT (17447), SYSTEST_KEEP=1 (leave the deployment up), HETSLAM_CACHE.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+. docker/lib.sh
+
+PYTHON=${PYTHON:-.venv/bin/python}
+[ -x "$PYTHON" ] || die "no host Python with hetslam at $PYTHON (run \`make setup\`, or set PYTHON)"
+API_PORT=${SYSTEST_API_PORT:-18000}
+ROUTER_PORT=${SYSTEST_ROUTER_PORT:-17447}
+API=http://127.0.0.1:$API_PORT
+ROUTER=tcp/127.0.0.1:$ROUTER_PORT
+DATASET=${SYSTEST_DATASET:-$PWD/../shared/datasets/kitti07-000-159}
+
+# A project and tag of its own: the test never touches a developer's `hetslam` deployment or its store.
+export COMPOSE_PROJECT_NAME=hetslam-systest HETSLAM_TAG=systest
+export HETSLAM_API_PUBLISH=127.0.0.1:$API_PORT HETSLAM_ROUTER_PUBLISH=127.0.0.1:$ROUTER_PORT
+export STEP_TIMES; STEP_TIMES=$(mktemp)
+LOGS=$(mktemp -d)
+T_START=$(date +%s)
+ENGINE_OURS=0
+
+compose() { docker compose "$@"; }
+check() { "$PYTHON" tests/system/checks.py "$@"; }
+quiet() {  # quiet LOGNAME CMD...: output to a log, shown (tail) only if CMD fails
+    local logf="$LOGS/$1.log"; shift
+    "$@" >"$logf" 2>&1 || { tail -40 "$logf" >&2; return 1; }
+}
+worker_ids() { compose ps -q accel-worker | while read -r c; do docker inspect -f '{{.Config.Hostname}}' "$c"; done | sort; }
+
+summary() {
+    local rc=$?
+    trap - EXIT
+    if [ "${SYSTEST_KEEP:-0}" != 1 ] && docker info >/dev/null 2>&1; then
+        step "teardown: compose down -v" compose down -v --remove-orphans -t 10 >/dev/null 2>&1 || true
+        [ "$ENGINE_OURS" = 1 ] && { step "engine stop (by PID)" docker/engine.sh stop || true; }
+    fi
+    echo
+    echo "system test steps (wall s):"
+    awk -F'\t' '{ printf "  %-58s %8s  %s\n", $1, $2, $3 }' "$STEP_TIMES"
+    printf '  %-58s %8s\n' "total" "$(( $(date +%s) - T_START ))"
+    [ "$rc" = 0 ] && echo "system test: PASSED" || echo "system test: FAILED (exit $rc); logs in $LOGS"
+    rm -f "$STEP_TIMES"
+    exit "$rc"
+}
+trap summary EXIT
+
+# -- the machinery -----------------------------------------------------------------------------
+step "engine start (Debian docker.io unless one runs)" docker/engine.sh start
+[ "$(docker/engine.sh status)" = external ] || ENGINE_OURS=1
+step "compose v2 plugin (cached build from the Go module proxy)" quiet compose-plugin docker/compose-plugin.sh
+log "$(docker version --format 'engine {{.Server.Version}}, client {{.Client.Version}}'), compose $(docker compose version --short)"
+BASE_IMAGE=$(step "base image (official, else debootstrap, cached)" docker/base-image.sh)
+export BASE_IMAGE
+log "BASE_IMAGE=$BASE_IMAGE"
+
+config_clean() {  # no error and nothing on stderr (compose warns there about unset variables, obsolete keys)
+    local err="$LOGS/config.err"
+    compose config -q 2>"$err" && [ ! -s "$err" ] || { cat "$err" >&2; return 1; }
+    compose --profile gpu --profile fpga --profile feed config -q 2>"$err" && [ ! -s "$err" ] || { cat "$err" >&2; return 1; }
+}
+step "compose config (default and gpu, fpga, feed profiles): clean" config_clean
+
+# The router first: its dependency layer is the one every other image reuses from the cache.
+step "compose build router (the shared dependency layer)" quiet build-router compose build router
+step "compose build (every default service)" quiet build compose build
+image_sizes() {
+    docker image ls --format '{{.Repository}}:{{.Tag}}\t{{.Size}}' | grep -E "^hetslam/.*:systest|^$BASE_IMAGE" | sed 's/^/  /' >&2
+    docker system df >&2
+}
+step "image sizes" image_sizes
+
+# -- router, API and CPU workers ---------------------------------------------------------------
+step "compose up -d --wait: router, api, 2 accel-workers" quiet up compose up -d --wait --wait-timeout 120 --scale accel-worker=2 router api accel-worker
+step "GET /workers: 2 serving" check workers --api "$API" --expect 2
+step "jobs through the router: both workers serve, results = numpy" check jobs --api "$API" --router "$ROUTER" --jobs 8
+FIRST_TWO=$(worker_ids)
+step "scale to 3 (existing workers kept)" quiet scale3 compose up -d --wait --wait-timeout 120 --no-recreate --scale accel-worker=3 accel-worker
+step "GET /workers: 3 serving" check workers --api "$API" --expect 3
+kept() {
+    local ids; ids=$(worker_ids)
+    for id in $FIRST_TWO; do grep -qx "$id" <<<"$ids" || { log "worker $id was replaced by scaling"; return 1; }; done
+}
+step "the first 2 workers were not recreated" kept
+THIRD=$(comm -13 <(echo "$FIRST_TWO") <(worker_ids))
+step "jobs: the third worker ($THIRD) serves" check jobs --api "$API" --router "$ROUTER" --jobs 9 --served-by $THIRD
+VICTIM=$(compose ps -q accel-worker); VICTIM=${VICTIM%%$'\n'*}   # no `| head`: SIGPIPE fails compose under pipefail
+step "docker kill of one worker mid-run: no job lost" \
+    check jobs --api "$API" --router "$ROUTER" --jobs 10 --stop-after 3 --stop-cmd "docker kill $VICTIM"
+step "GET /workers: 2 serving after the kill" check workers --api "$API" --expect 2
+
+# -- the store volume survives down / up -------------------------------------------------------
+store_put() { compose run --rm --no-deps -T api python - store-put --db /data/hetslam-runs.db --run systest-volume --frames 50 < tests/system/checks.py; }
+step "write a run into the store volume" quiet store-put store_put
+step "GET /runs/systest-volume/trajectory: 50 poses" check store-get --api "$API" --run systest-volume --frames 50
+down_fast() {  # with init: true every service stops on SIGTERM; without, down waits the 10 s kill timeout each
+    local t0 t1; t0=$(date +%s%N)
+    compose down -t 10 >"$LOGS/down.log" 2>&1
+    t1=$(date +%s%N)
+    local ms=$(( (t1 - t0) / 1000000 ))
+    log "compose down took $ms ms"
+    [ "$ms" -lt 8000 ] || { log "down took the kill timeout: a service ignores SIGTERM"; return 1; }
+}
+step "compose down (seconds, not the kill timeout)" down_fast
+step "compose up -d --wait again" quiet up2 compose up -d --wait --wait-timeout 120 router api
+step "the stored run is still there after down / up" check store-get --api "$API" --run systest-volume --frames 50
+
+# -- SLAM through compose: KITTI 07 fed to tracker and mapper ----------------------------------
+if grep -q "entry point not yet set" services/tracker/Dockerfile services/mapper/Dockerfile; then
+    log "SKIPPED: the KITTI run through compose (feed, trajectory, ATE, workers killed mid-run):"
+    log "         services/tracker and services/mapper have no entry point yet"
+    printf '%s\t%s\t%s\n' "KITTI 07 through compose" "-" "SKIPPED (no tracker/mapper entry point)" >> "$STEP_TIMES"
+elif [ ! -d "$DATASET" ]; then
+    die "dataset $DATASET not found (set SYSTEST_DATASET)"
+else
+    die "the KITTI phase is not written yet (tracker and mapper entry points exist now)"
+fi

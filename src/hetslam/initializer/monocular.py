@@ -7,7 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hetslam.accel import RansacJob, RansacResult, run_job
+from hetslam.accel import RansacJob, RansacResult
+from hetslam.accel import run_job as run_job_in_process
 from hetslam.errors import DegenerateGeometryError
 from hetslam.geometry.reconstruction import reconstruct_f, reconstruct_h
 
@@ -39,13 +40,15 @@ def _failure(reason, n, model=None, ransac=None):
 
 def initialize(x1, x2, K, sigma: float = 1.0, iterations: int = 200, seed: int | None = 0, backend: str = "numpy",
                sample_sets=None, min_parallax_deg: float = 1.0, min_triangulated: int = 50,
-               min_matches: int = MIN_MATCHES, device: str | None = None) -> InitResult:
+               min_matches: int = MIN_MATCHES, device: str | None = None, run_job=None) -> InitResult:
     """Initialize a monocular map from matches x1 (reference frame) <-> x2 (current frame), (N,2) each,
     undistorted pixels, with camera matrix K.
 
-    sample_sets (iterations, 8) override seed, as in RansacJob. A scene that cannot initialize gives
-    ok=False with a reason; malformed arrays raise DegenerateGeometryError, and a job the accel backend
-    rejects (degenerate points, unavailable device) raises hetslam.accel.AccelJobError.
+    sample_sets (iterations, 8) override seed, as in RansacJob. run_job: a callable with the signature
+    of hetslam.accel.run_job, used instead of it (a WorkerPool sends the job to a worker). A scene that
+    cannot initialize gives ok=False with a reason; malformed arrays raise DegenerateGeometryError, and
+    a job the accel backend rejects (degenerate points, unavailable device) raises
+    hetslam.accel.AccelJobError.
     """
     x1 = np.asarray(x1, dtype=np.float64)
     x2 = np.asarray(x2, dtype=np.float64)
@@ -60,7 +63,7 @@ def initialize(x1, x2, K, sigma: float = 1.0, iterations: int = 200, seed: int |
 
     job = RansacJob(x1, x2, iterations=iterations, sigma=sigma, sample_sets=sample_sets,
                     seed=None if sample_sets is not None else seed)
-    ransac = run_job(job, backend=backend, device=device)
+    ransac = (run_job or run_job_in_process)(job, backend=backend, device=device)
     model = ransac.model
     if model == "H":
         if ransac.best_iter_h < 0:

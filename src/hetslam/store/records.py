@@ -26,6 +26,10 @@ class PoseRecord:
     state: str  # one of TRACKING_STATES
     reason: str = ""
     keyframe_id: int = -1  # >= 0 when this frame became a keyframe
+    # The pose relative to the frame's reference keyframe (T_cw = T_cr @ T_cw(ref_kf)); with it the
+    # store places the frame on the keyframe's latest pose (SqliteStore.trajectory). -1 / None: none.
+    ref_kf: int = -1
+    T_cr: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -48,6 +52,8 @@ class RunStatus:
     last_frame_index: int = -1
     timestamp: float = 0.0  # of the last frame
     updated_at: float = 0.0  # unix seconds when the store received it
+    frames_dropped: int = 0  # frames a fresher one replaced before they were tracked (live input)
+    keyframes_pending: int = 0  # keyframes sent to the mapper, not yet processed
 
 
 @dataclass(frozen=True)

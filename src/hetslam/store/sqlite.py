@@ -27,7 +27,7 @@ from hetslam.store.records import (
     check_state,
 )
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: poses.ref_kf/T_cr, status.frames_dropped/keyframes_pending, culled_keyframes
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -36,6 +36,7 @@ CREATE TABLE IF NOT EXISTS runs (
 CREATE TABLE IF NOT EXISTS poses (
     run TEXT NOT NULL, frame_index INTEGER NOT NULL, timestamp REAL NOT NULL, T_wc BLOB,
     state TEXT NOT NULL, reason TEXT NOT NULL, keyframe_id INTEGER NOT NULL,
+    ref_kf INTEGER NOT NULL DEFAULT -1, T_cr BLOB,
     PRIMARY KEY (run, frame_index)) WITHOUT ROWID;
 CREATE INDEX IF NOT EXISTS poses_by_time ON poses (run, timestamp);
 CREATE TABLE IF NOT EXISTS keyframes (
@@ -47,8 +48,22 @@ CREATE TABLE IF NOT EXISTS map_points (
 CREATE TABLE IF NOT EXISTS status (
     run TEXT PRIMARY KEY, state TEXT NOT NULL, reason TEXT NOT NULL, frames_seen INTEGER NOT NULL,
     frames_lost INTEGER NOT NULL, keyframes INTEGER NOT NULL, map_points INTEGER NOT NULL,
-    last_frame_index INTEGER NOT NULL, timestamp REAL NOT NULL, updated_at REAL NOT NULL);
+    last_frame_index INTEGER NOT NULL, timestamp REAL NOT NULL, updated_at REAL NOT NULL,
+    frames_dropped INTEGER NOT NULL DEFAULT 0, keyframes_pending INTEGER NOT NULL DEFAULT 0);
+CREATE TABLE IF NOT EXISTS culled_keyframes (
+    run TEXT NOT NULL, kf_id INTEGER NOT NULL, parent INTEGER NOT NULL, T_cp BLOB NOT NULL,
+    PRIMARY KEY (run, kf_id)) WITHOUT ROWID;
 """
+# What a version-1 store lacks; a writer adds it (new columns have defaults, so old rows stay valid).
+_MIGRATE_1_TO_2 = (
+    "ALTER TABLE poses ADD COLUMN ref_kf INTEGER NOT NULL DEFAULT -1",
+    "ALTER TABLE poses ADD COLUMN T_cr BLOB",
+    "ALTER TABLE status ADD COLUMN frames_dropped INTEGER NOT NULL DEFAULT 0",
+    "ALTER TABLE status ADD COLUMN keyframes_pending INTEGER NOT NULL DEFAULT 0",
+)
+_POSE_COLUMNS = "run, frame_index, timestamp, T_wc, state, reason, keyframe_id, ref_kf, T_cr"
+_STATUS_COLUMNS = ("run, state, reason, frames_seen, frames_lost, keyframes, map_points, last_frame_index, timestamp, "
+                   "updated_at, frames_dropped, keyframes_pending")
 
 
 def _pose_blob(T: np.ndarray | None) -> bytes | None:
@@ -57,6 +72,13 @@ def _pose_blob(T: np.ndarray | None) -> bytes | None:
 
 def _pose_from_blob(b: bytes | None) -> np.ndarray | None:
     return None if b is None else np.frombuffer(b, dtype="<f8").reshape(4, 4).copy()
+
+
+def _invert(T: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
 
 
 class SqliteStore:
@@ -79,6 +101,10 @@ class SqliteStore:
             with conn:
                 conn.executescript(_SCHEMA)
                 conn.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+                if self._schema_version(conn) == 1:
+                    for stmt in _MIGRATE_1_TO_2:
+                        conn.execute(stmt)
+                    conn.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION),))
         found = self._schema_version(conn)
         if found != SCHEMA_VERSION:
             raise StoreError(f"store {self.path} has schema version {found}, this build reads {SCHEMA_VERSION}")
@@ -145,11 +171,14 @@ class SqliteStore:
         for p in poses:
             check_state(p.state)
             T = None if p.T_wc is None else check_pose(p.T_wc, f"pose of frame {p.frame_index}")
-            rows.append((run, int(p.frame_index), float(p.timestamp), _pose_blob(T), p.state, p.reason, int(p.keyframe_id)))
+            T_cr = None if p.T_cr is None else check_pose(p.T_cr, f"T_cr of frame {p.frame_index}")
+            ref_kf = int(p.ref_kf) if T_cr is not None else -1
+            rows.append((run, int(p.frame_index), float(p.timestamp), _pose_blob(T), p.state, p.reason, int(p.keyframe_id),
+                         ref_kf, _pose_blob(T_cr)))  # fmt: skip
         conn = self._write()
         with conn:
             self._touch(conn, run, time.time())
-            conn.executemany("INSERT OR REPLACE INTO poses VALUES (?, ?, ?, ?, ?, ?, ?)", rows)
+            conn.executemany(f"INSERT OR REPLACE INTO poses ({_POSE_COLUMNS}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)
 
     def put_pose(self, run: str, pose: PoseRecord) -> None:
         self.put_poses(run, [pose])
@@ -188,9 +217,13 @@ class SqliteStore:
         point_xyz=(),
         removed_points=(),
         removed_keyframes=(),
+        culled: dict | None = None,
     ) -> bool:
         """Apply one sequence-numbered map update in one transaction. -> False (and nothing done)
-        when seq is not newer than the last applied one (a duplicate after a restart or resend)."""
+        when seq is not newer than the last applied one (a duplicate after a restart or resend).
+
+        culled {kf_id: (parent, T_cp)}: removed keyframes' poses relative to their parents, so frames
+        that used them as reference keep a place (see trajectory())."""
         point_ids = np.asarray(point_ids, dtype=np.int64).reshape(-1)
         point_xyz = np.asarray(point_xyz, dtype=np.float64).reshape(-1, 3)
         if len(point_ids) != len(point_xyz):
@@ -214,6 +247,10 @@ class SqliteStore:
             )
             conn.executemany("DELETE FROM map_points WHERE run = ? AND point_id = ?", [(run, int(i)) for i in removed_points])
             conn.executemany("DELETE FROM keyframes WHERE run = ? AND kf_id = ?", [(run, int(i)) for i in removed_keyframes])
+            conn.executemany(
+                "INSERT OR REPLACE INTO culled_keyframes VALUES (?, ?, ?, ?)",
+                [(run, int(k), int(par), _pose_blob(check_pose(T, f"T_cp of culled keyframe {k}"))) for k, (par, T) in (culled or {}).items()],
+            )
             conn.execute("UPDATE runs SET map_seq = ? WHERE run = ?", (int(seq), run))
         return True
 
@@ -224,6 +261,7 @@ class SqliteStore:
             self._touch(conn, run, time.time())
             conn.execute("DELETE FROM keyframes WHERE run = ?", (run,))
             conn.execute("DELETE FROM map_points WHERE run = ?", (run,))
+            conn.execute("DELETE FROM culled_keyframes WHERE run = ?", (run,))
 
     def put_status(self, status: RunStatus) -> None:
         check_state(status.state)
@@ -232,10 +270,10 @@ class SqliteStore:
         with conn:
             self._touch(conn, status.run, now)
             conn.execute(
-                "INSERT OR REPLACE INTO status VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                f"INSERT OR REPLACE INTO status ({_STATUS_COLUMNS}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (status.run, status.state, status.reason, int(status.frames_seen), int(status.frames_lost),
                  int(status.keyframes), int(status.map_points), int(status.last_frame_index),
-                 float(status.timestamp), now),
+                 float(status.timestamp), now, int(status.frames_dropped), int(status.keyframes_pending)),
             )  # fmt: skip
 
     # -- reads (any process) ------------------------------------------------------------------
@@ -274,7 +312,7 @@ class SqliteStore:
         posed_only: bool = True,
     ) -> list[PoseRecord]:
         """Per-frame records ordered by frame index, within [t0, t1] seconds when given."""
-        sql = "SELECT frame_index, timestamp, T_wc, state, reason, keyframe_id FROM poses WHERE run = ?"
+        sql = "SELECT frame_index, timestamp, T_wc, state, reason, keyframe_id, ref_kf, T_cr FROM poses WHERE run = ?"
         args: list = [run]
         if posed_only:
             sql += " AND T_wc IS NOT NULL"
@@ -287,9 +325,36 @@ class SqliteStore:
         sql += " ORDER BY frame_index LIMIT ? OFFSET ?"
         args += [-1 if limit is None else int(limit), int(offset)]
         return [
-            PoseRecord(frame_index=r[0], timestamp=r[1], T_wc=_pose_from_blob(r[2]), state=r[3], reason=r[4], keyframe_id=r[5])
+            PoseRecord(frame_index=r[0], timestamp=r[1], T_wc=_pose_from_blob(r[2]), state=r[3], reason=r[4], keyframe_id=r[5],
+                       ref_kf=r[6], T_cr=_pose_from_blob(r[7]))
             for r in self._conn().execute(sql, args)
         ]
+
+    def culled_keyframes(self, run: str) -> dict[int, tuple[int, np.ndarray]]:
+        """Culled keyframes of a run: {kf_id: (parent, T_cp)}."""
+        rows = self._conn().execute("SELECT kf_id, parent, T_cp FROM culled_keyframes WHERE run = ?", (run,))
+        return {int(r[0]): (int(r[1]), _pose_from_blob(r[2])) for r in rows}
+
+    def trajectory(
+        self,
+        run: str,
+        t0: float | None = None,
+        t1: float | None = None,
+        limit: int | None = None,
+        offset: int = 0,
+        posed_only: bool = True,
+    ) -> list[PoseRecord]:
+        """Per-frame records with each T_wc placed on its reference keyframe's latest pose (after
+        local BA and culling), as the in-process run's trajectory file; poses() gives the tracker's.
+        A frame whose keyframe a map reset dropped has no place (T_wc None; left out if posed_only)."""
+        from hetslam.store.compose import place_frames
+
+        recs = self.poses(run, t0, t1, posed_only=False)
+        kfs = {k.kf_id: _invert(k.T_wc) for k in self.keyframes(run)}
+        placed = place_frames(recs, kfs, self.culled_keyframes(run))
+        if posed_only:
+            placed = [r for r in placed if r.T_wc is not None]
+        return placed[offset:] if limit is None else placed[offset : offset + int(limit)]
 
     def keyframes(
         self, run: str, t0: float | None = None, t1: float | None = None, limit: int | None = None, offset: int = 0
@@ -320,8 +385,9 @@ class SqliteStore:
         return np.array([r[0] for r in rows], dtype=np.int64), a[:, 1:4]
 
     def status(self, run: str) -> RunStatus | None:
-        r = self._conn().execute("SELECT * FROM status WHERE run = ?", (run,)).fetchone()
+        r = self._conn().execute(f"SELECT {_STATUS_COLUMNS} FROM status WHERE run = ?", (run,)).fetchone()
         if r is None:
             return None
         return RunStatus(run=r[0], state=r[1], reason=r[2], frames_seen=r[3], frames_lost=r[4], keyframes=r[5],
-                         map_points=r[6], last_frame_index=r[7], timestamp=r[8], updated_at=r[9])  # fmt: skip
+                         map_points=r[6], last_frame_index=r[7], timestamp=r[8], updated_at=r[9],
+                         frames_dropped=r[10], keyframes_pending=r[11])  # fmt: skip

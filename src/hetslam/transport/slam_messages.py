@@ -96,10 +96,14 @@ def pose_record_from_track_result(result) -> PoseRecord:
     """A hetslam.tracking TrackResult (index, timestamp, state, reason, T_cw, new_keyframe) -> the
     record a Pose message carries."""
     T_cw = getattr(result, "T_cw", None)
+    T_cr = getattr(result, "T_cr", None)
+    ref_kf = int(getattr(result, "ref_kf", -1))
     return PoseRecord(
         frame_index=int(result.index), timestamp=float(result.timestamp),
         T_wc=None if T_cw is None else invert_rigid(np.asarray(T_cw, dtype=np.float64)),
         state=_state_name(result.state), reason=result.reason or "", keyframe_id=int(getattr(result, "new_keyframe", -1)),
+        ref_kf=ref_kf if T_cr is not None and ref_kf >= 0 else -1,
+        T_cr=None if T_cr is None or ref_kf < 0 else np.asarray(T_cr, dtype=np.float64),
     )  # fmt: skip
 
 
@@ -110,6 +114,9 @@ def pose_to_proto(run: str, rec: PoseRecord) -> slam_pb2.Pose:
     )  # fmt: skip
     if rec.T_wc is not None:
         transform_to_proto(rec.T_wc, out=msg.T_wc)
+    msg.ref_kf = rec.ref_kf if rec.T_cr is not None else -1
+    if rec.T_cr is not None:
+        transform_to_proto(rec.T_cr, out=msg.T_cr)
     return msg
 
 
@@ -122,15 +129,20 @@ def _state_from_proto(value: int, what: str) -> str:
 def pose_from_proto(msg: slam_pb2.Pose) -> tuple[str, PoseRecord]:
     what = f"pose of frame {msg.frame_index} of run {msg.run!r}"
     T = transform_from_proto(msg.T_wc, f"{what} T_wc") if msg.HasField("T_wc") else None
+    T_cr = transform_from_proto(msg.T_cr, f"{what} T_cr") if msg.HasField("T_cr") else None
+    if T_cr is not None and msg.ref_kf < 0:
+        raise MalformedMessageError(f"{what}: T_cr without a reference keyframe (ref_kf {msg.ref_kf})")
     return msg.run, PoseRecord(int(msg.frame_index), float(msg.timestamp), T, _state_from_proto(msg.state, what), msg.reason,
-                               int(msg.keyframe_id) if msg.is_keyframe else -1)  # fmt: skip
+                               int(msg.keyframe_id) if msg.is_keyframe else -1,
+                               int(msg.ref_kf) if T_cr is not None else -1, T_cr)  # fmt: skip
 
 
 def status_to_proto(st: RunStatus) -> slam_pb2.TrackerStatus:
     return slam_pb2.TrackerStatus(
         run=st.run, state=slam_pb2.TrackingState.Value(st.state), reason=st.reason, frames_seen=st.frames_seen,
         frames_lost=st.frames_lost, keyframes=st.keyframes, map_points=st.map_points,
-        last_frame_index=st.last_frame_index, timestamp=st.timestamp,
+        last_frame_index=st.last_frame_index, timestamp=st.timestamp, frames_dropped=st.frames_dropped,
+        keyframes_pending=st.keyframes_pending,
     )  # fmt: skip
 
 
@@ -138,7 +150,8 @@ def status_from_proto(msg: slam_pb2.TrackerStatus) -> RunStatus:
     return RunStatus(
         run=msg.run, state=_state_from_proto(msg.state, f"status of run {msg.run!r}"), reason=msg.reason,
         frames_seen=msg.frames_seen, frames_lost=msg.frames_lost, keyframes=msg.keyframes, map_points=msg.map_points,
-        last_frame_index=msg.last_frame_index, timestamp=msg.timestamp,
+        last_frame_index=msg.last_frame_index, timestamp=msg.timestamp, frames_dropped=msg.frames_dropped,
+        keyframes_pending=msg.keyframes_pending,
     )  # fmt: skip
 
 

@@ -98,14 +98,18 @@ class NewKeyframe(_message.Message):
     def __init__(self, run: _Optional[str] = ..., keyframe: _Optional[_Union[KeyframeState, _Mapping]] = ..., visible_delta: _Optional[_Mapping[int, int]] = ..., found_delta: _Optional[_Mapping[int, int]] = ...) -> None: ...
 
 class InitialMap(_message.Message):
-    __slots__ = ("run", "keyframes", "points")
+    __slots__ = ("run", "keyframes", "points", "image_width", "image_height")
     RUN_FIELD_NUMBER: _ClassVar[int]
     KEYFRAMES_FIELD_NUMBER: _ClassVar[int]
     POINTS_FIELD_NUMBER: _ClassVar[int]
+    IMAGE_WIDTH_FIELD_NUMBER: _ClassVar[int]
+    IMAGE_HEIGHT_FIELD_NUMBER: _ClassVar[int]
     run: str
     keyframes: _containers.RepeatedCompositeFieldContainer[KeyframeState]
     points: _containers.RepeatedCompositeFieldContainer[MapPointState]
-    def __init__(self, run: _Optional[str] = ..., keyframes: _Optional[_Iterable[_Union[KeyframeState, _Mapping]]] = ..., points: _Optional[_Iterable[_Union[MapPointState, _Mapping]]] = ...) -> None: ...
+    image_width: int
+    image_height: int
+    def __init__(self, run: _Optional[str] = ..., keyframes: _Optional[_Iterable[_Union[KeyframeState, _Mapping]]] = ..., points: _Optional[_Iterable[_Union[MapPointState, _Mapping]]] = ..., image_width: _Optional[int] = ..., image_height: _Optional[int] = ...) -> None: ...
 
 class ResetMap(_message.Message):
     __slots__ = ("run",)
@@ -114,7 +118,7 @@ class ResetMap(_message.Message):
     def __init__(self, run: _Optional[str] = ...) -> None: ...
 
 class MapUpdate(_message.Message):
-    __slots__ = ("run", "seq", "keyframes", "points", "removed_points", "removed_keyframes", "replaced_points", "processed_keyframe")
+    __slots__ = ("run", "seq", "keyframes", "points", "removed_points", "removed_keyframes", "replaced_points", "processed_keyframe", "map_missing")
     class ReplacedPointsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -130,6 +134,7 @@ class MapUpdate(_message.Message):
     REMOVED_KEYFRAMES_FIELD_NUMBER: _ClassVar[int]
     REPLACED_POINTS_FIELD_NUMBER: _ClassVar[int]
     PROCESSED_KEYFRAME_FIELD_NUMBER: _ClassVar[int]
+    MAP_MISSING_FIELD_NUMBER: _ClassVar[int]
     run: str
     seq: int
     keyframes: _containers.RepeatedCompositeFieldContainer[KeyframeState]
@@ -138,10 +143,11 @@ class MapUpdate(_message.Message):
     removed_keyframes: _containers.RepeatedScalarFieldContainer[int]
     replaced_points: _containers.ScalarMap[int, int]
     processed_keyframe: int
-    def __init__(self, run: _Optional[str] = ..., seq: _Optional[int] = ..., keyframes: _Optional[_Iterable[_Union[KeyframeState, _Mapping]]] = ..., points: _Optional[_Iterable[_Union[MapPointState, _Mapping]]] = ..., removed_points: _Optional[_Iterable[int]] = ..., removed_keyframes: _Optional[_Iterable[int]] = ..., replaced_points: _Optional[_Mapping[int, int]] = ..., processed_keyframe: _Optional[int] = ...) -> None: ...
+    map_missing: bool
+    def __init__(self, run: _Optional[str] = ..., seq: _Optional[int] = ..., keyframes: _Optional[_Iterable[_Union[KeyframeState, _Mapping]]] = ..., points: _Optional[_Iterable[_Union[MapPointState, _Mapping]]] = ..., removed_points: _Optional[_Iterable[int]] = ..., removed_keyframes: _Optional[_Iterable[int]] = ..., replaced_points: _Optional[_Mapping[int, int]] = ..., processed_keyframe: _Optional[int] = ..., map_missing: _Optional[bool] = ...) -> None: ...
 
 class Pose(_message.Message):
-    __slots__ = ("run", "frame_index", "timestamp", "T_wc", "state", "reason", "is_keyframe", "keyframe_id")
+    __slots__ = ("run", "frame_index", "timestamp", "T_wc", "state", "reason", "is_keyframe", "keyframe_id", "ref_kf", "T_cr")
     RUN_FIELD_NUMBER: _ClassVar[int]
     FRAME_INDEX_FIELD_NUMBER: _ClassVar[int]
     TIMESTAMP_FIELD_NUMBER: _ClassVar[int]
@@ -150,6 +156,8 @@ class Pose(_message.Message):
     REASON_FIELD_NUMBER: _ClassVar[int]
     IS_KEYFRAME_FIELD_NUMBER: _ClassVar[int]
     KEYFRAME_ID_FIELD_NUMBER: _ClassVar[int]
+    REF_KF_FIELD_NUMBER: _ClassVar[int]
+    T_CR_FIELD_NUMBER: _ClassVar[int]
     run: str
     frame_index: int
     timestamp: float
@@ -158,10 +166,12 @@ class Pose(_message.Message):
     reason: str
     is_keyframe: bool
     keyframe_id: int
-    def __init__(self, run: _Optional[str] = ..., frame_index: _Optional[int] = ..., timestamp: _Optional[float] = ..., T_wc: _Optional[_Union[_common_pb2.Transform, _Mapping]] = ..., state: _Optional[_Union[TrackingState, str]] = ..., reason: _Optional[str] = ..., is_keyframe: _Optional[bool] = ..., keyframe_id: _Optional[int] = ...) -> None: ...
+    ref_kf: int
+    T_cr: _common_pb2.Transform
+    def __init__(self, run: _Optional[str] = ..., frame_index: _Optional[int] = ..., timestamp: _Optional[float] = ..., T_wc: _Optional[_Union[_common_pb2.Transform, _Mapping]] = ..., state: _Optional[_Union[TrackingState, str]] = ..., reason: _Optional[str] = ..., is_keyframe: _Optional[bool] = ..., keyframe_id: _Optional[int] = ..., ref_kf: _Optional[int] = ..., T_cr: _Optional[_Union[_common_pb2.Transform, _Mapping]] = ...) -> None: ...
 
 class TrackerStatus(_message.Message):
-    __slots__ = ("run", "state", "reason", "frames_seen", "frames_lost", "keyframes", "map_points", "last_frame_index", "timestamp")
+    __slots__ = ("run", "state", "reason", "frames_seen", "frames_lost", "keyframes", "map_points", "last_frame_index", "timestamp", "frames_dropped", "keyframes_pending")
     RUN_FIELD_NUMBER: _ClassVar[int]
     STATE_FIELD_NUMBER: _ClassVar[int]
     REASON_FIELD_NUMBER: _ClassVar[int]
@@ -171,6 +181,8 @@ class TrackerStatus(_message.Message):
     MAP_POINTS_FIELD_NUMBER: _ClassVar[int]
     LAST_FRAME_INDEX_FIELD_NUMBER: _ClassVar[int]
     TIMESTAMP_FIELD_NUMBER: _ClassVar[int]
+    FRAMES_DROPPED_FIELD_NUMBER: _ClassVar[int]
+    KEYFRAMES_PENDING_FIELD_NUMBER: _ClassVar[int]
     run: str
     state: TrackingState
     reason: str
@@ -180,4 +192,6 @@ class TrackerStatus(_message.Message):
     map_points: int
     last_frame_index: int
     timestamp: float
-    def __init__(self, run: _Optional[str] = ..., state: _Optional[_Union[TrackingState, str]] = ..., reason: _Optional[str] = ..., frames_seen: _Optional[int] = ..., frames_lost: _Optional[int] = ..., keyframes: _Optional[int] = ..., map_points: _Optional[int] = ..., last_frame_index: _Optional[int] = ..., timestamp: _Optional[float] = ...) -> None: ...
+    frames_dropped: int
+    keyframes_pending: int
+    def __init__(self, run: _Optional[str] = ..., state: _Optional[_Union[TrackingState, str]] = ..., reason: _Optional[str] = ..., frames_seen: _Optional[int] = ..., frames_lost: _Optional[int] = ..., keyframes: _Optional[int] = ..., map_points: _Optional[int] = ..., last_frame_index: _Optional[int] = ..., timestamp: _Optional[float] = ..., frames_dropped: _Optional[int] = ..., keyframes_pending: _Optional[int] = ...) -> None: ...

@@ -67,7 +67,10 @@ def cmd_run(args) -> int:
     if args.eval:
         if s.groundtruth is None:
             raise DatasetError(f"{args.dataset}: no ground truth found to evaluate against")
-        _evaluate(s.files["trajectory"], s.groundtruth, Path(args.out))
+        if s.tracked < 3:
+            print(f"not evaluated: only {s.tracked} frames were tracked (see {s.files['states']} for why)")
+        else:
+            _evaluate(s.files["trajectory"], s.groundtruth, Path(args.out))
     return 1 if s.stopped_early else 0
 
 

@@ -40,6 +40,7 @@ class TrackerConfig:
     init_min_keypoints: int = 100
     init_min_matches: int = 100
     init_window: int = 100
+    init_min_shift_px: float = 1.0  # below this median feature motion the two views cannot initialize
     init_seed: int = 0
     init_iterations: int = 200
     motion_model_th: float = 15.0  # ORB-SLAM2 monocular search radius for the motion model
@@ -184,6 +185,12 @@ class Tracker:
         ok = matches >= 0
         self.prev_matched[ok] = frame.uvu[matches[ok]]
         i1 = np.flatnonzero(ok)
+        shift = float(np.median(np.linalg.norm(frame.uvu[matches[i1]] - self.init_ref.uvu[i1], axis=1)))
+        if shift < cfg.init_min_shift_px:
+            # a still camera gives an identity homography: say so rather than report a degenerate solve
+            self.reason = (f"no camera motion yet: matched features moved {shift:.2f} px (median) since the reference "
+                           f"frame, need {cfg.init_min_shift_px:.1f} px of parallax to initialize")
+            return
         kwargs = {"run_job": self.run_job} if self.run_job is not None else {}
         try:
             res = initialize(self.init_ref.uvu[i1], frame.uvu[matches[i1]], self.camera.K, sigma=1.0,

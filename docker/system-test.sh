@@ -39,6 +39,7 @@ worker_ids() { compose ps -q accel-worker | while read -r c; do docker inspect -
 summary() {
     local rc=$?
     trap - EXIT
+    docker rm -f systest-outside-worker >/dev/null 2>&1 || true
     if [ "${SYSTEST_KEEP:-0}" != 1 ] && docker info >/dev/null 2>&1; then
         step "teardown: compose down -v" compose down -v --remove-orphans -t 10 >/dev/null 2>&1 || true
         [ "$ENGINE_OURS" = 1 ] && { step "engine stop (by PID)" docker/engine.sh stop || true; }
@@ -96,6 +97,19 @@ VICTIM=$(compose ps -q accel-worker); VICTIM=${VICTIM%%$'\n'*}   # no `| head`: 
 step "docker kill of one worker mid-run: no job lost" \
     check jobs --api "$API" --router "$ROUTER" --jobs 10 --stop-after 3 --stop-cmd "docker kill $VICTIM"
 step "GET /workers: 2 serving after the kill" check workers --api "$API" --expect 2
+
+# -- a worker outside compose (as on another host: docs/deploy.md) joins through the published router port
+OUTSIDE=systest-outside-worker
+outside_worker_start() {
+    docker rm -f "$OUTSIDE" >/dev/null 2>&1 || true
+    docker run -d --init --name "$OUTSIDE" --network host -e HETSLAM_WORKER_CONNECT="$ROUTER" \
+        -e HETSLAM_WORKER_WORKER_ID="$OUTSIDE" "hetslam/accel-worker:$HETSLAM_TAG" >/dev/null
+}
+step "docker run a worker outside compose" outside_worker_start
+step "GET /workers: the outside worker joined (3 serving)" check workers --api "$API" --expect 3
+step "jobs: the outside worker serves" check jobs --api "$API" --router "$ROUTER" --jobs 6 --served-by "$OUTSIDE"
+step "docker stop of the outside worker (SIGTERM: it withdraws and exits)" quiet outside-stop docker stop -t 10 "$OUTSIDE"
+step "GET /workers: 2 serving again" check workers --api "$API" --expect 2
 
 # -- the store volume survives down / up -------------------------------------------------------
 store_put() { compose run --rm --no-deps -T api python - store-put --db /data/hetslam-runs.db --run systest-volume --frames 50 < tests/system/checks.py; }

@@ -42,7 +42,11 @@ summary() {
     docker rm -f systest-outside-worker >/dev/null 2>&1 || true
     if [ "${SYSTEST_KEEP:-0}" != 1 ] && docker info >/dev/null 2>&1; then
         step "teardown: compose down -v" compose down -v --remove-orphans -t 10 >/dev/null 2>&1 || true
-        [ "$ENGINE_OURS" = 1 ] && { step "engine stop (by PID)" docker/engine.sh stop || true; }
+        if [ "$ENGINE_OURS" = 1 ]; then
+            # our engine's data root is a cache: drop the images this run's rebuilds left untagged
+            docker image prune -f >/dev/null 2>&1 || true
+            step "engine stop (by PID)" docker/engine.sh stop || true
+        fi
     fi
     echo
     echo "system test steps (wall s):"

@@ -10,6 +10,7 @@ runs inside a service container (its source is piped to `python -` there).
         [--stop-after K --stop-cmd "docker kill C"]   # a worker dies mid-run: no job may be lost
     python - store-put --db /data/hetslam-runs.db --run NAME --frames 50 < tests/system/checks.py
     python tests/system/checks.py store-get --api URL --run NAME --frames 50
+    python tests/system/checks.py trajectory --api URL --run NAME --dataset DIR --reference out/run/trajectory.tum
 """
 
 from __future__ import annotations
@@ -160,6 +161,42 @@ def cmd_store_get(args) -> int:
     return 0
 
 
+def cmd_trajectory(args) -> int:
+    """The run served over REST has a record for every frame of the dataset, and its ATE against
+    the ground truth is within --tolerance (relative) of the in-process run's (--reference)."""
+    import tempfile
+    from pathlib import Path
+
+    from hetslam.eval import evaluate
+    from hetslam.io import open_dataset
+
+    ds = open_dataset(args.dataset)
+    if ds.groundtruth_path is None:
+        raise CheckFailed(f"dataset {args.dataset} has no ground truth")
+    frames = get_json(f"{args.api}/runs/{args.run}/trajectory?format=json&all_frames=true")
+    indices = sorted(p["frame_index"] for p in frames["poses"])
+    if indices != list(range(len(ds))):
+        missing = sorted(set(range(len(ds))) - set(indices))
+        raise CheckFailed(f"run {args.run}: {len(indices)} frame records over REST for {len(ds)} frames; missing {missing[:20]}")
+    posed = sum(p["T_wc"] is not None for p in frames["poses"])
+    try:
+        with urllib.request.urlopen(f"{args.api}/runs/{args.run}/trajectory?format=tum", timeout=10) as r:
+            text = r.read().decode()
+    except (urllib.error.URLError, OSError) as exc:
+        raise CheckFailed(f"GET trajectory?format=tum: {exc}") from None
+    with tempfile.TemporaryDirectory() as tmp:
+        served = Path(tmp) / "served.tum"
+        served.write_text(text)
+        got = evaluate(served, ds.groundtruth_path)
+    ref = evaluate(args.reference, ds.groundtruth_path)
+    rel = abs(got["ate_rmse_m"] - ref["ate_rmse_m"]) / ref["ate_rmse_m"]
+    print(f"run {args.run}: {len(indices)} frames, {posed} posed; ATE {got['ate_rmse_m']:.3f} m over {got['matched_poses']} poses "
+          f"vs in-process {ref['ate_rmse_m']:.3f} m over {ref['matched_poses']} ({100 * rel:.1f} % apart, allowed {100 * args.tolerance:.0f} %)")  # fmt: skip
+    if rel > args.tolerance:
+        raise CheckFailed(f"ATE {got['ate_rmse_m']:.3f} m is {100 * rel:.1f} % from the in-process {ref['ate_rmse_m']:.3f} m")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="checks.py", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -186,6 +223,13 @@ def main(argv: list[str] | None = None) -> int:
     sg.add_argument("--run", required=True)
     sg.add_argument("--frames", type=int, default=50)
     sg.set_defaults(func=cmd_store_get)
+    t = sub.add_parser("trajectory", help="every frame over REST; ATE within a tolerance of the in-process run")
+    t.add_argument("--api", required=True)
+    t.add_argument("--run", required=True)
+    t.add_argument("--dataset", required=True)
+    t.add_argument("--reference", required=True, help="the in-process run's trajectory (TUM), e.g. out/run/trajectory.tum")
+    t.add_argument("--tolerance", type=float, default=0.10)
+    t.set_defaults(func=cmd_trajectory)
     args = p.parse_args(argv)
     try:
         return args.func(args)

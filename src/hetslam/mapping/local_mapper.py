@@ -33,7 +33,7 @@ def keyframe_from_state(s: KeyFrameState) -> KeyFrame:
 
 class LocalMapper:
     def __init__(self, camera: PinholeCamera, pyramid: ScalePyramid, emit: Callable[[object], None], run: str = "default",
-                 local_ba: bool = True) -> None:
+                 local_ba: bool = True, loop_closer=None) -> None:
         self.camera = camera
         self.pyramid = pyramid
         self.emit = emit
@@ -43,12 +43,25 @@ class LocalMapper:
         self.queue: deque[NewKeyFrame] = deque()
         self.busy = False
         self.timings: list[dict[str, float]] = []
+        # Loop closing runs in this thread right after each keyframe (hetslam.loop.LoopCloser); None: off.
+        self.loop_closer = loop_closer
         self._new_map()
 
     def _new_map(self) -> None:
         self.map = Map(self.pyramid, self.run)
         self.recent: dict[int, int] = {}
         self.first_kf = -1
+
+    def adopt_map(self, the_map: Map, loop_edges=()) -> None:
+        """Own an existing (loaded) map and continue it: new point ids continue past its ids."""
+        self.queue.clear()
+        self.map = the_map
+        self.recent = {}
+        roots = [k for k in the_map.keyframes if the_map.parent.get(k, -1) not in the_map.keyframes]
+        self.first_kf = min(roots) if roots else -1
+        self.point_ids.skip_past(the_map.points)
+        if self.loop_closer is not None:
+            self.loop_closer.adopt(the_map, loop_edges)
 
     @property
     def idle(self) -> bool:
@@ -80,7 +93,11 @@ class LocalMapper:
             return False
         self.busy = True
         try:
-            self._process(self.queue.popleft())
+            msg = self.queue.popleft()
+            self._process(msg)
+            if self.loop_closer is not None and msg.keyframe.id in self.map.keyframes:
+                if self.loop_closer.process(self.map, msg.keyframe.id, self.first_kf):
+                    self.emit(self.map.take_update(processed_keyframe=msg.keyframe.id))
         finally:
             self.busy = False
         return True

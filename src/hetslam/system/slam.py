@@ -52,7 +52,8 @@ class SlamSystem:
     "sync" — the mapper processes each keyframe before the next frame (repeatable)."""
 
     def __init__(self, settings: Settings, run: str = "default", mode: str = "offline",
-                 run_job: Callable | None = None, local_ba: bool = True, **tracker_overrides) -> None:
+                 run_job: Callable | None = None, local_ba: bool = True, relocalization: bool = False,
+                 loop_closing: bool = False, vocabulary=None, load_map=None, **tracker_overrides) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.settings = settings
@@ -61,10 +62,30 @@ class SlamSystem:
         self.concurrent = mode != "sync"
         self.to_mapper = InMemoryChannel()
         self.to_tracker = InMemoryChannel()
+        # Relocalization, loop closing and a loaded map need the vocabulary (default: the shipped one).
+        if vocabulary is None and (relocalization or loop_closing or load_map is not None):
+            from hetslam.vocab import load_default_vocabulary
+
+            vocabulary = load_default_vocabulary()
+        self.vocabulary = vocabulary
+        self.relocalizer = None
+        if relocalization:
+            from hetslam.tracking.relocalization import Relocalizer
+
+            self.relocalizer = Relocalizer(vocabulary)
         self.tracker = Tracker(settings.camera, tracker_config(settings, **tracker_overrides), self.to_mapper.send,
                                run=run, run_job=run_job, mapper_idle=self._mapper_idle,
-                               wait_for_mapper=self._wait_mapper_idle if mode == "offline" else None)
-        self.mapper = LocalMapper(settings.camera, self.tracker.pyramid, self.to_tracker.send, run=run, local_ba=local_ba)
+                               wait_for_mapper=self._wait_mapper_idle if mode == "offline" else None,
+                               relocalize=self.relocalizer)
+        loop_closer = None
+        if loop_closing:
+            from hetslam.loop.loop_closer import LoopCloser
+
+            loop_closer = LoopCloser(settings.camera, vocabulary)
+        self.mapper = LocalMapper(settings.camera, self.tracker.pyramid, self.to_tracker.send, run=run, local_ba=local_ba,
+                                  loop_closer=loop_closer)
+        if load_map is not None:
+            self._adopt_loaded_map(load_map)
         self.records: list[FrameRecord] = []
         self._stop = threading.Event()
         self._error: BaseException | None = None
@@ -72,6 +93,17 @@ class SlamSystem:
         if self.concurrent:
             self._thread = threading.Thread(target=self._mapper_loop, name=f"mapper-{run}", daemon=True)
             self._thread.start()
+
+    def _adopt_loaded_map(self, path) -> None:
+        """Tracker and mapper each get their own copy of a saved map (the replica and the owner)."""
+        from hetslam.map.persistence import load_map
+
+        kw = {"camera": self.settings.camera, "pyramid": self.tracker.pyramid, "vocabulary": self.vocabulary,
+              "run": self.run}
+        tracker_copy = load_map(path, **kw)
+        mapper_copy = load_map(path, **kw)
+        self.tracker.adopt_map(tracker_copy.map)
+        self.mapper.adopt_map(mapper_copy.map, loop_edges=mapper_copy.loop_edges)
 
     # ---- mapper side -------------------------------------------------------------------------
     def _mapper_idle(self) -> bool:

@@ -172,7 +172,8 @@ class LoopCloser:
                 self._groups = []
                 self._since_loop = 0
                 changed = True
-        timing["loop_closing_total"] = (time.perf_counter() - t0) * 1e3
+        # the three blocks of the paper's row; the global BA (a thread of its own in ORB-SLAM2) is apart
+        timing["loop_closing_total"] = sum(timing.get(k, 0.0) for k in TIMING_BLOCKS[:3])
         self.timings.append(timing)
         return changed
 

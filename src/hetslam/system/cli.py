@@ -25,6 +25,13 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stop-on-bad-frame", action="store_true", help="stop at an unreadable frame instead of skipping it")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--eval", action="store_true", help="evaluate against the dataset's ground truth afterwards")
+    p.add_argument("--no-loop-closing", action="store_true", help="do not detect and close loops")
+    p.add_argument("--no-relocalization", action="store_true", help="stay LOST instead of relocalizing")
+    p.add_argument("--vocabulary", help="ORB vocabulary file (.hsv) for place recognition (default: the shipped one)")
+    p.add_argument("--save-map", metavar="FILE", help="write the final map to FILE (.hsmap; atomic: temp file + rename)")
+    p.add_argument("--load-map", metavar="FILE", help="start from a map saved with --save-map")
+    p.add_argument("--localize-only", action="store_true",
+                   help="track against the loaded map without mapping: no new keyframes or points (needs --load-map)")
     p.set_defaults(func=cmd_run)
 
     d = sub.add_parser("demo", help="render a simulator sequence, run SLAM on it, evaluate, print where outputs are")
@@ -38,7 +45,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 def _print_summary(s: RunSummary) -> None:
     first = "never" if s.first_ok is None else f"at frame {s.first_ok}"
     print(f"frames: {s.frames}  tracked: {s.tracked}  initialized: {first}  keyframes: {s.keyframes}  "
-          f"map points: {s.map_points}  bad frames skipped: {s.bad_frames}")
+          f"map points: {s.map_points}  bad frames skipped: {s.bad_frames}  loops closed: {s.loops}  "
+          f"relocalizations: {s.relocalizations}")
     if s.stopped_early:
         print(f"stopped early at a bad frame: {s.stopped_early}")
     for name, path in s.files.items():
@@ -62,7 +70,9 @@ def _evaluate(traj: Path, gt: Path, out: Path) -> dict:
 def cmd_run(args) -> int:
     s = run_dataset(args.dataset, args.out, settings=args.settings, mode=args.mode,
                     max_frames=args.max_frames, stop_on_bad_frame=args.stop_on_bad_frame,
-                    progress=not args.no_progress)
+                    progress=not args.no_progress, loop_closing=not args.no_loop_closing,
+                    relocalization=not args.no_relocalization, vocabulary=args.vocabulary, save_map=args.save_map,
+                    load_map=args.load_map, localize_only=args.localize_only)
     _print_summary(s)
     if args.eval:
         if s.groundtruth is None:

@@ -23,11 +23,22 @@ MAPPING_BLOCKS = [
     ("keyframe_culling", "KeyFrame Culling"),
     ("local_mapping_total", "Total (ms)"),
 ]
+# Loop closing per keyframe (ORB-SLAM2 LoopClosing::Run). The paper gives one figure for the three blocks
+# together (3.80 ms); each block's mean is over the keyframes that ran it (Compute Sim3 only with consistent
+# candidates, Loop Correction and the global BA only for accepted loops).
+LOOP_BLOCKS = [
+    ("candidate_detection", "Candidate Detection"),
+    ("compute_sim3", "Compute Sim3"),
+    ("loop_correction", "Loop Correction (fusion + essential graph)"),
+    ("global_ba", "Global BA (after a loop; not in the paper's row)"),
+    ("loop_closing_total", "Total (ms, without the global BA)"),
+]
 # The paper's Table 1 (ORB-SLAM2 on TUM1, Intel i5 laptop), shown beside ours for reference.
 PAPER_TABLE1_LAPTOP = {
     "orb_extraction": 19.58, "initial_pose_estimation": 26.03, "track_local_map": 6.42, "tracking_total": 52.03,
     "new_keyframe_processing": 16.87, "map_point_culling_new_points": 103.31, "local_ba": 156.45,
     "keyframe_culling": 6.97, "local_mapping_total": 283.60,
+    "loop_closing_total": 3.80,  # "Candidate Detection - Compute Sim3 - Loop Corrector", one figure
 }
 
 
@@ -40,24 +51,32 @@ def summarize(samples: list[dict[str, float]], keys: list[str]) -> dict[str, dic
     return out
 
 
-def timing_report(tracking: list[dict[str, float]], mapping: list[dict[str, float]]) -> dict:
-    return {
+def timing_report(tracking: list[dict[str, float]], mapping: list[dict[str, float]],
+                  loop_closing: list[dict[str, float]] | None = None) -> dict:
+    report = {
         "tracking": summarize(tracking, [k for k, _ in TRACKING_BLOCKS]),
         "local_mapping": summarize(mapping, [k for k, _ in MAPPING_BLOCKS]),
         "waiting_for_mapper": summarize(tracking, ["waiting_for_mapper"])["waiting_for_mapper"],
         "paper_table1_laptop_mean_ms": PAPER_TABLE1_LAPTOP,
     }
+    if loop_closing is not None:
+        report["loop_closing"] = summarize(loop_closing, [k for k, _ in LOOP_BLOCKS])
+    return report
 
 
 def timing_markdown(report: dict) -> str:
     lines = ["# Per-block timing (layout of the paper's Table 1)", "",
              "| thread | block | mean ms | median ms | n | paper (i5 laptop, mean ms) |",
              "| --- | --- | ---: | ---: | ---: | ---: |"]
-    for thread, blocks, key in (("Tracking", TRACKING_BLOCKS, "tracking"), ("Local Mapping", MAPPING_BLOCKS, "local_mapping")):
+    sections = [("Tracking", TRACKING_BLOCKS, "tracking"), ("Local Mapping", MAPPING_BLOCKS, "local_mapping")]
+    if "loop_closing" in report:
+        sections.append(("Loop Closing", LOOP_BLOCKS, "loop_closing"))
+    for thread, blocks, key in sections:
         for k, label in blocks:
             s = report[key][k]
+            paper = PAPER_TABLE1_LAPTOP.get(k)
             lines.append(f"| {thread} | {label} | {s['mean_ms']:.2f} | {s['median_ms']:.2f} | {s['count']} | "
-                         f"{PAPER_TABLE1_LAPTOP[k]:.2f} |")
+                         f"{'' if paper is None else f'{paper:.2f}'} |")
     w = report.get("waiting_for_mapper")
     if w and w["count"]:
         lines += ["", f"Frames also waited for a busy mapper before inserting a keyframe (offline mode, not counted "
@@ -93,7 +112,9 @@ def write_outputs(out: Path, system) -> dict[str, Path]:
     files["map"] = out / "map.ply"
     write_states(out / "states.csv", system.records)
     files["states"] = out / "states.csv"
-    report = timing_report([r.timings_ms for r in system.records], system.mapper.timings)
+    lc = getattr(system.mapper, "loop_closer", None)
+    report = timing_report([r.timings_ms for r in system.records], system.mapper.timings,
+                           lc.timings if lc is not None else None)
     (out / "timing.json").write_text(json.dumps(report, indent=2))
     (out / "timing.md").write_text(timing_markdown(report))
     files["timing"] = out / "timing.md"

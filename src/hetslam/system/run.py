@@ -9,7 +9,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from hetslam.errors import FrameError, SettingsError
+from hetslam.errors import FrameError, HetslamError, SettingsError
 from hetslam.io import find_settings, load_settings, open_dataset
 from hetslam.system.outputs import write_outputs
 from hetslam.system.slam import SlamSystem
@@ -28,6 +28,8 @@ class RunSummary:
     files: dict[str, Path]
     groundtruth: Path | None
     stopped_early: str = ""
+    loops: int = 0
+    relocalizations: int = 0
 
 
 def resolve_settings(dataset_root: Path, settings: str | None) -> Path:
@@ -42,13 +44,24 @@ def resolve_settings(dataset_root: Path, settings: str | None) -> Path:
 
 def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = None, mode: str = "offline",
                 max_frames: int | None = None, stop_on_bad_frame: bool = False, progress: bool = True,
-                run_job=None, **tracker_overrides) -> RunSummary:
+                run_job=None, loop_closing: bool = True, relocalization: bool = True, vocabulary=None,
+                save_map: str | Path | None = None, load_map: str | Path | None = None, localize_only: bool = False,
+                **tracker_overrides) -> RunSummary:
+    """vocabulary: a .hsv file (default: the shipped one); save_map: write the final map there;
+    load_map: start from a saved map; localize_only: track against it without mapping (needs load_map)."""
+    if localize_only and load_map is None:
+        raise HetslamError("--localize-only tracks against a saved map: pass --load-map FILE")
     ds = open_dataset(dataset)
     settings_path = resolve_settings(Path(dataset), settings)
     cfg = load_settings(settings_path)
     width, height = ds.image_size
     cfg = cfg.with_image_size(width, height)
-    system = SlamSystem(cfg, run=Path(dataset).name, mode=mode, run_job=run_job, **tracker_overrides)
+    vocab, vocab_name = _vocabulary(vocabulary, needed=loop_closing or relocalization or load_map or save_map)
+    if localize_only:
+        tracker_overrides["localize_only"] = True
+    system = SlamSystem(cfg, run=Path(dataset).name, mode=mode, run_job=run_job, relocalization=relocalization,
+                        loop_closing=loop_closing and not localize_only, vocabulary=vocab, load_map=load_map,
+                        **tracker_overrides)
     out = Path(out)
     bad, stopped = 0, ""
     n = len(ds) if max_frames is None else min(max_frames, len(ds))
@@ -76,9 +89,29 @@ def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = Non
         bar.close()
         system.close()
         files = write_outputs(out, system)  # whatever was computed reaches the disk, also on an error
+    if save_map is not None:
+        from hetslam.map.persistence import save_map as write_map
+
+        lc = system.mapper.loop_closer
+        files["saved_map"] = write_map(system.mapper.map, save_map, cfg.camera, vocab, vocab_name,
+                                       loop_edges=sorted(lc.loop_edges) if lc is not None else ())
     ok = [r for r in system.records if r.state == "OK"]
     return RunSummary(
         frames=len(system.records), tracked=len(ok), bad_frames=bad, first_ok=ok[0].index if ok else None,
         keyframes=len(system.mapper.map.keyframes), map_points=len(system.mapper.map.points), files=files,
         groundtruth=ds.groundtruth_path, stopped_early=stopped,
+        loops=len(system.mapper.loop_closer.loops) if system.mapper.loop_closer is not None else 0,
+        relocalizations=sum(a.ok for a in system.relocalizer.attempts) if system.relocalizer is not None else 0,
     )
+
+
+def _vocabulary(path, needed) -> tuple[object | None, str]:
+    """The vocabulary file given (errors name it), else the shipped one when a part needs it."""
+    from hetslam.vocab import default_vocabulary_path, load_vocabulary
+
+    if path is not None:
+        return load_vocabulary(path), Path(path).name
+    if not needed:
+        return None, ""
+    default = default_vocabulary_path()
+    return load_vocabulary(default), default.name

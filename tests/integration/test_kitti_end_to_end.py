@@ -26,9 +26,9 @@ def test_initializes_early_and_never_loses_track(kitti_run):
     with open(out / "states.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 160
-    ok = [int(r["frame"]) for r in rows if r["state"] == "OK"]
-    assert ok, "never initialized"
-    first = min(ok)
+    init = [int(r["frame"]) for r in rows if r["reason"].startswith("initialized with")]
+    assert init, "never initialized"
+    first = init[0]
     assert first < 20, f"initialized only at frame {first}"
     after = [r for r in rows if int(r["frame"]) > first]
     lost = [(r["frame"], r["state"], r["reason"]) for r in after if r["state"] != "OK"]

@@ -6,7 +6,7 @@ MapUpdate messages (take_update); the tracker keeps a replica and applies them (
 
 from __future__ import annotations
 
-from collections import Counter
+from collections import Counter, defaultdict
 
 import numpy as np
 
@@ -30,7 +30,7 @@ class Map:
         self.culled_rel: dict[int, tuple[int, np.ndarray]] = {}
         # Covisibility weights (shared points per keyframe pair), kept up to date on every observation
         # change so neighbour queries cost a sort, not a pass over all points (ORB-SLAM2's connections).
-        self._covis: dict[int, Counter] = {}
+        self._covis: defaultdict[int, Counter] = defaultdict(Counter)
         self._merged_into: dict[int, int] = {}  # every replacement ever made, for resolve()
         self._seq = 0
         self._reset_changes()
@@ -126,23 +126,27 @@ class Map:
         if kf_id in p.observations:
             p.observations[kf_id] = idx
             return
-        mine = self._covis.setdefault(kf_id, Counter())
+        covis = self._covis
+        mine = covis[kf_id]
         for other in p.observations:
             mine[other] += 1
-            self._covis.setdefault(other, Counter())[kf_id] += 1
+            covis[other][kf_id] += 1
         p.observations[kf_id] = idx
 
     def _unlink(self, p: MapPoint, kf_id: int) -> int | None:
         idx = p.observations.pop(kf_id, None)
         if idx is None:
             return None
-        mine = self._covis.get(kf_id)
+        covis = self._covis
+        mine = covis[kf_id]
         for other in p.observations:
-            for a, b in ((mine, other), (self._covis.get(other), kf_id)):
-                if a is not None:
-                    a[b] -= 1
-                    if a[b] <= 0:
-                        del a[b]
+            theirs = covis[other]
+            mine[other] -= 1
+            if mine[other] <= 0:
+                del mine[other]
+            theirs[kf_id] -= 1
+            if theirs[kf_id] <= 0:
+                del theirs[kf_id]
         return idx
 
     # ---- building ----------------------------------------------------------------------------
@@ -250,15 +254,15 @@ class Map:
             p = self.points.get(int(kf.point_ids[idx]))
             if p is not None:
                 self._unlink(p, kf_id)
-        for other in self._covis.pop(kf_id, Counter()):
-            self._covis.get(other, Counter()).pop(kf_id, None)
+        for other in self._covis.pop(kf_id, {}):
+            self._covis[other].pop(kf_id, None)
         self.parent.pop(kf_id, None)
         self.dirty_kfs.discard(kf_id)
 
     # ---- queries -----------------------------------------------------------------------------
     def covisibility(self, kf_id: int) -> Counter:
         """Other keyframes sharing points with kf_id, with the number of shared points."""
-        return Counter({k: w for k, w in self._covis.get(kf_id, Counter()).items() if k in self.keyframes})
+        return self._covis.get(kf_id, Counter())  # read-only view: kept exact by _link/_unlink
 
     def best_covisibles(self, kf_id: int, n: int | None = None, min_weight: int = COVISIBILITY_MIN_WEIGHT) -> list[int]:
         """Covisible keyframes by decreasing weight; if none reaches min_weight, the best one (ORB-SLAM2)."""

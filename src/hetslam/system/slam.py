@@ -149,6 +149,7 @@ class SlamSystem:
             for rec in self.records:
                 if rec.index == ref_index:
                     rec.state, rec.ref_kf, rec.T_cr = TrackingState.OK.value, kf0, np.eye(4)
+                    rec.reason = "first keyframe of the initial map"
         self.records.append(FrameRecord(index, timestamp, res.state.value, res.reason, res.n_tracked, res.ref_kf,
                                         res.T_cr, res.T_cw, res.timings_ms))
         if not self.concurrent:

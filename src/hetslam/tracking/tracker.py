@@ -353,14 +353,9 @@ class Tracker:
         in_frame = set(int(i) for i in frame.point_ids[frame.point_ids >= 0])
         for pid in in_frame:
             self.visible_delta[pid] += 1
-        cand: list[int] = []
-        seen = set(in_frame)
-        for k in local_kfs:
-            for pid in self.map.keyframes[k].tracked_points():
-                pid = int(pid)
-                if pid not in seen and pid in self.map.points:
-                    seen.add(pid)
-                    cand.append(pid)
+        ids = np.unique(np.concatenate([self.map.keyframes[k].point_ids for k in local_kfs] or [np.zeros(0, np.int64)]))
+        ids = ids[ids >= 0]
+        cand = [int(i) for i in ids[~np.isin(ids, np.fromiter(in_frame, np.int64, len(in_frame)))]]
         if cand:
             arr = self.map.point_arrays(cand)
             proj = project_points(arr["pos"], frame.T_cw, self.camera, self.pyramid, arr["normal"], arr["min_dist"],

@@ -31,5 +31,6 @@ ENV HETSLAM_SETTINGS_DIR=/opt/hetslam/settings
 USER hetslam
 WORKDIR /home/hetslam
 VOLUME /data
-# TODO(services): the mapper's entry point, e.g. ["python", "-m", "hetslam.mapping.service"]
-CMD ["python", "-c", "raise SystemExit('hetslam mapper: entry point not yet set in services/mapper/Dockerfile')"]
+COPY services/mapper/mapper.py /opt/hetslam/services/mapper/mapper.py
+# settings through HETSLAM_MAPPER_* environment variables (compose.yaml)
+CMD ["python", "/opt/hetslam/services/mapper/mapper.py"]

@@ -31,5 +31,6 @@ COPY settings /opt/hetslam/settings
 ENV HETSLAM_SETTINGS_DIR=/opt/hetslam/settings
 USER hetslam
 WORKDIR /home/hetslam
-# TODO(services): the tracker's entry point, e.g. ["python", "-m", "hetslam.tracking.service"]
-CMD ["python", "-c", "raise SystemExit('hetslam tracker: entry point not yet set in services/tracker/Dockerfile')"]
+COPY services/tracker/tracker.py /opt/hetslam/services/tracker/tracker.py
+# settings through HETSLAM_TRACKER_* environment variables (compose.yaml)
+CMD ["python", "/opt/hetslam/services/tracker/tracker.py"]

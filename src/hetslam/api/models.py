@@ -73,6 +73,8 @@ class StatusJson(BaseModel):
     timestamp: float | None
     updated_at: float | None
     source: str  # "tracker": as the tracker last reported; "store": counted from stored records
+    frames_dropped: int = 0  # never tracked: a fresher frame replaced them (live input)
+    keyframes_pending: int = 0  # sent to the mapper, not yet processed
 
 
 class DeviceItem(BaseModel):

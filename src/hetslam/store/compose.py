@@ -30,18 +30,21 @@ def place_frames(records: list[PoseRecord], keyframes_T_cw: dict[int, np.ndarray
                  culled: dict[int, tuple[int, np.ndarray]]) -> list[PoseRecord]:
     """Each record with its T_wc recomputed from (ref_kf, T_cr) and the keyframe's latest pose.
 
-    A record whose reference keyframe is not in the map (a map reset dropped it) or that has no
-    T_cr gets T_wc None, as the in-process run leaves such frames out of its trajectory; the
-    tracker's own pose stays available through the raw records."""
+    A record whose reference keyframe is not in the map (a map reset dropped it) gets T_wc None, as
+    the in-process run leaves such frames out of its trajectory (the tracker's own pose stays in the
+    raw records). A record without a reference keyframe keeps its T_wc: a producer that knows no
+    keyframes (or a version-1 store) wrote it."""
     cache: dict[int, np.ndarray | None] = {}
     out = []
     for r in records:
+        if r.T_cr is None or r.ref_kf < 0:
+            out.append(r)
+            continue
         T_wc = None
-        if r.T_cr is not None and r.ref_kf >= 0:
-            if r.ref_kf not in cache:
-                cache[r.ref_kf] = keyframe_pose(r.ref_kf, keyframes_T_cw, culled)
-            T_kw = cache[r.ref_kf]
-            if T_kw is not None:
-                T_wc = np.linalg.inv(r.T_cr @ T_kw)
+        if r.ref_kf not in cache:
+            cache[r.ref_kf] = keyframe_pose(r.ref_kf, keyframes_T_cw, culled)
+        T_kw = cache[r.ref_kf]
+        if T_kw is not None:
+            T_wc = np.linalg.inv(r.T_cr @ T_kw)
         out.append(replace(r, T_wc=T_wc))
     return out

@@ -13,7 +13,8 @@ class StoreError(HetslamError):
     """The store file cannot be opened or written, or a record is inconsistent."""
 
 
-TRACKING_STATES = ("SYSTEM_NOT_READY", "NO_IMAGES_YET", "NOT_INITIALIZED", "INITIALIZING", "OK", "LOST")
+# DROPPED: a frame the tracker never saw, because a fresher one replaced it (live input)
+TRACKING_STATES = ("SYSTEM_NOT_READY", "NO_IMAGES_YET", "NOT_INITIALIZED", "INITIALIZING", "OK", "LOST", "DROPPED")
 
 
 @dataclass(frozen=True)

@@ -41,3 +41,7 @@ class WorkerPoolError(HetslamError):
 
 class ServiceConfigError(HetslamError):
     """A service's configuration (YAML, HETSLAM_* environment, CLI flag) has a bad or unknown field."""
+
+
+class ServiceUnavailableError(HetslamError):
+    """A service the caller needs (tracker, mapper, a run's poses) did not answer in time."""

@@ -115,3 +115,17 @@ def parse_job_key(key: str) -> tuple[str, str]:
     if len(parts) != 5 or parts[:3] != [ROOT, "accel", "jobs"] or parts[4] not in OPS:
         raise BadKeyError(f"{key!r} is not a job key hetslam/accel/jobs/<worker-id>/<{'|'.join(OPS)}>")
     return check_segment("worker id", parts[3]), parts[4]
+
+
+SERVICES = ("tracker", "mapper")
+
+
+def health(service: str, service_id: str) -> str:
+    """hetslam/health/<service>/<id>: query (empty) -> JSON health and counters of one service process."""
+    if service not in SERVICES:
+        raise BadKeyError(f"service {service!r} is not one of {', '.join(SERVICES)}")
+    return f"{ROOT}/health/{service}/{check_segment('service id', service_id)}"
+
+
+def all_health(service: str = "*") -> str:
+    return f"{ROOT}/health/{service}/*"

@@ -25,9 +25,13 @@ log = logging.getLogger("hetslam.transport.recorder")
 _STOP = object()
 
 
+STREAMS = ("poses", "status", "keyframes", "map")
+
+
 class RunRecorder:
-    def __init__(self, session, store: SqliteStore, run: str = "*"):
-        """run: one run's name, or "*" for every run."""
+    def __init__(self, session, store: SqliteStore, run: str = "*", streams: tuple[str, ...] = STREAMS):
+        """run: one run's name, or "*" for every run. streams: which of STREAMS to subscribe to; a
+        host that receives the others itself (the mapper service) hands them in through record()."""
         self.store = store
         self.received: Counter = Counter()  # stream -> messages applied
         self.rejected: Counter = Counter()  # (stream, code) -> messages dropped
@@ -37,10 +41,18 @@ class RunRecorder:
         self._writer = threading.Thread(target=self._write_loop, name="recorder-writer", daemon=True)
         self._writer.start()
         pattern = "*" if run == "*" else keys.check_segment("run", run)
+        unknown = [x for x in streams if x not in STREAMS]
+        if unknown:
+            raise ValueError(f"streams {unknown} are not among {STREAMS}")
         self._subs = [
             session.declare_subscriber(f"{keys.ROOT}/run/{pattern}/{stream}", self._callback(stream))
-            for stream in ("poses", "status", "keyframes", "map")
+            for stream in streams
         ]
+
+    def record(self, stream: str, run: str, item, culled: dict | None = None) -> None:
+        """Enqueue an already decoded item (a PoseRecord, RunStatus or map message) in arrival order.
+        culled {kf: (parent, T_cp)} goes with a MapUpdate: the removed keyframes' place."""
+        self._queue.put((stream, run, item if culled is None else (item, culled)))
 
     def _callback(self, stream: str):
         types = {"poses": (slam_pb2.Pose,), "status": (slam_pb2.TrackerStatus,), "map": (slam_pb2.MapUpdate,),
@@ -101,7 +113,8 @@ class RunRecorder:
         elif isinstance(value, ResetMap):
             s.reset_map(run)
             self._last_seq.pop(run, None)
-        elif isinstance(value, MapUpdate):
+        elif isinstance(value, tuple) or isinstance(value, MapUpdate):
+            value, culled = value if isinstance(value, tuple) else (value, None)
             last = self._last_seq.get(run, s.map_seq(run))
             if value.seq > last + 1 and last:
                 self.map_gaps += 1
@@ -110,7 +123,7 @@ class RunRecorder:
                 run, value.seq, sm.keyframe_records(value.keyframes), [p.id for p in value.points],
                 np.array([p.pos for p in value.points]).reshape(-1, 3),
                 removed_points=list(value.removed_points) + list(value.replaced_points),
-                removed_keyframes=value.removed_keyframes,
+                removed_keyframes=value.removed_keyframes, culled=culled,
             )  # fmt: skip
             if applied:
                 self._last_seq[run] = value.seq

@@ -43,6 +43,8 @@ def trajectory(
     limit: Annotated[int | None, Query(ge=1, le=10_000_000)] = None,
     offset: Annotated[int, Query(ge=0)] = 0,
     all_frames: Annotated[bool, Query(description="json only: include frames without a pose, with state and reason")] = False,
+    raw: Annotated[bool, Query(description="the tracker's poses as it published them, instead of each frame placed on "
+                                           "its reference keyframe's latest pose (after local BA)")] = False,
 ):
     require_run(store, run)
     _check_window(t0, t1)
@@ -51,7 +53,8 @@ def trajectory(
         stamps, poses = [k.timestamp for k in kfs], [k.T_wc for k in kfs]
         items = [dict(frame_index=k.frame_index, timestamp=k.timestamp, state="OK", reason="", keyframe_id=k.kf_id, **pose_json(k.T_wc)) for k in kfs]
     else:
-        recs = store.poses(run, t0, t1, limit, offset, posed_only=not (all_frames and format == "json"))
+        read = store.poses if raw else store.trajectory
+        recs = read(run, t0, t1, limit, offset, posed_only=not (all_frames and format == "json"))
         stamps, poses = [p.timestamp for p in recs], [p.T_wc for p in recs]
         items = [
             dict(frame_index=p.frame_index, timestamp=p.timestamp, state=p.state, reason=p.reason, keyframe_id=p.keyframe_id,

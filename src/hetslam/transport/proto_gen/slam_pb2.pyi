@@ -17,6 +17,7 @@ class TrackingState(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     OK: _ClassVar[TrackingState]
     LOST: _ClassVar[TrackingState]
     INITIALIZING: _ClassVar[TrackingState]
+    DROPPED: _ClassVar[TrackingState]
 TRACKING_STATE_UNSPECIFIED: TrackingState
 SYSTEM_NOT_READY: TrackingState
 NO_IMAGES_YET: TrackingState
@@ -24,6 +25,7 @@ NOT_INITIALIZED: TrackingState
 OK: TrackingState
 LOST: TrackingState
 INITIALIZING: TrackingState
+DROPPED: TrackingState
 
 class KeyframeState(_message.Message):
     __slots__ = ("id", "frame_index", "timestamp", "T_cw", "uv", "uvu", "octave", "angle", "desc", "point_ids", "parent")

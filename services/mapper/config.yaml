@@ -1,0 +1,10 @@
+# mapper defaults. Every key can be overridden by HETSLAM_MAPPER_<KEY> (lists comma-separated),
+# and that by the CLI flag --<key> (see `python services/mapper/mapper.py --help`).
+service_id: ""            # empty: mapper-<host>-<pid>
+mode: client
+connect: [tcp/127.0.0.1:7447]
+listen: []
+db: hetslam-runs.db       # SQLite store of every run; this process is its only writer
+settings: KITTI04-12      # ORB-SLAM2 settings (shipped name or YAML path) of every run
+local_ba: true
+log_level: INFO

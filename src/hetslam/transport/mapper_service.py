@@ -1,0 +1,259 @@
+"""The mapper service: keyframes of any run in, map updates out, one LocalMapper per run, and the
+durable record of every run (SQLite) — the store's single writer.
+
+    python services/mapper/mapper.py --config services/mapper/config.yaml
+    python -m hetslam.transport.mapper_service --connect tcp/127.0.0.1:7447 --db runs.db
+
+Wiring (docs/architecture.md "services"), the mapper half of hetslam.system.slam.SlamSystem:
+- one subscriber on hetslam/run/*/keyframes; its callback decodes once and hands the message, in
+  arrival order, to the recorder (keyframes and initial points reach the store) and to the run's
+  queue; one thread per run feeds its LocalMapper and steps it (the core has no threads);
+- each MapUpdate is published on hetslam/run/<run>/map (its processed_keyframe is the tracker's
+  "mapper idle" signal) and recorded together with the culled keyframes' poses relative to their
+  parents, so the store can place every frame on its keyframe's latest pose;
+- wire sequence numbers continue per run from what the store holds, so a restarted mapper's
+  updates are not mistaken for duplicates;
+- a RunRecorder on poses and status writes the tracker's per-frame records;
+- a NewKeyframe for a run whose map this process does not hold (it restarted) is answered with a
+  MapUpdate carrying map_missing, and the tracker sends its map again as an InitialMap.
+Bad messages are logged, counted by (stream, code) and dropped (the recorder counts its own).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import queue
+import socket
+import sys
+import threading
+from collections import Counter
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from hetslam.map.messages import InitialMap, MapUpdate, NewKeyFrame, ResetMap
+from hetslam.transport import codec, keys
+from hetslam.transport import slam_messages as sm
+from hetslam.transport.errors import BadKeyError, MalformedMessageError, WireError
+from hetslam.transport.health import HealthQueryable
+from hetslam.transport.logs import log_event, setup_json_logging
+from hetslam.transport.proto_gen import slam_pb2
+from hetslam.transport.session import DEFAULT_ROUTER, open_session
+
+ENV_PREFIX = "HETSLAM_MAPPER_"
+_STOP = object()
+
+
+class MapperServiceConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    service_id: str = Field("", description="key segment naming this process; default mapper-<host>-<pid>")
+    mode: Literal["client", "peer"] = "client"
+    connect: list[str] = Field(default_factory=lambda: [DEFAULT_ROUTER])
+    listen: list[str] = Field(default_factory=list)
+    db: str = Field("hetslam-runs.db", description="SQLite store of every run (this process is its writer)")
+    settings: str = Field("KITTI04-12", description="ORB-SLAM2 settings YAML or shipped name, for every run")
+    local_ba: bool = True
+    log_level: str = "INFO"
+
+
+class RunMapper:
+    """One run: its LocalMapper (created by the run's InitialMap), its queue and thread."""
+
+    def __init__(self, service: "MapperService", run: str):
+        self.service = service
+        self.run = run
+        self.mapper = None  # LocalMapper once an InitialMap arrived
+        self.queue: queue.Queue = queue.Queue()
+        self.seq = service.store.map_seq(run)  # wire seq continues from the store's
+        self.processed = 0
+        self.map_missing_sent = 0
+        self._map_key = keys.map_updates(run)
+        self._thread = threading.Thread(target=self._loop, name=f"map-{run}", daemon=True)
+        self._thread.start()
+
+    def _new_mapper(self, width: int, height: int):
+        from hetslam.map import ScalePyramid
+        from hetslam.mapping.local_mapper import LocalMapper
+
+        s = self.service.settings
+        if width > 0 and height > 0:
+            s = s.with_image_size(width, height)
+        return LocalMapper(s.camera, ScalePyramid(s.orb.scale_factor, s.orb.n_levels), self._publish, run=self.run,
+                           local_ba=self.service.config.local_ba)  # fmt: skip
+
+    def _publish(self, upd: MapUpdate, map_missing: bool = False) -> None:
+        """LocalMapper's emit: renumber, publish to the tracker, record with the culled keyframes."""
+        self.seq += 1
+        upd.seq = self.seq
+        wire = sm.map_message_to_proto(upd)
+        wire.map_missing = map_missing
+        self.service.put(self._map_key, wire)
+        if map_missing:
+            return
+        rel = self.mapper.map.culled_rel
+        culled = {int(k): (int(rel[k][0]), np.asarray(rel[k][1])) for k in upd.removed_keyframes if k in rel}
+        self.service.recorder.record("map", self.run, upd, culled=culled)
+
+    def _loop(self) -> None:
+        while True:
+            item = self.queue.get()
+            if item is _STOP:
+                return
+            try:
+                self._handle(*item)
+            except Exception as exc:  # one bad keyframe must not end the run's mapping
+                self.service.rejected[("keyframes", "MAPPING_FAILED")] += 1
+                log_event(self.service.log, "mapping a message failed", logging.ERROR, run=self.run, error=repr(exc))
+
+    def _handle(self, msg, size: tuple[int, int]) -> None:
+        if isinstance(msg, InitialMap):
+            self.mapper = self._new_mapper(*size)
+            self.mapper.receive(msg)
+            log_event(self.service.log, "initial map", run=self.run, keyframes=len(msg.keyframes), points=len(msg.points))
+        elif isinstance(msg, ResetMap):
+            if self.mapper is not None:
+                self.mapper.receive(msg)
+        elif isinstance(msg, NewKeyFrame):
+            if self.mapper is None or self.mapper.first_kf < 0:
+                self.map_missing_sent += 1
+                log_event(self.service.log, "keyframe for a run without a map here: asking the tracker for it",
+                          logging.WARNING, run=self.run, keyframe=msg.keyframe.id)  # fmt: skip
+                self._publish(MapUpdate(self.run, 0, processed_keyframe=int(msg.keyframe.id)), map_missing=True)
+                return
+            self.mapper.receive(msg)
+            while self.mapper.step():  # emits one MapUpdate per keyframe through _publish
+                self.processed += 1
+
+    def describe(self) -> dict:
+        return {"has_map": self.mapper is not None and self.mapper.first_kf >= 0, "queued": self.queue.qsize(),
+                "processed_keyframes": self.processed, "map_seq": self.seq, "map_missing_sent": self.map_missing_sent,
+                "keyframes": len(self.mapper.map.keyframes) if self.mapper else 0,
+                "map_points": len(self.mapper.map.points) if self.mapper else 0}  # fmt: skip
+
+    def stop(self, timeout_s: float) -> None:
+        self.queue.put(_STOP)
+        self._thread.join(timeout_s)
+
+
+class MapperService:
+    def __init__(self, config: MapperServiceConfig, session, log: logging.Logger):
+        import hetslam.mapping.local_mapper  # noqa: F401  imported now, not in a Zenoh callback's run start
+        from hetslam.io import find_settings, load_settings
+        from hetslam.store import SqliteStore
+        from hetslam.transport.recorder import RunRecorder
+
+        self.config = config
+        self.session = session
+        self.log = log
+        self.service_id = config.service_id or f"mapper-{socket.gethostname()}-{os.getpid()}"
+        keys.check_segment("service id", self.service_id)
+        path = config.settings if os.path.isfile(config.settings) else find_settings(config.settings)
+        self.settings = load_settings(path)
+        self.store = SqliteStore(config.db)
+        self.recorder = RunRecorder(session, self.store, streams=("poses", "status"))
+        self.rejected: Counter = Counter()
+        self.runs: dict[str, RunMapper] = {}
+        self._lock = threading.Lock()
+        self._put_lock = threading.Lock()
+        self._sub = None
+        self._health: HealthQueryable | None = None
+
+    def start(self) -> None:
+        self._sub = self.session.declare_subscriber(keys.all_runs("keyframes"), self._on_keyframes)
+        self._health = HealthQueryable(self.session, "mapper", self.service_id, self.describe)
+        log_event(self.log, "ready", service_id=self.service_id, db=self.config.db, settings=str(self.settings.path))
+
+    def put(self, key: str, msg) -> None:
+        """Publish with congestion control BLOCK: Zenoh's default (DROP) loses messages when a queue
+        is full, and a lost pose or keyframe is a lost result, not a stale one."""
+        import zenoh
+
+        payload, encoding = codec.encode(msg)
+        with self._put_lock:
+            self.session.put(key, payload, encoding=encoding, congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def _on_keyframes(self, sample) -> None:
+        try:
+            run, _ = keys.parse_run_key(sample.key_expr)
+            msg = codec.decode_one_of(sample.payload, sample.encoding, sm.KEYFRAME_STREAM_TYPES)
+            if msg.run != run:
+                raise MalformedMessageError(f"{type(msg).__name__} names run {msg.run!r} but came on {sample.key_expr}")
+            item = sm.map_message_from_proto(msg)
+        except (WireError, BadKeyError) as exc:
+            code = getattr(exc, "code", "MALFORMED")
+            self.rejected[("keyframes", code)] += 1
+            log_event(self.log, "dropped a keyframes message", logging.WARNING, key=str(sample.key_expr), code=code, error=str(exc))
+            return
+        size = (int(msg.image_width), int(msg.image_height)) if isinstance(msg, slam_pb2.InitialMap) else (0, 0)
+        with self._lock:
+            rm = self.runs.get(run)
+            if rm is None:
+                rm = self.runs[run] = RunMapper(self, run)
+        self.recorder.record("keyframes", run, item)
+        rm.queue.put((item, size))
+
+    def describe(self) -> dict:
+        rec = self.recorder
+        rejected = Counter({f"{s}/{c}": n for (s, c), n in self.rejected.items()})
+        rejected.update({f"{s}/{c}": n for (s, c), n in rec.rejected.items()})
+        return {"runs": {r: rm.describe() for r, rm in list(self.runs.items())}, "rejected": dict(rejected),
+                "recorded": dict(rec.received), "map_gaps": rec.map_gaps, "db": self.config.db}  # fmt: skip
+
+    def stop(self, reason: str = "exit") -> None:
+        log_event(self.log, "stopping", reason=reason)
+        if self._sub is not None:
+            self._sub.undeclare()
+        for rm in list(self.runs.values()):
+            rm.stop(30)
+        self.recorder.flush(10)
+        self.recorder.close()
+        if self._health is not None:
+            self._health.close()
+        self.store.close()
+        log_event(self.log, "stopped", runs=sorted(self.runs))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hetslam-mapper", description=__doc__.splitlines()[0])
+    p.add_argument("--config", help="YAML (overridden by HETSLAM_MAPPER_* env, overridden by flags)")
+    p.add_argument("--service-id")
+    p.add_argument("--mode", choices=["client", "peer"])
+    p.add_argument("--connect", action="append")
+    p.add_argument("--listen", action="append")
+    p.add_argument("--db")
+    p.add_argument("--settings")
+    p.add_argument("--no-local-ba", dest="local_ba", action="store_const", const=False)
+    p.add_argument("--log-level")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from hetslam.errors import HetslamError
+    from hetslam.transport.config import load_config
+    from hetslam.transport.service import StopSignal
+
+    args = build_parser().parse_args(argv)
+    try:
+        config = load_config(MapperServiceConfig, args.config, ENV_PREFIX, {k: v for k, v in vars(args).items() if k != "config"})
+        log = setup_json_logging("mapper", config.log_level)
+        stop = StopSignal()
+        session = open_session(config.mode, config.connect, config.listen)
+        service = MapperService(config, session, log)
+        service.start()
+    except HetslamError as exc:
+        print(f"hetslam-mapper: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        stop.wait()
+    finally:
+        service.stop(stop.received or "exit")
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

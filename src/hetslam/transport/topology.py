@@ -1,0 +1,205 @@
+"""A whole hetslam topology as local processes on loopback: a Zenoh router (Zenoh's router mode),
+N accelerator workers, the mapper (with the store), the tracker and the REST API.
+
+Each is a child process of its own (`python -m <module>`), with OPENBLAS_NUM_THREADS=1 (the services
+share few cores; BLAS threads would fight them), JSON logs to <workdir>/logs/<name>.log, stopped by
+its PID: SIGTERM in reverse start order, SIGKILL for one that has not exited after a grace time.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hetslam.transport.errors import ServiceUnavailableError
+
+SERVICE_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_port(port: int, timeout_s: float = 20.0, proc: "Service | None" = None) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc is not None and proc.popen.poll() is not None:
+            raise ServiceUnavailableError(f"{proc.name} exited with {proc.popen.returncode} before listening on "
+                                          f"127.0.0.1:{port}; see {proc.log_path}")  # fmt: skip
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise ServiceUnavailableError(f"nothing listens on 127.0.0.1:{port} after {timeout_s:.0f} s")
+
+
+@dataclass
+class Service:
+    name: str
+    args: list[str]
+    log_path: Path
+    popen: subprocess.Popen = field(repr=False)
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def stop(self, grace_s: float = 20.0) -> int:
+        """SIGTERM, then SIGKILL after grace_s; -> exit code."""
+        if self.alive():
+            os.kill(self.pid, signal.SIGTERM)
+            try:
+                self.popen.wait(grace_s)
+            except subprocess.TimeoutExpired:
+                os.kill(self.pid, signal.SIGKILL)
+                self.popen.wait(5)
+        return self.popen.returncode
+
+    def kill(self) -> int:
+        if self.alive():
+            os.kill(self.pid, signal.SIGKILL)
+        return self.popen.wait(5)
+
+
+def spawn(name: str, args: list[str], logs: Path, env: dict | None = None) -> Service:
+    logs.mkdir(parents=True, exist_ok=True)
+    log_path = logs / f"{name}.log"
+    with open(log_path, "ab") as log:
+        popen = subprocess.Popen([sys.executable, *args], stdout=log, stderr=subprocess.STDOUT,
+                                 env=dict(os.environ, **SERVICE_ENV, **(env or {})), start_new_session=True)  # fmt: skip
+    return Service(name, args, log_path, popen)
+
+
+class Topology:
+    """Start with start(), stop with stop() (or as a context manager).
+
+    workdir holds logs/ and the store (runs.db unless db is given). Ports 0 pick free ones."""
+
+    def __init__(self, workdir: str | os.PathLike, workers: int = 2, router_port: int = 7447, api_port: int = 8000,
+                 settings: str = "KITTI04-12", db: str | os.PathLike | None = None, worker_backends: str = "numpy",
+                 tracker_args: tuple[str, ...] = (), env: dict | None = None):  # fmt: skip
+        self.workdir = Path(workdir)
+        self.logs = self.workdir / "logs"
+        self.n_workers = workers
+        self.router_port = router_port or free_port()
+        self.api_port = api_port or free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.router_port}"
+        self.api_url = f"http://127.0.0.1:{self.api_port}"
+        self.settings = settings
+        self.db = Path(db) if db else self.workdir / "runs.db"
+        self.worker_backends = worker_backends
+        self.tracker_args = tuple(tracker_args)
+        self.env = env or {}
+        self.services: dict[str, Service] = {}
+
+    # -- the processes -------------------------------------------------------------------------
+    def _spawn(self, name: str, args: list[str]) -> Service:
+        svc = spawn(name, args, self.logs, self.env)
+        self.services[name] = svc
+        return svc
+
+    def start_router(self) -> Service:
+        svc = self._spawn("router", ["-m", "hetslam.transport.router", "--listen", self.endpoint])
+        wait_port(self.router_port, proc=svc)
+        return svc
+
+    def start_worker(self, i: int) -> Service:
+        return self._spawn(f"worker-w{i}", ["-m", "hetslam.transport.worker", "--connect", self.endpoint,
+                                           "--worker-id", f"w{i}", "--backends", self.worker_backends])  # fmt: skip
+
+    def start_mapper(self) -> Service:
+        return self._spawn("mapper", ["-m", "hetslam.transport.mapper_service", "--connect", self.endpoint,
+                                      "--service-id", "mapper", "--db", str(self.db), "--settings", self.settings])  # fmt: skip
+
+    def start_tracker(self) -> Service:
+        return self._spawn("tracker", ["-m", "hetslam.transport.tracker_service", "--connect", self.endpoint,
+                                       "--service-id", "tracker", "--settings", self.settings, *self.tracker_args])  # fmt: skip
+
+    def start_api(self) -> Service:
+        svc = self._spawn("api", ["-m", "hetslam.api", "--db", str(self.db), "--connect", self.endpoint,
+                                  "--port", str(self.api_port)])  # fmt: skip
+        wait_port(self.api_port, proc=svc)
+        return svc
+
+    def start(self, timeout_s: float = 60.0) -> "Topology":
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        try:
+            self.start_router()
+            for i in range(self.n_workers):
+                self.start_worker(i)
+            self.start_mapper()  # creates the store before the API opens it read-only
+            self.start_tracker()
+            self.wait_ready(timeout_s)
+            self.start_api()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def wait_ready(self, timeout_s: float = 60.0, session=None) -> None:
+        """Until tracker and mapper answer their health queries and every worker has its token."""
+        from hetslam.transport.health import query_health
+        from hetslam.transport.pool import WorkerPool
+
+        own = session is None
+        session = session or self.session()
+        try:
+            deadline = time.monotonic() + timeout_s
+            with WorkerPool(session) as pool:
+                while True:
+                    dead = [s for s in self.services.values() if not s.alive()]
+                    if dead:
+                        raise ServiceUnavailableError(f"{dead[0].name} exited with {dead[0].popen.returncode}; see {dead[0].log_path}")
+                    up = {h.get("service") for h in query_health(session, timeout_s=1.0)}
+                    n = len(pool.workers())
+                    if {"tracker", "mapper"} <= up and n >= self.n_workers:
+                        return
+                    if time.monotonic() > deadline:
+                        raise ServiceUnavailableError(f"topology not ready after {timeout_s:.0f} s: services up {sorted(up)}, "
+                                                      f"{n}/{self.n_workers} workers; logs in {self.logs}")  # fmt: skip
+                    time.sleep(0.2)
+        finally:
+            if own:
+                session.close()
+
+    def session(self):
+        from hetslam.transport.session import open_session
+
+        return open_session("client", [self.endpoint])
+
+    def restart(self, name: str, hard: bool = False) -> Service:
+        """Stop one service (SIGKILL if hard) and start it again with the same arguments."""
+        old = self.services[name]
+        old.kill() if hard else old.stop()
+        starters = {"mapper": self.start_mapper, "tracker": self.start_tracker, "api": self.start_api}
+        if name in starters:
+            return starters[name]()
+        return self._spawn(name, old.args)
+
+    def stop(self, grace_s: float = 20.0) -> dict[str, int]:
+        """Every process, in reverse start order; -> exit codes."""
+        codes = {}
+        for name in reversed(list(self.services)):
+            codes[name] = self.services[name].stop(grace_s)
+        return codes
+
+    def describe(self) -> list[str]:
+        return [f"  {n:10s} pid {s.pid:7d}  log {s.log_path}" for n, s in self.services.items()]
+
+    def __enter__(self) -> "Topology":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

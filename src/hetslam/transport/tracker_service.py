@@ -1,0 +1,381 @@
+"""The tracker service: frames of any run in, poses, status and keyframes out, one Tracker per run.
+
+    python services/tracker/tracker.py --config services/tracker/config.yaml
+    python -m hetslam.transport.tracker_service --connect tcp/127.0.0.1:7447 --settings KITTI04-12
+
+Wiring (docs/protocol.md, docs/architecture.md "services"), the distributed form of
+hetslam.system.slam.SlamSystem:
+- one subscriber on hetslam/run/*/frames; its callback only decodes and puts the frame into its
+  run's ring of `ring_size` (1: the freshest frame wins over a backlog, FACTS.md); a frame a newer
+  one replaced before it was tracked is counted as dropped and reported in the status;
+- one thread per run owns that run's Tracker (the core has no threads of its own);
+- the initializer's RANSAC jobs go to the accelerator worker pool (WorkerPool.run_job);
+- per frame a Pose (T_wc, or the state and why not, and ref_kf + T_cr so the store can place the
+  frame on its keyframe's latest pose) and a TrackerStatus; keyframe messages to the mapper;
+- hetslam/run/*/map: the mapper's updates; an update's processed_keyframe tells this service that
+  the mapper is done with that keyframe. With wait_for_mapper (SlamSystem's offline mode) a needed
+  keyframe waits until every keyframe sent is processed, at most mapper_wait_s (a dead mapper must
+  not stop tracking); without it (realtime) no keyframe is inserted while the mapper is busy.
+- a MapUpdate with map_missing (the mapper restarted and lost its map) makes the run send its
+  whole map again as an InitialMap.
+Bad messages on either key are logged, counted by (stream, code) and dropped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import logging
+import os
+import socket
+import sys
+import threading
+import time
+from collections import Counter
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from hetslam.map.messages import InitialMap, MapUpdate, NewKeyFrame, ResetMap
+from hetslam.store.records import PoseRecord, RunStatus
+from hetslam.transport import codec, keys
+from hetslam.transport import slam_messages as sm
+from hetslam.transport.errors import BadKeyError, MalformedMessageError, ServiceConfigError, WireError
+from hetslam.transport.health import HealthQueryable
+from hetslam.transport.logs import log_event, setup_json_logging
+from hetslam.transport.proto_gen import frames_pb2, slam_pb2
+from hetslam.transport.session import DEFAULT_ROUTER, open_session
+
+ENV_PREFIX = "HETSLAM_TRACKER_"
+
+
+class TrackerServiceConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    service_id: str = Field("", description="key segment naming this process; default tracker-<host>-<pid>")
+    mode: Literal["client", "peer"] = "client"
+    connect: list[str] = Field(default_factory=lambda: [DEFAULT_ROUTER])
+    listen: list[str] = Field(default_factory=list)
+    settings: str = Field("KITTI04-12", description="ORB-SLAM2 settings YAML or shipped name, for every run")
+    wait_for_mapper: bool = Field(True, description="a needed keyframe waits for the mapper (offline); false: realtime")
+    mapper_wait_s: float = Field(30.0, gt=0, description="longest wait for the mapper before tracking goes on")
+    ring_size: int = Field(1, ge=1, description="frames kept per run while the tracker is busy; older ones are dropped")
+    pool_timeout_s: float = Field(10.0, gt=0, description="per-attempt timeout of an accelerator job")
+    device_type: str = Field("", description="preferred accelerator device type (cpu | gpu | fpga), empty: any")
+    worker_fallback: bool = Field(True, description="run a job in-process when no worker serves it")
+    log_level: str = "INFO"
+
+
+class RunTracker:
+    """One run: its Tracker, its frame ring and the thread that tracks."""
+
+    def __init__(self, service: "TrackerService", run: str, settings, width: int, height: int):
+        from hetslam.system.slam import tracker_config
+        from hetslam.tracking.tracker import Tracker  # imported at service start: this runs in a Zenoh callback
+
+        self.service = service
+        self.run = run
+        self.width, self.height = width, height
+        self.log = service.log
+        self._cond = threading.Condition()
+        self._ring: collections.deque = collections.deque()
+        self._updates: list = []
+        self._resend_map = False
+        self.pending_kfs: set[int] = set()  # sent to the mapper, not yet processed
+        self.frames_seen = self.frames_lost = self.frames_dropped = 0
+        self.last_state, self.last_reason, self.last_index, self.last_timestamp = "NOT_INITIALIZED", "", -1, 0.0
+        self.mapper_waits_timed_out = 0
+        cfg = service.config
+        self.tracker = Tracker(
+            settings.camera, tracker_config(settings), self._emit, run=run, run_job=service.pool.run_job,
+            mapper_idle=self._mapper_idle, wait_for_mapper=self._wait_mapper_idle if cfg.wait_for_mapper else None,
+        )  # fmt: skip
+        self._keys = {s: keys.run_key(run, s) for s in ("keyframes", "poses", "status")}
+        self._thread = threading.Thread(target=self._loop, name=f"track-{run}", daemon=True)
+        self._thread.start()
+
+    # -- inputs (Zenoh callback threads) --------------------------------------------------------
+    def offer(self, frame: sm.WireFrame) -> None:
+        dropped = None
+        with self._cond:
+            if len(self._ring) >= self.service.config.ring_size:
+                dropped = self._ring.popleft()
+                self.frames_dropped += 1
+            self._ring.append(frame)
+            self._cond.notify_all()
+        if dropped is not None:  # every frame gets an outcome, also one never tracked
+            self._publish_pose(PoseRecord(dropped.index, dropped.timestamp, None, "DROPPED",
+                                          f"frame {frame.index} arrived before this one was tracked (ring of "
+                                          f"{self.service.config.ring_size}: the freshest frames win)"))  # fmt: skip
+
+    def on_map_update(self, upd: MapUpdate, map_missing: bool) -> None:
+        with self._cond:
+            self._updates.append(upd)
+            self.pending_kfs.discard(int(upd.processed_keyframe))
+            if map_missing:
+                self._resend_map = True
+            self._cond.notify_all()
+
+    # -- mapper state, as the Tracker asks for it ----------------------------------------------
+    def _mapper_idle(self) -> bool:
+        with self._cond:
+            return not self.pending_kfs
+
+    def _wait_mapper_idle(self) -> None:
+        deadline = time.monotonic() + self.service.config.mapper_wait_s
+        with self._cond:
+            while self.pending_kfs and not self.service.stopping.is_set():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self.mapper_waits_timed_out += 1
+                    log_event(self.log, "mapper did not answer; tracking goes on", logging.WARNING, run=self.run,
+                              pending_keyframes=sorted(self.pending_kfs), waited_s=self.service.config.mapper_wait_s)  # fmt: skip
+                    self.pending_kfs.clear()  # its answers for these may never come (a restarted mapper)
+                    return
+                self._cond.wait(left)
+
+    # -- outputs -------------------------------------------------------------------------------
+    def _emit(self, msg) -> None:
+        """The Tracker's messages to the mapper (called from inside track())."""
+        if isinstance(msg, NewKeyFrame):
+            with self._cond:
+                self.pending_kfs.add(int(msg.keyframe.id))
+        elif isinstance(msg, ResetMap):
+            with self._cond:
+                self.pending_kfs.clear()  # the mapper drops its queue with the map
+        wire = sm.map_message_to_proto(msg)
+        if isinstance(msg, InitialMap):
+            wire.image_width, wire.image_height = self.width, self.height
+        self.service.put(self._keys["keyframes"], wire)
+
+    def _publish_pose(self, rec: PoseRecord) -> None:
+        self.service.put(self._keys["poses"], sm.pose_to_proto(self.run, rec))
+
+    def status(self) -> RunStatus:
+        t = self.tracker
+        with self._cond:
+            pending = len(self.pending_kfs)
+        return RunStatus(
+            run=self.run, state=self.last_state, reason=self.last_reason, frames_seen=self.frames_seen,
+            frames_lost=self.frames_lost, keyframes=len(t.map.keyframes), map_points=len(t.map.points),
+            last_frame_index=self.last_index, timestamp=self.last_timestamp, frames_dropped=self.frames_dropped,
+            keyframes_pending=pending,
+        )  # fmt: skip
+
+    # -- the run's thread ----------------------------------------------------------------------
+    def _next_frame(self) -> sm.WireFrame | None:
+        with self._cond:
+            while not self._ring and not self.service.stopping.is_set():
+                self._cond.wait(0.5)
+            if not self._ring:
+                return None
+            frame = self._ring.popleft()
+            updates, self._updates = self._updates, []
+            resend, self._resend_map = self._resend_map, False
+        for upd in updates:
+            self.tracker.on_map_update(upd)
+        if resend:
+            self._resend_whole_map()
+        return frame
+
+    def _resend_whole_map(self) -> None:
+        m = self.tracker.map
+        if not m.keyframes:
+            return
+        self.tracker._apply_updates()  # the resent map includes every correction received so far
+        kfs = [m.keyframe_state(k) for k in sorted(m.keyframes)]
+        pts = [m.point_state(p) for p in sorted(m.points)]
+        log_event(self.log, "mapper lost its map: sending ours", logging.WARNING, run=self.run, keyframes=len(kfs), points=len(pts))
+        self._emit(InitialMap(self.run, kfs, pts))
+
+    def _loop(self) -> None:
+        while not self.service.stopping.is_set():
+            frame = self._next_frame()
+            if frame is None:
+                continue
+            try:
+                self._track(frame)
+            except Exception as exc:  # one bad frame must not end the run's thread
+                self.service.rejected[("frames", "TRACKING_FAILED")] += 1
+                log_event(self.log, "tracking a frame failed", logging.ERROR, run=self.run, frame=frame.index, error=repr(exc))
+                self._publish_pose(PoseRecord(frame.index, frame.timestamp, None, "LOST", f"tracking failed: {exc}"))
+
+    def _track(self, frame: sm.WireFrame) -> None:
+        import cv2
+
+        img = frame.image if frame.image.ndim == 2 else cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY)
+        if img.shape != (self.height, self.width):
+            raise MalformedMessageError(f"frame {frame.index} is {img.shape[1]}x{img.shape[0]}, the run's camera "
+                                        f"{self.width}x{self.height}")  # fmt: skip
+        res = self.tracker.track(frame.index, frame.timestamp, img)
+        if res.state.value == "OK" and self.tracker.last_init is not None:
+            # the initialization's reference frame gets its pose only now (as SlamSystem.process)
+            ref_index, kf0 = self.tracker.last_init
+            self.tracker.last_init = None
+            kf = self.tracker.map.keyframes.get(kf0)
+            if kf is not None:
+                self._publish_pose(PoseRecord(ref_index, kf.timestamp, sm.invert_rigid(kf.T_cw), "OK", "",
+                                              keyframe_id=kf0, ref_kf=kf0, T_cr=np.eye(4)))  # fmt: skip
+        self.frames_seen += 1
+        self.frames_lost += res.state.value == "LOST"
+        self.last_state, self.last_reason = res.state.value, res.reason
+        self.last_index, self.last_timestamp = frame.index, frame.timestamp
+        self._publish_pose(sm.pose_record_from_track_result(res))
+        self.service.put(self._keys["status"], sm.status_to_proto(self.status()))
+
+    def join(self, timeout_s: float) -> None:
+        self._thread.join(timeout_s)
+
+
+class TrackerService:
+    def __init__(self, config: TrackerServiceConfig, session, log: logging.Logger):
+        import cv2  # noqa: F401  the heavy imports now, not inside the first frame's Zenoh callback
+        import hetslam.system.slam  # noqa: F401
+        import hetslam.tracking.tracker  # noqa: F401
+        from hetslam.io import find_settings, load_settings
+        from hetslam.transport.pool import WorkerPool
+
+        self.config = config
+        self.session = session
+        self.log = log
+        self.service_id = config.service_id or f"tracker-{socket.gethostname()}-{os.getpid()}"
+        keys.check_segment("service id", self.service_id)
+        path = config.settings if os.path.isfile(config.settings) else find_settings(config.settings)
+        self.settings = load_settings(path)
+        self.stopping = threading.Event()
+        self.rejected: Counter = Counter()  # (stream, code) -> messages dropped
+        self.runs: dict[str, RunTracker] = {}
+        self._runs_lock = threading.Lock()
+        self._put_lock = threading.Lock()
+        self.pool = WorkerPool(session, timeout_s=config.pool_timeout_s, device_type=config.device_type,
+                               fallback=config.worker_fallback)  # fmt: skip
+        self._subs: list = []
+        self._health: HealthQueryable | None = None
+
+    def start(self) -> None:
+        self._subs = [
+            self.session.declare_subscriber(keys.all_runs("frames"), self._on_frame),
+            self.session.declare_subscriber(keys.all_runs("map"), self._on_map),
+        ]
+        self._health = HealthQueryable(self.session, "tracker", self.service_id, self.describe)
+        log_event(self.log, "ready", service_id=self.service_id, settings=str(self.settings.path),
+                  wait_for_mapper=self.config.wait_for_mapper, ring_size=self.config.ring_size)  # fmt: skip
+
+    def put(self, key: str, msg) -> None:
+        """Publish with congestion control BLOCK: Zenoh's default (DROP) loses messages when a queue
+        is full, and a lost pose or keyframe is a lost result, not a stale one."""
+        import zenoh
+
+        payload, encoding = codec.encode(msg)
+        with self._put_lock:
+            self.session.put(key, payload, encoding=encoding, congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def _reject(self, stream: str, key, exc: Exception) -> None:
+        code = getattr(exc, "code", "MALFORMED")
+        self.rejected[(stream, code)] += 1
+        log_event(self.log, f"dropped a {stream} message", logging.WARNING, key=str(key), code=code, error=str(exc))
+
+    def _decode_run_sample(self, sample, stream: str, msg_type):
+        run, got = keys.parse_run_key(sample.key_expr)
+        msg = codec.decode(sample.payload, sample.encoding, msg_type)
+        if msg.run != run:
+            raise MalformedMessageError(f"{msg_type.DESCRIPTOR.name} names run {msg.run!r} but came on {sample.key_expr}")
+        return run, msg
+
+    def _on_frame(self, sample) -> None:
+        try:
+            run, msg = self._decode_run_sample(sample, "frames", frames_pb2.Frame)
+            frame = sm.frame_from_proto(msg)
+            rt = self._run(run, frame)
+        except (WireError, BadKeyError) as exc:
+            self._reject("frames", sample.key_expr, exc)
+            return
+        rt.offer(frame)
+
+    def _run(self, run: str, frame: sm.WireFrame) -> RunTracker:
+        with self._runs_lock:
+            rt = self.runs.get(run)
+            if rt is None:
+                h, w = frame.image.shape[:2]
+                rt = self.runs[run] = RunTracker(self, run, self.settings.with_image_size(w, h), w, h)
+                log_event(self.log, "new run", run=run, image=f"{w}x{h}")
+            return rt
+
+    def _on_map(self, sample) -> None:
+        try:
+            run, msg = self._decode_run_sample(sample, "map", slam_pb2.MapUpdate)
+            upd = sm.map_message_from_proto(msg)
+        except (WireError, BadKeyError) as exc:
+            self._reject("map", sample.key_expr, exc)
+            return
+        rt = self.runs.get(run)
+        if rt is not None:
+            rt.on_map_update(upd, bool(msg.map_missing))
+
+    def describe(self) -> dict:
+        return {
+            "state": "stopping" if self.stopping.is_set() else "serving",
+            "runs": {r: vars(rt.status()) | {"mapper_waits_timed_out": rt.mapper_waits_timed_out} for r, rt in list(self.runs.items())},
+            "rejected": {f"{s}/{c}": n for (s, c), n in self.rejected.items()},
+            "pool": self.pool.stats(),
+        }
+
+    def stop(self, reason: str = "exit") -> None:
+        log_event(self.log, "stopping", reason=reason)
+        for sub in self._subs:
+            sub.undeclare()
+        self.stopping.set()
+        for rt in list(self.runs.values()):
+            rt.join(10)
+        if self._health is not None:
+            self._health.close()
+        self.pool.close()
+        log_event(self.log, "stopped", runs=sorted(self.runs), rejected=sum(self.rejected.values()))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hetslam-tracker", description=__doc__.splitlines()[0])
+    p.add_argument("--config", help="YAML (overridden by HETSLAM_TRACKER_* env, overridden by flags)")
+    p.add_argument("--service-id")
+    p.add_argument("--mode", choices=["client", "peer"])
+    p.add_argument("--connect", action="append")
+    p.add_argument("--listen", action="append")
+    p.add_argument("--settings")
+    p.add_argument("--wait-for-mapper", dest="wait_for_mapper", action="store_const", const=True)
+    p.add_argument("--realtime", dest="wait_for_mapper", action="store_const", const=False,
+                   help="never wait for the mapper (live input)")
+    p.add_argument("--mapper-wait-s", type=float)
+    p.add_argument("--ring-size", type=int)
+    p.add_argument("--pool-timeout-s", type=float)
+    p.add_argument("--device-type")
+    p.add_argument("--log-level")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from hetslam.errors import HetslamError
+    from hetslam.transport.config import load_config
+    from hetslam.transport.service import StopSignal
+
+    args = build_parser().parse_args(argv)
+    try:
+        config = load_config(TrackerServiceConfig, args.config, ENV_PREFIX, {k: v for k, v in vars(args).items() if k != "config"})
+        log = setup_json_logging("tracker", config.log_level)
+        stop = StopSignal()
+        session = open_session(config.mode, config.connect, config.listen)
+        service = TrackerService(config, session, log)
+        service.start()
+    except HetslamError as exc:
+        print(f"hetslam-tracker: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        stop.wait()
+    finally:
+        service.stop(stop.received or "exit")
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

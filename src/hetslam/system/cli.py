@@ -43,7 +43,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def _print_summary(s: RunSummary) -> None:
-    first = "never" if s.first_ok is None else f"at frame {s.first_ok}"
+    first = "never" if s.first_ok is None else f"at frame {s.first_ok}"  # the frame whose pair initialized
     print(f"frames: {s.frames}  tracked: {s.tracked}  initialized: {first}  keyframes: {s.keyframes}  "
           f"map points: {s.map_points}  bad frames skipped: {s.bad_frames}  loops closed: {s.loops}  "
           f"relocalizations: {s.relocalizations}")

@@ -65,7 +65,9 @@ def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = Non
     out = Path(out)
     bad, stopped = 0, ""
     n = len(ds) if max_frames is None else min(max_frames, len(ds))
-    bar = tqdm(total=n, desc="hetslam run", unit="frame", disable=not progress, file=sys.stderr)
+    # a log file or pipe gets an update a few times a minute, a terminal a live bar
+    bar = tqdm(total=n, desc="hetslam run", unit="frame", disable=not progress, file=sys.stderr,
+               mininterval=0.1 if sys.stderr.isatty() else 10.0)
     it = iter(ds)
     try:
         for _ in range(n):
@@ -97,7 +99,7 @@ def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = Non
                                        loop_edges=sorted(lc.loop_edges) if lc is not None else ())
     ok = [r for r in system.records if r.state == "OK"]
     return RunSummary(
-        frames=len(system.records), tracked=len(ok), bad_frames=bad, first_ok=ok[0].index if ok else None,
+        frames=len(system.records), tracked=len(ok), bad_frames=bad, first_ok=next((r.index for r in system.records if r.reason.startswith("initialized with")), None),
         keyframes=len(system.mapper.map.keyframes), map_points=len(system.mapper.map.points), files=files,
         groundtruth=ds.groundtruth_path, stopped_early=stopped,
         loops=len(system.mapper.loop_closer.loops) if system.mapper.loop_closer is not None else 0,

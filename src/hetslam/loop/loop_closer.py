@@ -32,9 +32,9 @@ import numpy as np
 
 from hetslam.camera import PinholeCamera
 from hetslam.errors import DegenerateGeometryError
-from hetslam.features import search_by_projection
+from hetslam.features import match_by_descriptors, search_by_projection
 from hetslam.geometry import sim3_ransac
-from hetslam.loop.bow_matching import NN_RATIO, TH_LOW, search_by_bow
+from hetslam.loop.bow_matching import NN_RATIO, TH_LOW
 from hetslam.loop.consistency import ConsistentGroup, check_consistency
 from hetslam.loop.database import KeyFrameDatabase, loop_min_score
 from hetslam.loop.sim3_refine import refine_sim3
@@ -54,15 +54,34 @@ from hetslam.vocab import Vocabulary
 
 MIN_KEYFRAMES = 10            # DetectLoop: no loop search in a map of fewer than 10 keyframes
 KEYFRAMES_AFTER_LOOP = 10     # ... nor within 10 keyframes of the last loop
-MIN_BOW_MATCHES = 20          # ComputeSim3: candidates with fewer SearchByBoW matches are discarded
-MIN_SIM3_INLIERS = 20         # Sim3Solver(0.99, 20, 300) and OptimizeSim3 >= 20
-MIN_LOOP_MATCHES = 40         # total matched points after the projection search
+# ComputeSim3 deviates from ORB-SLAM2 in its first matching, for recall: ORB-SLAM2 takes SearchByBoW
+# matches (>= 20) and a Sim3Solver with >= 20 inliers. With our small shipped vocabulary the direct
+# index loses about half the true matches across a 25-degree change of viewpoint (measured on the
+# simulator loop: 8-13 SearchByBoW matches against 17-27 by brute force), so the current keyframe's
+# map points are matched to the candidate's by brute force (descriptor <= TH_LOW, ratio 0.75,
+# rotation check; a few hundred points a side) and RANSAC needs 10 inliers. The acceptance stays
+# ORB-SLAM2's: >= 40 points matched by projection under the refined Sim(3).
+MIN_INITIAL_MATCHES = 10      # candidates with fewer descriptor matches are discarded
+MIN_SIM3_INLIERS = 10         # RANSAC and refinement inliers
+MIN_LOOP_MATCHES = 40         # total matched points after the projection search (ORB-SLAM2)
 PROJECTION_WINDOW = 10.0      # SearchByProjection(pKF, Scw, loop points, matched, 10)
 FUSE_WINDOW = 4.0             # SearchAndFuse: Fuse(pKF, Scw, loop points, 4)
 LOOP_EDGE_MIN_WEIGHT = 100    # OptimizeEssentialGraph: loop connections need 100 shared points (but cur-loop)
 GLOBAL_BA_ITERATIONS = 10     # RunGlobalBundleAdjustment(10)
 
 TIMING_BLOCKS = ("candidate_detection", "compute_sim3", "loop_correction", "global_ba")
+
+
+def point_matches(kf1, kf2, valid1: np.ndarray, valid2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Keypoint matches (i1, i2) between the map-point keypoints of two keyframes: nearest descriptor
+    <= TH_LOW, ratio NN_RATIO, rotation-consistent, each keypoint of kf2 used once."""
+    a, b = np.flatnonzero(valid1), np.flatnonzero(valid2)
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    idx, _ = match_by_descriptors(kf1.desc[a], kf2.desc[b], th=TH_LOW, nn_ratio=NN_RATIO, angle_a=kf1.angle[a],
+                                  angle_b=kf2.angle[b])
+    ok = idx >= 0
+    return a[ok], b[idx[ok]]
 
 
 @dataclass
@@ -202,9 +221,8 @@ class LoopCloser:
             if ckf is None:
                 continue
             has2 = np.array([int(p) in the_map.points for p in ckf.point_ids], bool)
-            i1, i2 = search_by_bow(kf.desc, self._feat[kf_id], ckf.desc, self._feat[c], th=TH_LOW, nn_ratio=NN_RATIO,
-                                   angles1=kf.angle, angles2=ckf.angle, valid1=has1, valid2=has2)
-            if len(i1) < MIN_BOW_MATCHES:
+            i1, i2 = point_matches(kf, ckf, has1, has2)
+            if len(i1) < MIN_INITIAL_MATCHES:
                 continue
             X1 = np.array([the_map.points[int(p)].pos for p in kf.point_ids[i1]])
             X2 = np.array([the_map.points[int(p)].pos for p in ckf.point_ids[i2]])
@@ -216,7 +234,11 @@ class LoopCloser:
                                      iterations=300, min_inliers=MIN_SIM3_INLIERS, seed=self.seed + len(self.timings))
                 if ransac is None:
                     continue
-                ref = refine_sim3(ransac.s, ransac.R, ransac.t, P1, P2, kf.uvu[i1], ckf.uvu[i2], K, K, sig1, sig2)
+                # refined on the RANSAC inliers, as ORB-SLAM2 refines matches consistent with the Sim3
+                # (SearchBySim3); gross outliers in the set make the refinement drift away
+                q = ransac.inliers
+                ref = refine_sim3(ransac.s, ransac.R, ransac.t, P1[q], P2[q], kf.uvu[i1[q]], ckf.uvu[i2[q]], K, K,
+                                  sig1[q], sig2[q])
             except DegenerateGeometryError:
                 continue
             if ref.n_inliers < MIN_SIM3_INLIERS:
@@ -224,7 +246,8 @@ class LoopCloser:
             # P2 ~ s R P1 + t takes the current camera to the candidate's: S_mc; the loop pose is S_cm S_mw.
             S_cw = sim3_inverse(sim3_matrix(ref.s, ref.R, ref.t)) @ ckf.T_cw
             matched = np.full(kf.n, -1, np.int64)
-            matched[i1[ref.inliers]] = ckf.point_ids[i2[ref.inliers]]
+            good = np.flatnonzero(q)[ref.inliers]
+            matched[i1[good]] = ckf.point_ids[i2[good]]
             loop_points = self._loop_points(the_map, c)
             self._match_by_projection(the_map, kf, S_cw, loop_points, matched)
             n = int((matched >= 0).sum())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 from pathlib import Path
 
@@ -100,6 +101,11 @@ def write_states(path: Path, records) -> None:
             w.writerow([r.index, f"{r.timestamp:.6f}", r.state, r.n_tracked, r.reason])
 
 
+def _plain(o):
+    """numpy scalars in JSON records as Python numbers."""
+    return o.item() if hasattr(o, "item") else str(o)
+
+
 def write_outputs(out: Path, system) -> dict[str, Path]:
     out.mkdir(parents=True, exist_ok=True)
     stamps, poses = system.frame_poses()
@@ -116,6 +122,13 @@ def write_outputs(out: Path, system) -> dict[str, Path]:
     report = timing_report([r.timings_ms for r in system.records], system.mapper.timings,
                            lc.timings if lc is not None else None)
     (out / "timing.json").write_text(json.dumps(report, indent=2))
+    if lc is not None:
+        (out / "loops.json").write_text(json.dumps([dataclasses.asdict(r) for r in lc.loops], indent=2, default=_plain))
+        files["loops"] = out / "loops.json"
+    reloc = getattr(system, "relocalizer", None)
+    if reloc is not None:
+        (out / "relocalization.json").write_text(json.dumps([dataclasses.asdict(a) for a in reloc.attempts], indent=2, default=_plain))
+        files["relocalization"] = out / "relocalization.json"
     (out / "timing.md").write_text(timing_markdown(report))
     files["timing"] = out / "timing.md"
     return files

@@ -25,6 +25,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stop-on-bad-frame", action="store_true", help="stop at an unreadable frame instead of skipping it")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--eval", action="store_true", help="evaluate against the dataset's ground truth afterwards")
+    p.add_argument("--services", action="store_true",
+                   help="drive the dataset through the service topology instead (same as `hetslam run-services`)")
     p.add_argument("--no-loop-closing", action="store_true", help="do not detect and close loops")
     p.add_argument("--no-relocalization", action="store_true", help="stay LOST instead of relocalizing")
     p.add_argument("--vocabulary", help="ORB vocabulary file (.hsv) for place recognition (default: the shipped one)")
@@ -68,6 +70,15 @@ def _evaluate(traj: Path, gt: Path, out: Path) -> dict:
 
 
 def cmd_run(args) -> int:
+    if args.services:
+        from hetslam.cli import main
+
+        forwarded = ["run-services", args.dataset]
+        if args.settings:
+            forwarded += ["--settings", args.settings]
+        if args.max_frames:
+            forwarded += ["--max-frames", str(args.max_frames)]
+        return main(forwarded)
     s = run_dataset(args.dataset, args.out, settings=args.settings, mode=args.mode,
                     max_frames=args.max_frames, stop_on_bad_frame=args.stop_on_bad_frame,
                     progress=not args.no_progress, loop_closing=not args.no_loop_closing,

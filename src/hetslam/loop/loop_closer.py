@@ -168,6 +168,8 @@ class LoopCloser:
         self._sync(the_map, kf_id)
         kf = the_map.keyframes[kf_id]
         bow, feat = self.vocab.transform(kf.desc)
+        if kf_id in self.db:  # already synced in (e.g. a keyframe of a loaded map): not its own candidate
+            self.db.erase(kf_id)
         accepted = self._detect(the_map, kf_id, bow)
         self.db.add(kf_id, bow)
         self._feat[kf_id] = feat

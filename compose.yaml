@@ -3,10 +3,11 @@
 #   docker compose up -d --scale accel-worker=4            # more OpenCL-on-CPU workers
 #   docker compose --profile gpu up -d accel-worker-gpu    # on a host with an NVIDIA GPU
 #   docker compose --profile fpga up -d accel-worker-fpga  # on a host with an FPGA board
-#   HETSLAM_DATASET=/data/kitti07 docker compose --profile feed run --rm feed
+#   HETSLAM_DATASET=/data/kitti07 HETSLAM_RUN=kitti07 docker compose --profile feed run --rm feed
 # Variables read here (all optional): BASE_IMAGE, HETSLAM_TAG, HETSLAM_API_PUBLISH,
 # HETSLAM_ROUTER_PUBLISH, HETSLAM_LOG_LEVEL, HETSLAM_CPU_BACKENDS, HETSLAM_GPU_COUNT,
-# HETSLAM_FPGA_DEVICE, HETSLAM_FPGA_DIR, HETSLAM_FPGA_BINARY, HETSLAM_DATASET, HETSLAM_SETTINGS.
+# HETSLAM_FPGA_DEVICE, HETSLAM_FPGA_DIR, HETSLAM_FPGA_BINARY, HETSLAM_DATASET, HETSLAM_RUN,
+# HETSLAM_SETTINGS (camera settings of the tracker and mapper).
 name: hetslam
 
 x-build-args: &build-args
@@ -132,6 +133,7 @@ services:
     image: hetslam/tracker:${HETSLAM_TAG:-latest}
     environment:
       HETSLAM_TRACKER_CONNECT: tcp/router:7447
+      HETSLAM_TRACKER_SETTINGS: ${HETSLAM_SETTINGS:-KITTI04-12}
       HETSLAM_TRACKER_LOG_LEVEL: ${HETSLAM_LOG_LEVEL:-INFO}
 
   mapper:
@@ -144,11 +146,13 @@ services:
     environment:
       HETSLAM_MAPPER_CONNECT: tcp/router:7447
       HETSLAM_MAPPER_DB: /data/hetslam-runs.db
+      HETSLAM_MAPPER_SETTINGS: ${HETSLAM_SETTINGS:-KITTI04-12}
       HETSLAM_MAPPER_LOG_LEVEL: ${HETSLAM_LOG_LEVEL:-INFO}
     volumes:
       - store:/data
 
-  # Replays a dataset from the host (TUM / KITTI / EuRoC layout) into the tracker, then exits.
+  # Replays a dataset from the host (TUM / KITTI / EuRoC layout) as the frames of run HETSLAM_RUN,
+  # each frame after the previous one's pose (`hetslam feed --rate max`), then exits.
   feed:
     <<: *service
     profiles: [feed]
@@ -158,13 +162,18 @@ services:
       context: .
       dockerfile: services/tracker/Dockerfile
       args: *build-args
+    depends_on:
+      tracker:
+        condition: service_healthy
+      mapper:
+        condition: service_healthy
     environment:
-      HETSLAM_FEED_CONNECT: tcp/router:7447
-      HETSLAM_FEED_SETTINGS: ${HETSLAM_SETTINGS:-KITTI04-12}
+      HETSLAM_RUN: ${HETSLAM_RUN:-dataset}
     volumes:
       - "${HETSLAM_DATASET:-./dataset}:/dataset:ro"
-    # TODO(services): the feeder's command, e.g. ["python", "-m", "hetslam.system.feed", "/dataset"]
-    command: ["python", "-c", "raise SystemExit('hetslam feed: command not yet set in compose.yaml')"]
+    healthcheck:
+      disable: true
+    command: ["sh", "-c", "exec hetslam feed /dataset --connect tcp/router:7447 --run \"$$HETSLAM_RUN\""]
 
 volumes:
   # the mapper's SQLite store (trajectories, keyframes, map points); `down` keeps it, `down -v` deletes it

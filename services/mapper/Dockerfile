@@ -32,5 +32,9 @@ USER hetslam
 WORKDIR /home/hetslam
 VOLUME /data
 COPY services/mapper/mapper.py /opt/hetslam/services/mapper/mapper.py
+COPY docker/healthcheck.py /opt/hetslam/healthcheck.py
+# healthy while this container's mapper answers its health query over Zenoh
+HEALTHCHECK --interval=10s --timeout=10s --start-period=30s --retries=3 \
+    CMD ["python", "/opt/hetslam/healthcheck.py", "mapper"]
 # settings through HETSLAM_MAPPER_* environment variables (compose.yaml)
 CMD ["python", "/opt/hetslam/services/mapper/mapper.py"]

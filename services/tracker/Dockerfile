@@ -32,5 +32,9 @@ ENV HETSLAM_SETTINGS_DIR=/opt/hetslam/settings
 USER hetslam
 WORKDIR /home/hetslam
 COPY services/tracker/tracker.py /opt/hetslam/services/tracker/tracker.py
+COPY docker/healthcheck.py /opt/hetslam/healthcheck.py
+# healthy while this container's tracker answers its health query over Zenoh
+HEALTHCHECK --interval=10s --timeout=10s --start-period=30s --retries=3 \
+    CMD ["python", "/opt/hetslam/healthcheck.py", "tracker"]
 # settings through HETSLAM_TRACKER_* environment variables (compose.yaml)
 CMD ["python", "/opt/hetslam/services/tracker/tracker.py"]

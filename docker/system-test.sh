@@ -40,6 +40,7 @@ summary() {
     local rc=$?
     trap - EXIT
     docker rm -f systest-outside-worker >/dev/null 2>&1 || true
+    for pid in ${REF_PID:-} ${KILLER:-}; do kill "$pid" 2>/dev/null || true; done   # our background jobs, by PID
     if [ "${SYSTEST_KEEP:-0}" != 1 ] && docker info >/dev/null 2>&1; then
         step "teardown: compose down -v" compose down -v --remove-orphans -t 10 >/dev/null 2>&1 || true
         if [ "$ENGINE_OURS" = 1 ]; then
@@ -115,7 +116,7 @@ step "jobs: the outside worker serves" check jobs --api "$API" --router "$ROUTER
 step "docker stop of the outside worker (SIGTERM: it withdraws and exits)" quiet outside-stop docker stop -t 10 "$OUTSIDE"
 step "GET /workers: 2 serving again" check workers --api "$API" --expect 2
 
-# -- the store volume survives down / up -------------------------------------------------------
+# -- the store volume survives down / up (a synthetic run; the KITTI run is checked again below)
 store_put() { compose run --rm --no-deps -T api python - store-put --db /data/hetslam-runs.db --run systest-volume --frames 50 < tests/system/checks.py; }
 step "write a run into the store volume" quiet store-put store_put
 step "GET /runs/systest-volume/trajectory: 50 poses" check store-get --api "$API" --run systest-volume --frames 50
@@ -131,13 +132,59 @@ step "compose down (seconds, not the kill timeout)" down_fast
 step "compose up -d --wait again" quiet up2 compose up -d --wait --wait-timeout 120 router api
 step "the stored run is still there after down / up" check store-get --api "$API" --run systest-volume --frames 50
 
-# -- SLAM through compose: KITTI 07 fed to tracker and mapper ----------------------------------
-if grep -q "entry point not yet set" services/tracker/Dockerfile services/mapper/Dockerfile; then
-    log "SKIPPED: the KITTI run through compose (feed, trajectory, ATE, workers killed mid-run):"
-    log "         services/tracker and services/mapper have no entry point yet"
-    printf '%s\t%s\t%s\n' "KITTI 07 through compose" "-" "SKIPPED (no tracker/mapper entry point)" >> "$STEP_TIMES"
-elif [ ! -d "$DATASET" ]; then
-    die "dataset $DATASET not found (set SYSTEST_DATASET)"
-else
-    die "the KITTI phase is not written yet (tracker and mapper entry points exist now)"
+# -- SLAM through compose: KITTI 07 (160 frames) fed to tracker and mapper -----------------------
+[ -d "$DATASET" ] || die "dataset $DATASET not found (set SYSTEST_DATASET)"
+RUN_A=systest-kitti07 RUN_B=systest-kitti07-scaled FRAMES_B=${SYSTEST_FRAMES_B:-30}
+export HETSLAM_DATASET=$DATASET
+
+# The in-process run to compare with (`hetslam run`, same settings), cached per source and dataset:
+# it costs minutes and only changes with the code.
+REF_KEY=$( { find src settings -type f \( -name '*.py' -o -name '*.yaml' -o -name '*.cl' \) -print0 | sort -z | xargs -0 sha1sum; echo "$DATASET"; } | sha1sum | cut -c1-16)
+REF_DIR="$HETSLAM_CACHE/reference/$REF_KEY"
+REF_PID=
+if [ ! -f "$REF_DIR/trajectory.tum" ]; then
+    log "in-process reference run (cache miss: $REF_DIR), in the background"
+    rm -rf "$REF_DIR.part"
+    "$PYTHON" -m hetslam.cli run "$DATASET" --settings KITTI04-12 --out "$REF_DIR.part" --no-progress >"$LOGS/reference.log" 2>&1 &
+    REF_PID=$!
 fi
+reference_done() {
+    if [ -n "$REF_PID" ]; then
+        wait "$REF_PID" || { tail -20 "$LOGS/reference.log" >&2; return 1; }
+        rm -rf "$REF_DIR" && mv "$REF_DIR.part" "$REF_DIR"
+    fi
+    [ -f "$REF_DIR/trajectory.tum" ]
+}
+
+step "compose up -d --wait: + tracker, mapper, 2 accel-workers" \
+    quiet up3 compose up -d --wait --wait-timeout 180 --scale accel-worker=2 tracker mapper accel-worker
+step "GET /workers: 2 serving" check workers --api "$API" --expect 2
+check snapshot --api "$API" --out "$LOGS/served-a.json" >/dev/null
+step "feed KITTI 07 through compose (docker compose run feed)" \
+    env HETSLAM_RUN=$RUN_A docker compose --profile feed run --rm -T feed
+step "both workers served the run's jobs" check served-since --api "$API" --snapshot "$LOGS/served-a.json"
+step "in-process reference run (hetslam run, cached)" reference_done
+step "every frame over REST; ATE within 10 % of the in-process run" \
+    check trajectory --api "$API" --run "$RUN_A" --dataset "$DATASET" --reference "$REF_DIR/trajectory.tum" --tolerance 0.10
+
+# scaled to 3; a second, shorter run; one of the first two workers is killed while it initializes
+BEFORE_SCALE=$(worker_ids)
+step "scale to 3 workers" quiet scale3b compose up -d --wait --wait-timeout 120 --no-recreate --scale accel-worker=3 accel-worker
+step "GET /workers: 3 serving" check workers --api "$API" --expect 3
+NEWEST=$(comm -13 <(echo "$BEFORE_SCALE") <(worker_ids))
+check snapshot --api "$API" --out "$LOGS/served-b.json" >/dev/null
+VICTIM=$(for c in $(compose ps -q accel-worker); do [ "$(docker inspect -f '{{.Config.Hostname}}' "$c")" = "$NEWEST" ] || echo "$c"; done)
+VICTIM=${VICTIM%%$'\n'*}
+kill_when_started() {  # docker kill of one worker as soon as the run has its first frame (still initializing)
+    check wait-frames --api "$API" --run "$RUN_B" --frames 1 --timeout 180 >/dev/null && docker kill "$VICTIM" >/dev/null
+}
+kill_when_started & KILLER=$!
+step "feed $FRAMES_B frames with 3 workers, one killed mid-run" \
+    docker compose --profile feed run --rm -T feed hetslam feed /dataset --connect tcp/router:7447 --run "$RUN_B" --max-frames "$FRAMES_B"
+step "the worker was killed during the run" wait "$KILLER"
+step "the third worker ($NEWEST) served jobs" check served-since --api "$API" --snapshot "$LOGS/served-b.json" --ids "$NEWEST"
+step "no frame lost: all $FRAMES_B frames over REST" check trajectory --api "$API" --run "$RUN_B" --dataset "$DATASET" --frames "$FRAMES_B"
+
+step "compose down (seconds, not the kill timeout)" down_fast
+step "compose up -d --wait again" quiet up4 compose up -d --wait --wait-timeout 120 router api
+step "the KITTI trajectory is still stored after down / up" check trajectory --api "$API" --run "$RUN_A" --dataset "$DATASET"

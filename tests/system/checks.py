@@ -11,6 +11,9 @@ runs inside a service container (its source is piped to `python -` there).
     python - store-put --db /data/hetslam-runs.db --run NAME --frames 50 < tests/system/checks.py
     python tests/system/checks.py store-get --api URL --run NAME --frames 50
     python tests/system/checks.py trajectory --api URL --run NAME --dataset DIR --reference out/run/trajectory.tum
+    python tests/system/checks.py snapshot --api URL --out FILE          # jobs served per worker, now
+    python tests/system/checks.py served-since --api URL --snapshot FILE [--ids ID ...]
+    python tests/system/checks.py wait-frames --api URL --run NAME --frames 2
 """
 
 from __future__ import annotations
@@ -173,12 +176,16 @@ def cmd_trajectory(args) -> int:
     ds = open_dataset(args.dataset)
     if ds.groundtruth_path is None:
         raise CheckFailed(f"dataset {args.dataset} has no ground truth")
+    n = args.frames or len(ds)
     frames = get_json(f"{args.api}/runs/{args.run}/trajectory?format=json&all_frames=true")
     indices = sorted(p["frame_index"] for p in frames["poses"])
-    if indices != list(range(len(ds))):
-        missing = sorted(set(range(len(ds))) - set(indices))
-        raise CheckFailed(f"run {args.run}: {len(indices)} frame records over REST for {len(ds)} frames; missing {missing[:20]}")
+    if indices != list(range(n)):
+        missing = sorted(set(range(n)) - set(indices))
+        raise CheckFailed(f"run {args.run}: {len(indices)} frame records over REST for {n} frames; missing {missing[:20]}")
     posed = sum(p["T_wc"] is not None for p in frames["poses"])
+    if args.reference is None:
+        print(f"run {args.run}: all {n} frames over REST, {posed} posed")
+        return 0
     try:
         with urllib.request.urlopen(f"{args.api}/runs/{args.run}/trajectory?format=tum", timeout=10) as r:
             text = r.read().decode()
@@ -195,6 +202,49 @@ def cmd_trajectory(args) -> int:
     if rel > args.tolerance:
         raise CheckFailed(f"ATE {got['ate_rmse_m']:.3f} m is {100 * rel:.1f} % from the in-process {ref['ate_rmse_m']:.3f} m")
     return 0
+
+
+def cmd_snapshot(args) -> int:
+    """Write {worker id: jobs served} of the serving workers to a file (for served-since)."""
+    served = {wid: w["jobs_served"] for wid, w in serving_workers(args.api).items()}
+    with open(args.out, "w") as f:
+        json.dump(served, f)
+    print(f"jobs served so far: {served}")
+    return 0
+
+
+def cmd_served_since(args) -> int:
+    """Every given worker (default: every one in the snapshot still serving) served jobs since it."""
+    time.sleep(1.0)  # GET /workers answers from a 0.5 s cache
+    with open(args.snapshot) as f:
+        before = json.load(f)
+    now = {wid: w["jobs_served"] for wid, w in serving_workers(args.api).items()}
+    delta = {wid: n - before.get(wid, 0) for wid, n in now.items()}
+    ids = args.ids or [wid for wid in before if wid in now]
+    missing = [wid for wid in ids if wid not in now]
+    if missing:
+        raise CheckFailed(f"workers {missing} are not serving (serving: {sorted(now)})")
+    idle = [wid for wid in ids if delta[wid] < 1]
+    print(f"jobs served since the snapshot: {delta}")
+    if idle:
+        raise CheckFailed(f"workers {idle} served no job since the snapshot ({delta})")
+    return 0
+
+
+def cmd_wait_frames(args) -> int:
+    """Block until run --run has at least --frames frames in the store (GET /runs/{run}/status)."""
+    deadline = time.monotonic() + args.timeout
+    seen = 0
+    while time.monotonic() < deadline:
+        try:
+            seen = get_json(f"{args.api}/runs/{args.run}/status")["frames_seen"]
+        except CheckFailed:
+            seen = 0  # 404 until the run's first frame is stored
+        if seen >= args.frames:
+            print(f"run {args.run}: {seen} frames seen")
+            return 0
+        time.sleep(0.2)
+    raise CheckFailed(f"run {args.run}: {seen} frames after {args.timeout:.0f} s, waited for {args.frames}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -227,9 +277,26 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--api", required=True)
     t.add_argument("--run", required=True)
     t.add_argument("--dataset", required=True)
-    t.add_argument("--reference", required=True, help="the in-process run's trajectory (TUM), e.g. out/run/trajectory.tum")
+    t.add_argument("--reference", help="the in-process run's trajectory (TUM), e.g. out/run/trajectory.tum; "
+                                       "without it only the frames are checked")
+    t.add_argument("--frames", type=int, help="frames the run must have (default: the dataset's)")
     t.add_argument("--tolerance", type=float, default=0.10)
     t.set_defaults(func=cmd_trajectory)
+    sn = sub.add_parser("snapshot", help="save jobs served per worker")
+    sn.add_argument("--api", required=True)
+    sn.add_argument("--out", required=True)
+    sn.set_defaults(func=cmd_snapshot)
+    ss = sub.add_parser("served-since", help="the given workers served jobs since the snapshot")
+    ss.add_argument("--api", required=True)
+    ss.add_argument("--snapshot", required=True)
+    ss.add_argument("--ids", nargs="*")
+    ss.set_defaults(func=cmd_served_since)
+    wf = sub.add_parser("wait-frames", help="wait until a run has N frames in the store")
+    wf.add_argument("--api", required=True)
+    wf.add_argument("--run", required=True)
+    wf.add_argument("--frames", type=int, required=True)
+    wf.add_argument("--timeout", type=float, default=120.0)
+    wf.set_defaults(func=cmd_wait_frames)
     args = p.parse_args(argv)
     try:
         return args.func(args)

@@ -55,14 +55,15 @@ from hetslam.vocab import Vocabulary
 MIN_KEYFRAMES = 10            # DetectLoop: no loop search in a map of fewer than 10 keyframes
 KEYFRAMES_AFTER_LOOP = 10     # ... nor within 10 keyframes of the last loop
 # ComputeSim3 deviates from ORB-SLAM2 in its first matching, for recall: ORB-SLAM2 takes SearchByBoW
-# matches (>= 20) and a Sim3Solver with >= 20 inliers. With our small shipped vocabulary the direct
-# index loses about half the true matches across a 25-degree change of viewpoint (measured on the
-# simulator loop: 8-13 SearchByBoW matches against 17-27 by brute force), so the current keyframe's
-# map points are matched to the candidate's by brute force (descriptor <= TH_LOW, ratio 0.75,
-# rotation check; a few hundred points a side) and RANSAC needs 10 inliers. The acceptance stays
-# ORB-SLAM2's: >= 40 points matched by projection under the refined Sim(3).
-MIN_INITIAL_MATCHES = 10      # candidates with fewer descriptor matches are discarded
-MIN_SIM3_INLIERS = 10         # RANSAC and refinement inliers
+# matches (>= 20). With our small shipped vocabulary the direct index loses about half the true
+# matches across a 25-degree change of viewpoint (measured on the simulator loop: 8-13 SearchByBoW
+# matches against 17-27 by brute force), so the current keyframe's map points are matched to the
+# candidate's by brute force (descriptor <= TH_LOW, ratio 0.75, rotation check; a few hundred points
+# a side). The Sim(3) needs ORB-SLAM2's 20 RANSAC / refinement inliers: with 10 (tried on the
+# simulator loop, whose revisit overlaps only at the image edge) a loop was accepted whose Sim(3)
+# was 10 degrees off the true relative pose, an ill-conditioned fit to points in a narrow region.
+MIN_INITIAL_MATCHES = 20      # candidates with fewer descriptor matches are discarded
+MIN_SIM3_INLIERS = 20         # Sim3Solver(0.99, 20, 300) and OptimizeSim3 >= 20
 MIN_LOOP_MATCHES = 40         # total matched points after the projection search (ORB-SLAM2)
 PROJECTION_WINDOW = 10.0      # SearchByProjection(pKF, Scw, loop points, matched, 10)
 FUSE_WINDOW = 4.0             # SearchAndFuse: Fuse(pKF, Scw, loop points, 4)
@@ -117,6 +118,7 @@ class LoopCloser:
     vocab: Vocabulary
     global_ba: bool = True
     global_ba_iterations: int = GLOBAL_BA_ITERATIONS
+    min_sim3_inliers: int = MIN_SIM3_INLIERS
     seed: int = 0
     timings: list[dict[str, float]] = field(default_factory=list)
     loops: list[LoopClosure] = field(default_factory=list)
@@ -224,7 +226,7 @@ class LoopCloser:
                 continue
             has2 = np.array([int(p) in the_map.points for p in ckf.point_ids], bool)
             i1, i2 = point_matches(kf, ckf, has1, has2)
-            if len(i1) < MIN_INITIAL_MATCHES:
+            if len(i1) < min(MIN_INITIAL_MATCHES, self.min_sim3_inliers):
                 continue
             X1 = np.array([the_map.points[int(p)].pos for p in kf.point_ids[i1]])
             X2 = np.array([the_map.points[int(p)].pos for p in ckf.point_ids[i2]])
@@ -233,7 +235,7 @@ class LoopCloser:
             sig1, sig2 = s2[kf.octave[i1]], s2[ckf.octave[i2]]
             try:
                 ransac = sim3_ransac(P1, P2, kf.uvu[i1], ckf.uvu[i2], K, K, sig1, sig2, fix_scale=False,
-                                     iterations=300, min_inliers=MIN_SIM3_INLIERS, seed=self.seed + len(self.timings))
+                                     iterations=300, min_inliers=self.min_sim3_inliers, seed=self.seed + len(self.timings))
                 if ransac is None:
                     continue
                 # refined on the RANSAC inliers, as ORB-SLAM2 refines matches consistent with the Sim3
@@ -243,7 +245,7 @@ class LoopCloser:
                                   sig1[q], sig2[q])
             except DegenerateGeometryError:
                 continue
-            if ref.n_inliers < MIN_SIM3_INLIERS:
+            if ref.n_inliers < self.min_sim3_inliers:
                 continue
             # P2 ~ s R P1 + t takes the current camera to the candidate's: S_mc; the loop pose is S_cm S_mw.
             S_cw = sim3_inverse(sim3_matrix(ref.s, ref.R, ref.t)) @ ckf.T_cw

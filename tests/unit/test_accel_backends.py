@@ -184,3 +184,13 @@ def test_cli_ransac_normalize_devices(tmp_path, capsys):
     assert rc == 0 and json.loads(out)["devices"][0]["backend"] == "numpy"
     with pytest.raises(AccelJobError, match="expected 4"):
         _cli(["accel", "ransac", str(p1)], capsys)
+
+
+@needs_device
+@pytest.mark.parametrize("backend", DEVICE_BACKENDS)
+def test_sample_sets_in_any_memory_order_reach_the_device_as_given(backend):
+    x1, x2, _ = two_view_scene(300, planar=0.0, outliers=0.2, noise_px=1.0, seed=4)
+    sets = sample_sets(300, 40, seed=5)
+    ref = run_job(RansacJob(x1, x2, iterations=40, sample_sets=sets), backend="numpy")
+    got = run_job(RansacJob(x1, x2, iterations=40, sample_sets=np.asfortranarray(sets)), backend=backend)
+    assert_same_ransac(ref, got, 300)

@@ -38,11 +38,13 @@ def _swap_remove_sets(n, iterations, seed):
     return np.array(out)
 
 
-@pytest.mark.parametrize("n", [8, 9, 50, 2000])
-def test_sample_sets_are_the_specified_swap_remove_draw(n):
+@pytest.mark.parametrize("n", [8, 9, 50, 2000, 8192])
+@pytest.mark.parametrize("iterations", [1, 7, 60])
+def test_sample_sets_are_the_specified_swap_remove_draw(n, iterations):
+    s = sample_sets(n, iterations, seed=7)
+    assert s.shape == (iterations, 8) and s.dtype == np.int32
+    np.testing.assert_array_equal(s, _swap_remove_sets(n, iterations, 7))
     s = sample_sets(n, 60, seed=7)
-    assert s.shape == (60, 8) and s.dtype == np.int32
-    np.testing.assert_array_equal(s, _swap_remove_sets(n, 60, 7))
     assert all(len(set(row)) == 8 for row in s.tolist())
     assert s.min() >= 0 and s.max() < n
     assert not np.array_equal(s, sample_sets(n, 60, seed=8)) or n == 8

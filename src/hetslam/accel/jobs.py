@@ -137,15 +137,19 @@ def _as_points(name: str, a, max_n: int, min_n: int) -> np.ndarray:
     return arr
 
 
-def _distinct_matches_if_few(rows: np.ndarray, k: int) -> int | None:
-    """None when there are at least k distinct rows, else their number. Fast path: pairwise equality
-    among the first 64 rows (np.unique over all rows costs ~1 ms per 2000-match job)."""
-    head = rows[:64]
-    same = (head[:, None, :] == head[None, :, :]).all(axis=2)
-    first_seen = ~np.tril(same, -1).any(axis=1)  # row i equals no earlier row
-    if int(first_seen.sum()) >= k:
-        return None
-    distinct = np.unique(rows, axis=0).shape[0]
+def _distinct_matches_if_few(x1: np.ndarray, x2: np.ndarray, k: int) -> int | None:
+    """None when there are at least k distinct matches (rows of [x1 | x2]), else their number.
+    Fast path: pairwise equality among the first 16, then 64 matches (np.unique over all of them
+    costs ~1 ms per 2000-match job); np.unique only when those heads hold fewer than k."""
+    for head in (16, 64):
+        a, b = x1[:head], x2[:head]
+        same = (a[:, None, :] == a[None, :, :]).all(axis=2) & (b[:, None, :] == b[None, :, :]).all(axis=2)
+        first_seen = ~np.tril(same, -1).any(axis=1)  # match i equals no earlier match
+        if int(first_seen.sum()) >= k:
+            return None
+        if head >= x1.shape[0]:
+            break
+    distinct = np.unique(np.hstack([x1, x2]), axis=0).shape[0]
     return None if distinct >= k else distinct
 
 
@@ -167,17 +171,21 @@ def _check_not_collinear(name: str, p: np.ndarray) -> None:
         raise AccelJobError(f"{name}: all points are collinear")
 
 
-def _check_spread(name: str, p: np.ndarray) -> None:
-    """_check_deviation and _check_not_collinear in one pass over the centred points (same rules)."""
-    c = p - p.mean(axis=0)
-    dev = np.abs(c).sum(axis=0)
-    for axis, d in zip("xy", dev):
-        if not d > 0:
-            raise AccelJobError(f"{name}: zero deviation in {axis} (all points have the same {axis})")
-    c = c / np.abs(c).max()
-    ev = np.linalg.eigvalsh(c.T @ c)
-    if ev[0] <= 1e-18 * max(ev[1], 1e-300):
-        raise AccelJobError(f"{name}: all points are collinear")
+def _check_spread(names: tuple[str, ...], ps: tuple[np.ndarray, ...]) -> None:
+    """_check_deviation then _check_not_collinear for each frame (same rules, same messages), for
+    all frames at once: one stacked pass and one batched eigvalsh instead of one per frame."""
+    p = np.stack(ps)  # (frames, N, 2)
+    c = p - p.mean(axis=1, keepdims=True)
+    a = np.abs(c)
+    if not (a.sum(axis=1) > 0).all():  # some frame has zero deviation: report in frame order, one by one
+        for name, q in zip(names, ps):
+            _check_deviation(name, q)
+            _check_not_collinear(name, q)
+    c = c / a.max(axis=(1, 2))[:, None, None]
+    ev = np.linalg.eigvalsh(np.swapaxes(c, 1, 2) @ c)  # (frames, 2), ascending
+    for name, e in zip(names, ev):
+        if e[0] <= 1e-18 * max(e[1], 1e-300):
+            raise AccelJobError(f"{name}: all points are collinear")
 
 
 def validate_normalize(job: NormalizeJob) -> tuple[np.ndarray, np.ndarray | None]:
@@ -227,11 +235,10 @@ def validate_ransac(job: RansacJob) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     if x1.shape != x2.shape:
         raise AccelJobError(f"ransac job: x1 has {x1.shape[0]} points but x2 has {x2.shape[0]}")
     n = x1.shape[0]
-    distinct = _distinct_matches_if_few(np.hstack([x1, x2]), SAMPLE_SIZE)
+    distinct = _distinct_matches_if_few(x1, x2, SAMPLE_SIZE)
     if distinct is not None:
         raise AccelJobError(f"ransac job: only {distinct} distinct matches (duplicated points), at least 8 needed")
-    for name, p in (("ransac job x1", x1), ("ransac job x2", x2)):
-        _check_spread(name, p)
+    _check_spread(("ransac job x1", "ransac job x2"), (x1, x2))
     try:
         sigma = float(job.sigma)
     except (TypeError, ValueError):

@@ -33,7 +33,7 @@ MAX_POINTS_BYTES = 8192 * 2 * 16  # the largest ransac job's double2 keypoints, 
 CONSTANT_PTS_FOR_NORMALIZE = 2 * 4096 * 16
 
 
-RANSAC_KERNELS = ("normalize", "hypotheses", "score_hf", "select_best", "inlier_masks")
+RANSAC_KERNELS = ("normalize", "hypotheses", "score_hf", "select_best")  # select_best also writes the masks
 
 
 def score_layout(dev, score_real: str) -> tuple[int, int]:
@@ -153,9 +153,9 @@ class DeviceRunner:
             self.k_score = cl.Kernel(self.program, "score_hf")
             self.k_score.set_scalar_arg_dtypes([None, np.int32, None, np.float64, None, np.int32, np.int32, None, None])
             self.k_select = cl.Kernel(self.program, "select_best")
-            self.k_select.set_scalar_arg_dtypes([None, None, np.int32, None, np.int32, None, None])
-            self.k_masks = cl.Kernel(self.program, "inlier_masks")
-            self.k_masks.set_scalar_arg_dtypes([None, np.int32, None, np.float64, None, np.int32, None, None])
+            self.k_select.set_scalar_arg_dtypes(
+                [None, None, np.int32, None, np.int32, None, None, np.int32, None, np.float64, None, None]
+            )
             self.is_cpu = device_type_name(dev) == "cpu"
         self._buffers: dict[str, tuple[int, object]] = {}
 
@@ -220,14 +220,14 @@ class DeviceRunner:
         x1, x2, sets, sigma = validate_ransac(job)
         n, it = x1.shape[0], sets.shape[0]
         pts = np.concatenate([x1, x2]).ravel()  # float64, both frames, (x, y) interleaved
-        csets = canonical_sets(sets).astype(np.int32, copy=False)
+        csets = np.ascontiguousarray(canonical_sets(sets), dtype=np.int32)
         self._local_bytes(n, 16)
         nchunks = -(-n // self.score_chunk)
         hyp_per_item = -(-it // SCORE_ITEMS_PER_CHUNK)
         nblocks = -(-it // hyp_per_item)
         sreal = 4 if self.score_real == "float" else 8
-        out = np.empty(4 * it + 29, dtype=np.float64)
-        masks = np.empty(2 * n, dtype=np.uint8)
+        n_out = 4 * it + 29  # doubles (scores, counts, best iterations and models), then 2 n mask bytes
+        result = np.empty(8 * n_out + 2 * n, dtype=np.uint8)
         with self.lock:
             q = self.queue
             b_pts = self._buffer("r_pts", pts.nbytes)
@@ -239,8 +239,7 @@ class DeviceRunner:
             b_valid = self._buffer("r_valid", it * 2 * 4)
             b_psc = self._buffer("r_psc", it * nchunks * 2 * 4)
             b_pcnt = self._buffer("r_pcnt", it * nchunks * 2 * 4)
-            b_out = self._buffer("r_out", out.nbytes)
-            b_masks = self._buffer("r_masks", masks.nbytes)
+            b_out = self._buffer("r_out", result.nbytes)
             cl.enqueue_copy(q, b_pts, pts, is_blocking=False)
             cl.enqueue_copy(q, b_sets, csets, is_blocking=False)
             self.k_norm_d.set_args(b_pts, n, n, b_pn, b_par, cl.LocalMemory(n * 16), cl.LocalMemory(NORMALIZE_WG * 16))
@@ -251,15 +250,13 @@ class DeviceRunner:
             self.k_score.set_args(b_pts, n, b_par, inv_sigma, b_ms, it, hyp_per_item, b_psc, b_pcnt)
             local = (1, 1) if self.is_cpu else None  # CPUs: one work-item per work-group, vectors inside
             evs.append(cl.enqueue_nd_range_kernel(q, self.k_score, (nchunks, nblocks), local))
-            self.k_select.set_args(b_psc, b_pcnt, nchunks, b_valid, it, b_md, b_out)
+            self.k_select.set_args(b_psc, b_pcnt, nchunks, b_valid, it, b_md, b_pts, n, b_par, inv_sigma, b_ms, b_out)
             evs.append(cl.enqueue_nd_range_kernel(q, self.k_select, (SELECT_WG,), (SELECT_WG,)))
-            self.k_masks.set_args(b_pts, n, b_par, inv_sigma, b_ms, it, b_out, b_masks)
-            evs.append(cl.enqueue_nd_range_kernel(q, self.k_masks, (-(-n // 64) * 64,), None))
-            cl.enqueue_copy(q, masks, b_masks, is_blocking=False)
-            cl.enqueue_copy(q, out, b_out, is_blocking=True)
+            cl.enqueue_copy(q, result, b_out, is_blocking=True)
             kms = self._kernel_ms(evs)
             self.last_kernel_ms = dict(zip(RANSAC_KERNELS, (self._kernel_ms([e]) for e in evs)))
-        return result_from_device(x1, sets, out, masks, self.caps.backend, kms)
+        out = result[: 8 * n_out].view(np.float64)
+        return result_from_device(x1, sets, out, result[8 * n_out :], self.caps.backend, kms)
 
 
 _RUNNERS: dict[tuple, DeviceRunner] = {}

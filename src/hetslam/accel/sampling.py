@@ -23,10 +23,41 @@ def sample_sets(n_matches: int, iterations: int, seed: int) -> np.ndarray:
     if iterations < 1:
         raise AccelJobError(f"sample_sets: iterations={iterations}, at least 1 needed")
     rng = np.random.default_rng(seed)
-    sets = np.empty((iterations, SAMPLE_SIZE), dtype=np.int64)
-    # the available list of each iteration, stored sparsely: slot -> value for the slots changed so far
-    slots = np.full((iterations, SAMPLE_SIZE), -1, dtype=np.int64)
-    values = np.zeros((iterations, SAMPLE_SIZE), dtype=np.int64)
+    # every draw first (the draws do not depend on the lists): r[:, j] is the slot taken at step j.
+    # One call with per-position bounds consumes the stream exactly as the 8 calls of the
+    # specification do (element by element, position-major); test_accel_reference checks it.
+    r = rng.integers(0, (n_matches - np.arange(SAMPLE_SIZE))[:, None], size=(SAMPLE_SIZE, iterations)).T
+    # The common case when n >> 8: no step takes a slot an earlier step changed (no repeated draw)
+    # and no slot among the last 8 is drawn (so no step's last slot was changed before): the sets
+    # are the draws. Other iterations (a superset of those that need it) are drawn exactly.
+    srt = np.sort(r, axis=1)
+    rows = np.flatnonzero((srt[:, 1:] == srt[:, :-1]).any(axis=1) | (srt[:, -1] >= n_matches - SAMPLE_SIZE))
+    sets = r.astype(np.int32, order="C")  # r is a transposed view: C order for the device copy
+    if rows.size > 32:  # few matches: nearly every iteration clashes, do them all at once
+        sets[:] = _swap_remove_vectorized(r, n_matches)
+    else:
+        for i in rows.tolist():
+            sets[i] = _swap_remove(r[i].tolist(), n_matches)
+    return sets
+
+
+def _swap_remove(draws: list[int], n: int) -> list[int]:
+    """ORB-SLAM2's draw for one iteration: take available[r_j], move the last entry into slot r_j."""
+    moved: dict[int, int] = {}  # slot -> the entry now there (slots not in it hold their own index)
+    out = []
+    for j, s in enumerate(draws):
+        out.append(moved.get(s, s))
+        tail = n - 1 - j
+        moved[s] = moved.get(tail, tail)
+    return out
+
+
+def _swap_remove_vectorized(r: np.ndarray, n: int) -> np.ndarray:
+    """_swap_remove for every iteration at once (r: (iterations, 8) draws)."""
+    it = r.shape[0]
+    sets = np.empty((it, SAMPLE_SIZE), dtype=np.int64)
+    slots = np.full((it, SAMPLE_SIZE), -1, dtype=np.int64)
+    values = np.zeros((it, SAMPLE_SIZE), dtype=np.int64)
 
     def available(slot: np.ndarray, n_changed: int) -> np.ndarray:
         v = slot.copy()
@@ -35,9 +66,7 @@ def sample_sets(n_matches: int, iterations: int, seed: int) -> np.ndarray:
         return v
 
     for j in range(SAMPLE_SIZE):
-        r = rng.integers(0, n_matches - j, size=iterations)
-        sets[:, j] = available(r, j)
-        last = available(np.full(iterations, n_matches - 1 - j, dtype=np.int64), j)
-        slots[:, j] = r
-        values[:, j] = last
-    return sets.astype(np.int32)
+        sets[:, j] = available(r[:, j], j)
+        values[:, j] = available(np.full(it, n - 1 - j, dtype=np.int64), j)
+        slots[:, j] = r[:, j]
+    return sets

@@ -8,9 +8,9 @@
 //                    each work-item writes its partial score and inlier count per hypothesis.
 //   3. select_best:  one work-group: sums the partials per hypothesis (double), writes every
 //                    iteration's score and count, picks the first strictly-greatest score of each
-//                    model on the device (local-memory reduction) and writes the two best models.
-//   4. inlier_masks: one work-item per match: the inlier masks of the two best models.
-// Only scores, counts, the two best models and the masks go back to the host.
+//                    model on the device (local-memory reduction), writes the two best models and
+//                    then the inlier masks of those two (each work-item a share of the matches).
+// Only scores, counts, the two best models and the masks go back to the host, in one buffer.
 //
 // Scoring coordinates: x_s = (x - mean) / sigma per image (mean from the normalize kernel). It is a
 // similarity of the pixel frame, so chi2 = squared pixel distance / sigma^2 becomes the plain
@@ -220,11 +220,16 @@ __kernel void score_hf(__global const double *restrict pts, const int n, __globa
 }
 
 // out = [scores_h (it) | scores_f | counts_h | counts_f (exact as doubles) | best_h, best_f,
-//        H21 (9), H12 (9), F21 (9)]: the layout reference.result_from_device reads.
+//        H21 (9), H12 (9), F21 (9)]: the layout reference.result_from_device reads; then, as bytes
+// right after those 4 it + 29 doubles, masks = [inliers_h (n) | inliers_f (n)] (0/1), so the host
+// reads the whole result back with one copy.
+// select_best picks the best iterations and writes the masks in the same launch: after the
+// reduction every work-item of the (single) work-group tests its share of the matches.
 __kernel __attribute__((reqd_work_group_size(BWG, 1, 1)))
 void select_best(__global const float *restrict psc, __global const int *restrict pcnt, const int nchunks,
                  __global const int *restrict valid, const int iterations, __global const double *restrict models_d,
-                 __global double *restrict out)
+                 __global const double *restrict pts, const int n, __global const double *restrict params,
+                 const double inv_sigma, __global const SREAL *restrict models_s, __global double *restrict out)
 {
     __local double best_s[2][BWG];
     __local int best_i[2][BWG];
@@ -261,8 +266,8 @@ void select_best(__global const float *restrict psc, __global const int *restric
         }
         barrier(CLK_LOCAL_MEM_FENCE);
     }
+    const int bh = best_i[0][0], bf = best_i[1][0];
     if (lid == 0) {
-        const int bh = best_i[0][0], bf = best_i[1][0];
         __global const double *mh = models_d + 27 * (bh < 0 ? 0 : bh);
         __global const double *mf = models_d + 27 * (bf < 0 ? 0 : bf);
         __global double *o = out + 4 * iterations;
@@ -271,27 +276,22 @@ void select_best(__global const float *restrict psc, __global const int *restric
         for (int k = 0; k < 18; k++) o[2 + k] = mh[k];
         for (int k = 0; k < 9; k++) o[20 + k] = mf[18 + k];
     }
-}
-
-// masks = [inliers_h (n) | inliers_f (n)], the same float tests as score_hf.
-__kernel void inlier_masks(__global const double *restrict pts, const int n, __global const double *restrict params,
-                           const double inv_sigma, __global const SREAL *restrict models_s, const int iterations,
-                           __global const double *restrict out, __global uchar *restrict masks)
-{
-    const int j = get_global_id(0);
-    if (j >= n) return;
-    const int bh = (int)out[4 * iterations], bf = (int)out[4 * iterations + 1];
-    const SREAL u1 = scoring_coord(pts[2 * j], params[0], inv_sigma), v1 = scoring_coord(pts[2 * j + 1], params[1], inv_sigma);
-    const SREAL u2 = scoring_coord(pts[2 * (n + j)], params[4], inv_sigma);
-    const SREAL v2 = scoring_coord(pts[2 * (n + j) + 1], params[5], inv_sigma);
+    // the inlier masks of the two best models, the same SREAL tests as score_hf
+    __global uchar *masks = (__global uchar *)(out + 4 * iterations + 29);
     __global const SREAL *mh = models_s + 27 * (bh < 0 ? 0 : bh);
     __global const SREAL *mf = models_s + 27 * (bf < 0 ? 0 : bf) + 18;
     SREAL h[9], g[9], f[9];
     for (int k = 0; k < 9; k++) { h[k] = mh[k]; g[k] = mh[9 + k]; f[k] = mf[k]; }
-    SREAL c1, c2, e1, e2;
-    H_CHI2(SREAL, g, u2, v2, u1, v1, c1)
-    H_CHI2(SREAL, h, u1, v1, u2, v2, c2)
-    F_CHI2(SREAL, f, u1, v1, u2, v2, e1, e2)
-    masks[j] = bh >= 0 && c1 <= (SREAL)TH_H && c2 <= (SREAL)TH_H;
-    masks[n + j] = bf >= 0 && e1 <= (SREAL)TH_F && e2 <= (SREAL)TH_F;
+    for (int j = lid; j < n; j += BWG) {
+        const SREAL u1 = scoring_coord(pts[2 * j], params[0], inv_sigma);
+        const SREAL v1 = scoring_coord(pts[2 * j + 1], params[1], inv_sigma);
+        const SREAL u2 = scoring_coord(pts[2 * (n + j)], params[4], inv_sigma);
+        const SREAL v2 = scoring_coord(pts[2 * (n + j) + 1], params[5], inv_sigma);
+        SREAL c1, c2, e1, e2;
+        H_CHI2(SREAL, g, u2, v2, u1, v1, c1)
+        H_CHI2(SREAL, h, u1, v1, u2, v2, c2)
+        F_CHI2(SREAL, f, u1, v1, u2, v2, e1, e2)
+        masks[j] = bh >= 0 && c1 <= (SREAL)TH_H && c2 <= (SREAL)TH_H;
+        masks[n + j] = bf >= 0 && e1 <= (SREAL)TH_F && e2 <= (SREAL)TH_F;
+    }
 }

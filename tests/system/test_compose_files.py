@@ -53,8 +53,7 @@ def test_dockerfile_base_argument_user_and_health(folder):
     assert re.search(r"^ARG BASE_IMAGE=python:3\.11-slim$", text, re.M), folder
     assert re.search(r"^FROM \$\{BASE_IMAGE\}$", text, re.M), folder
     assert re.search(r"^USER hetslam$", text, re.M), f"{folder}: must not run as root"
-    if folder in ("zenoh-router", "api", "accel-worker"):
-        assert "HEALTHCHECK" in text, f"{folder}: no health check"
+    assert re.search(r"^HEALTHCHECK ", text, re.M), f"{folder}: no health check"
 
 
 def test_dependency_layers_are_identical_in_every_image():

@@ -183,12 +183,6 @@ HF_FN int smallest_eigvec(double *M, const int n, double *out)
     return second > DEGENERATE_SV_RATIO * DEGENERATE_SV_RATIO * lmax;
 }
 
-HF_FN void add_outer9(double *M, const double *r)
-{
-    for (int i = 0; i < 9; i++)
-        for (int j = 0; j < 9; j++) M[i * 9 + j] += r[i] * r[j];
-}
-
 HF_FN void matmul3(const double *A, const double *B, double *C)
 {
     for (int i = 0; i < 3; i++)
@@ -311,17 +305,35 @@ HF_FN int null_space_is_1d_8x9(const double *A)
 HF_FN int homography_hypothesis(const double *a, const double *b, const double *par1, const double *par2,
                                 double *H21, double *H12)
 {
-    double M[81], h[9], r[9], T[9], tmp[9];
-    for (int i = 0; i < 81; i++) M[i] = 0.0;
+    // M = A^T A from its block structure instead of 16 rank-one updates (81 flop each): with
+    // p = (u1, v1, 1) the DLT rows are (0, -p, v2 p) and (p, 0, -u2 p), so
+    // M = [B 0 -Cu; 0 B -Cv; -Cu -Cv D] with B = sum p p^T, Cu = sum u2 p p^T, Cv = sum v2 p p^T,
+    // D = sum (u2^2 + v2^2) p p^T: 4 symmetric 3x3 sums (~30 flop per point).
+    double M[81], h[9], T[9], tmp[9], B[6], Cu[6], Cv[6], D[6];
+    for (int k = 0; k < 6; k++) { B[k] = 0.0; Cu[k] = 0.0; Cv[k] = 0.0; D[k] = 0.0; }
     for (int i = 0; i < 8; i++) {
         const double u1 = a[2 * i], v1 = a[2 * i + 1], u2 = b[2 * i], v2 = b[2 * i + 1];
-        r[0] = 0.0; r[1] = 0.0; r[2] = 0.0; r[3] = -u1; r[4] = -v1; r[5] = -1.0;
-        r[6] = v2 * u1; r[7] = v2 * v1; r[8] = v2;
-        add_outer9(M, r);
-        r[0] = u1; r[1] = v1; r[2] = 1.0; r[3] = 0.0; r[4] = 0.0; r[5] = 0.0;
-        r[6] = -u2 * u1; r[7] = -u2 * v1; r[8] = -u2;
-        add_outer9(M, r);
+        const double w = u2 * u2 + v2 * v2;
+        const double pp[6] = {u1 * u1, u1 * v1, u1, v1 * v1, v1, 1.0};  // (00, 01, 02, 11, 12, 22)
+        for (int k = 0; k < 6; k++) {
+            B[k] += pp[k];
+            Cu[k] += u2 * pp[k];
+            Cv[k] += v2 * pp[k];
+            D[k] += w * pp[k];
+        }
     }
+    for (int i = 0; i < 81; i++) M[i] = 0.0;
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            const int k = i <= j ? (i == 0 ? j : i + j + 1) : (j == 0 ? i : i + j + 1);  // packed (i, j)
+            M[9 * i + j] = B[k];
+            M[9 * (3 + i) + 3 + j] = B[k];
+            M[9 * (6 + i) + 6 + j] = D[k];
+            M[9 * i + 6 + j] = -Cu[k];
+            M[9 * (6 + i) + j] = -Cu[k];
+            M[9 * (3 + i) + 6 + j] = -Cv[k];
+            M[9 * (6 + i) + 3 + j] = -Cv[k];
+        }
     int ok = smallest_eigvec(M, 9, h);
     ok = ok && HF_ABS(det3(h)) > SINGULAR_DET;
     t_matrix(par1, T);

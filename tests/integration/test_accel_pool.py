@@ -130,7 +130,8 @@ def test_killed_and_hung_workers_lose_no_job(tmp_path):
     router, endpoint = start_router(tmp_path)
     workers = {wid: start_worker(tmp_path, endpoint, wid) for wid in ("wk", "wl", "wm")}
     session = client_session(endpoint)
-    pool = WorkerPool(session, timeout_s=1.5, max_attempts=3)
+    # a generous timeout: on a loaded 2-core CI box a healthy worker must never look hung
+    pool = WorkerPool(session, timeout_s=4.0, max_attempts=3)
     try:
         assert pool.wait_for_workers(3, 30.0) == 3
         jobs = [_job(s) for s in range(4)]
@@ -166,8 +167,10 @@ def test_killed_and_hung_workers_lose_no_job(tmp_path):
 
         # a hung worker keeps its liveliness token until the lease: its job times out, another serves it
         workers["wl"].signal(signal.SIGSTOP)
-        for k in range(2):
-            assert _same(pool.run_job(jobs[k]), want[k])
+        for k in range(6):  # the pool may pick the healthy worker first; go on until wl was tried
+            assert _same(pool.run_job(jobs[k % len(jobs)]), want[k % len(jobs)])
+            if pool.stats()["workers"]["wl"]["timeouts"] >= 1:
+                break
         assert pool.stats()["workers"]["wl"]["timeouts"] >= 1
         workers["wl"].signal(signal.SIGKILL)
         workers["wl"].signal(signal.SIGCONT)

@@ -12,6 +12,7 @@ import numpy as np
 from hetslam.io.trajectory import write_trajectory
 
 TRACKING_BLOCKS = [
+    ("map_update_replay", "Map Updates Applied to the Replica (no ORB-SLAM2 counterpart)"),
     ("orb_extraction", "ORB Extraction"),
     ("initial_pose_estimation", "Initial Pose Estimation"),
     ("track_local_map", "Track Local Map / KeyFrame Decision"),

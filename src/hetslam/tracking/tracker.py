@@ -125,6 +125,7 @@ class Tracker:
         t0 = time.perf_counter()
         self._waited = 0.0  # time spent waiting for a busy mapper: not tracking work
         self._apply_updates()
+        ta = time.perf_counter()
         initializing = self.state in (TrackingState.NOT_INITIALIZED, TrackingState.INITIALIZING)
         frame = self._make_frame(index, timestamp, image, self.init_extractor if initializing else self.extractor)
         t1 = time.perf_counter()
@@ -152,7 +153,8 @@ class Tracker:
         return TrackResult(
             index, timestamp, self.state, self.reason, T, int(len(frame.matched())), new_kf,
             frame.ref_kf if ok else -1, T_cr,
-            {"orb_extraction": (t1 - t0) * 1e3, "initial_pose_estimation": (t2 - t1) * 1e3,
+            {"map_update_replay": (ta - t0) * 1e3, "orb_extraction": (t1 - ta) * 1e3,
+             "initial_pose_estimation": (t2 - t1) * 1e3,
              "track_local_map": (t3 - t2) * 1e3, "tracking_total": (t3 - t0) * 1e3,
              "waiting_for_mapper": self._waited * 1e3},
         )

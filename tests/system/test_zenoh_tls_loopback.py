@@ -94,3 +94,25 @@ def test_the_router_certificate_names_what_clients_connect_to(certs, router):
     main, _ = certs
     with pytest.raises(zenoh.ZError):
         zenoh.open(session_config("client-tls.json5", main, "client", connect=[f"tls/127.0.0.1:{router}"], client_name="worker-host"))
+
+
+def test_hetslam_sessions_take_the_tls_settings_from_hetslam_zenoh_config(certs, router, monkeypatch):
+    """What a worker, tracker, mapper or API on another host does: HETSLAM_ZENOH_CONFIG names the
+    client example, the service's own connect endpoint is the router's TLS address."""
+    from hetslam.transport.errors import ServiceConfigError
+    from hetslam.transport.session import open_session
+
+    main, _ = certs
+    text = (TLS / "client-tls.json5").read_text().replace("/etc/hetslam/tls", str(main))
+    example = main / "hetslam-client-tls.json5"
+    example.write_text(text.replace(f"{main}/client", f"{main}/worker-host"))
+    monkeypatch.setenv("HETSLAM_ZENOH_CONFIG", str(example))
+    session = open_session("client", connect=[f"tls/localhost:{router}"], connect_timeout_s=1.0)
+    try:
+        replies = [r.ok.payload.to_bytes() for r in session.get("hetslam/tls-probe", timeout=5.0) if r.ok is not None]
+    finally:
+        session.close()
+    assert replies == [b"pong"]
+    monkeypatch.setenv("HETSLAM_ZENOH_CONFIG", str(main / "missing.json5"))
+    with pytest.raises(ServiceConfigError, match="HETSLAM_ZENOH_CONFIG"):
+        open_session("client", connect=[f"tls/localhost:{router}"], connect_timeout_s=1.0)

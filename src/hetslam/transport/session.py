@@ -16,14 +16,26 @@ DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 
 def zenoh_config(mode: str = "client", connect: list[str] | tuple = (), listen: list[str] | tuple = (), connect_timeout_s: float = 10.0):
     """A zenoh.Config for `mode` with explicit endpoints. A client keeps trying to reach its router
-    for connect_timeout_s, so start-up order between router and services does not matter."""
+    for connect_timeout_s, so start-up order between router and services does not matter.
+
+    HETSLAM_ZENOH_CONFIG names a Zenoh JSON5 file to start from (TLS certificates, access control:
+    docs/deploy.md); mode and endpoints given here are set on top of it."""
+    import os
+
     import zenoh
 
     if mode not in MODES:
         raise ServiceConfigError(f"zenoh mode {mode!r} is not one of {', '.join(MODES)}")
     if mode == "client" and not connect:
         raise ServiceConfigError("a zenoh client needs at least one connect endpoint (the router's)")
-    cfg = zenoh.Config()
+    base = os.environ.get("HETSLAM_ZENOH_CONFIG", "")
+    if base:
+        try:
+            cfg = zenoh.Config.from_file(base)
+        except Exception as exc:  # zenoh reports a bad file as a generic error
+            raise ServiceConfigError(f"HETSLAM_ZENOH_CONFIG={base}: cannot load the Zenoh config: {exc}") from None
+    else:
+        cfg = zenoh.Config()
     cfg.insert_json5("mode", json.dumps(mode))
     cfg.insert_json5("scouting/multicast/enabled", "false")
     if connect:

@@ -42,7 +42,8 @@ def main() -> int:
     print(f"median tracking time per frame: {trk['median_ms']:.1f} ms (target <= 60 ms: "
           f"{'met' if trk['median_ms'] <= 60 else 'NOT met'}), mean {trk['mean_ms']:.1f} ms")
     lm = report["local_mapping"]["local_mapping_total"]
-    print(f"local mapping per keyframe: median {lm['median_ms']:.1f} ms, mean {lm['mean_ms']:.1f} ms")
+    if lm["count"]:
+        print(f"local mapping per keyframe: median {lm['median_ms']:.1f} ms, mean {lm['mean_ms']:.1f} ms")
     print(f"outputs: {out}")
     return 0
 

@@ -49,7 +49,7 @@ def summarize(samples: list[dict[str, float]], keys: list[str]) -> dict[str, dic
     for k in keys:
         vals = np.array([s[k] for s in samples if k in s])
         out[k] = ({"mean_ms": float(vals.mean()), "median_ms": float(np.median(vals)), "count": int(len(vals))}
-                  if len(vals) else {"mean_ms": float("nan"), "median_ms": float("nan"), "count": 0})
+                  if len(vals) else {"mean_ms": None, "median_ms": None, "count": 0})  # JSON has no NaN
     return out
 
 
@@ -77,7 +77,8 @@ def timing_markdown(report: dict) -> str:
         for k, label in blocks:
             s = report[key][k]
             paper = PAPER_TABLE1_LAPTOP.get(k)
-            lines.append(f"| {thread} | {label} | {s['mean_ms']:.2f} | {s['median_ms']:.2f} | {s['count']} | "
+            mean, median = (("-", "-") if not s["count"] else (f"{s['mean_ms']:.2f}", f"{s['median_ms']:.2f}"))
+            lines.append(f"| {thread} | {label} | {mean} | {median} | {s['count']} | "
                          f"{'' if paper is None else f'{paper:.2f}'} |")
     w = report.get("waiting_for_mapper")
     if w and w["count"]:

@@ -3,7 +3,7 @@ model choice by RH = SH / (SH + SF) > 0.40, then motion and structure from the c
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -69,14 +69,6 @@ def initialize(x1, x2, K, sigma: float = 1.0, iterations: int = 200, seed: int |
         if ransac.best_iter_h < 0:
             return _failure("no homography hypothesis had any inlier", n, model, ransac)
         rec = reconstruct_h(ransac.H21, ransac.inliers_h, x1, x2, K, sigma, min_parallax_deg, min_triangulated)
-        if not rec.ok and ransac.best_iter_f >= 0:
-            # Rotation-dominant motion makes RH favour H while its eight motions stay ambiguous; ORB-SLAM2
-            # then waits for more parallax. F's own checks (parallax, clearly best, count) still apply.
-            rec_f = reconstruct_f(ransac.F21, ransac.inliers_f, x1, x2, K, sigma, min_parallax_deg, min_triangulated)
-            if rec_f.ok:
-                return InitResult(True, f"F after H failed ({rec.reason})", "F", rec_f.R21, rec_f.t21, rec_f.points,
-                                  rec_f.triangulated, ransac, rec_f.parallax_deg, int(rec_f.triangulated.sum()))
-            rec = replace(rec, reason=f"{rec.reason}; F fallback: {rec_f.reason}")
     else:
         if ransac.best_iter_f < 0:
             return _failure("no fundamental-matrix hypothesis had any inlier", n, model, ransac)

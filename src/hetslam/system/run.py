@@ -97,9 +97,10 @@ def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = Non
         lc = system.mapper.loop_closer
         files["saved_map"] = write_map(system.mapper.map, save_map, cfg.camera, vocab, vocab_name,
                                        loop_edges=sorted(lc.loop_edges) if lc is not None else ())
+    first_init = next((r.index for r in system.records if r.reason.startswith("initialized with")), None)
     ok = [r for r in system.records if r.state == "OK"]
     return RunSummary(
-        frames=len(system.records), tracked=len(ok), bad_frames=bad, first_ok=next((r.index for r in system.records if r.reason.startswith("initialized with")), None),
+        frames=len(system.records), tracked=len(ok), bad_frames=bad, first_ok=first_init,
         keyframes=len(system.mapper.map.keyframes), map_points=len(system.mapper.map.points), files=files,
         groundtruth=ds.groundtruth_path, stopped_early=stopped,
         loops=len(system.mapper.loop_closer.loops) if system.mapper.loop_closer is not None else 0,

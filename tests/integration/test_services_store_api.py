@@ -93,7 +93,10 @@ def test_recorder_stores_runs_and_drops_bad_messages(topology, tmp_path):
     bad_state = sm.pose_to_proto(run, PoseRecord(11, 1.1, None, "LOST"))
     bad_state.state = 0
     _put(session, keys.poses(run), bad_state)
-    # ... and the recorder keeps going
+    # ... and the recorder keeps going. The map update must come after the initial map it corrects:
+    # the two keys have their own subscribers, so on a loaded box their order is not guaranteed.
+    _wait(lambda: rec.received.get("keyframes", 0) >= 1, "the initial map", 15)
+    rec.flush(5)
     upd = MapUpdate(run, 1, keyframes=[_kf(1, 3, 0.35)], points=[_pt(1, 10.0), _pt(7, 7.0)], removed_points=[2])
     _put(session, keys.map_updates(run), sm.map_message_to_proto(upd))
     _put(session, keys.keyframes(run), sm.map_message_to_proto(NewKeyFrame(run, _kf(2, 8, 0.8), {1: 2}, {1: 1})))

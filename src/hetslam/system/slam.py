@@ -1,13 +1,14 @@
-"""One SLAM run in one process: a tracker and a local mapper joined by in-memory channels.
+"""One SLAM run: a tracker and a local mapper joined by channels.
 
-This object owns the mapper's thread (concurrent mode) — the components themselves have none.
-In synchronous mode the mapper processes each keyframe before the next frame is tracked, which
-makes runs repeatable; concurrent mode behaves like ORB-SLAM2's threads.
+This object owns the mapper's child process (concurrent modes: tracking and mapping on their own
+cores, as ORB-SLAM2's threads, without sharing an interpreter lock) — the components themselves
+have none. In synchronous mode the mapper processes each keyframe in this process before the next
+frame is tracked, which makes runs repeatable.
 """
 
 from __future__ import annotations
 
-import threading
+import time
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -73,7 +74,8 @@ class SlamSystem:
             from hetslam.tracking.relocalization import Relocalizer
 
             self.relocalizer = Relocalizer(vocabulary)
-        self.tracker = Tracker(settings.camera, tracker_config(settings, **tracker_overrides), self.to_mapper.send,
+        self._proc = None  # the mapper's child process in the concurrent modes
+        self.tracker = Tracker(settings.camera, tracker_config(settings, **tracker_overrides), self._to_mapper,
                                run=run, run_job=run_job, mapper_idle=self._mapper_idle,
                                wait_for_mapper=self._wait_mapper_idle if mode == "offline" else None,
                                relocalize=self.relocalizer)
@@ -87,12 +89,11 @@ class SlamSystem:
         if load_map is not None:
             self._adopt_loaded_map(load_map)
         self.records: list[FrameRecord] = []
-        self._stop = threading.Event()
         self._error: BaseException | None = None
-        self._thread: threading.Thread | None = None
         if self.concurrent:
-            self._thread = threading.Thread(target=self._mapper_loop, name=f"mapper-{run}", daemon=True)
-            self._thread.start()
+            from hetslam.system.mapper_process import MapperProcess
+
+            self._proc = MapperProcess(self.mapper)
 
     def _adopt_loaded_map(self, path) -> None:
         """Tracker and mapper each get their own copy of a saved map (the replica and the owner)."""
@@ -106,25 +107,21 @@ class SlamSystem:
         self.mapper.adopt_map(mapper_copy.map, loop_edges=mapper_copy.loop_edges)
 
     # ---- mapper side -------------------------------------------------------------------------
+    def _to_mapper(self, msg) -> None:
+        if self._proc is not None:
+            self._proc.send(msg)
+        else:
+            self.to_mapper.send(msg)
+
     def _mapper_idle(self) -> bool:
+        if self._proc is not None:
+            return self._proc.idle()
         return self.to_mapper.empty() and self.mapper.idle
 
     def _wait_mapper_idle(self) -> None:
         while not self._mapper_idle() and self._error is None:
-            self._stop.wait(0.001)
+            time.sleep(0.001)
         self._check_mapper()
-
-    def _mapper_loop(self) -> None:
-        try:
-            while not self._stop.is_set():
-                msg = self.to_mapper.receive(timeout=0.005)
-                if msg is not None:
-                    self.mapper.receive(msg)
-                    for more in self.to_mapper.drain():
-                        self.mapper.receive(more)
-                self.mapper.step()
-        except BaseException as exc:  # surfaced to the caller of process()/finish()
-            self._error = exc
 
     def _run_mapper_now(self) -> None:
         for msg in self.to_mapper.drain():
@@ -133,13 +130,16 @@ class SlamSystem:
             pass
 
     def _check_mapper(self) -> None:
+        if self._proc is not None and self._proc.error is not None and self._error is None:
+            self._error = RuntimeError(self._proc.error)
         if self._error is not None:
             raise RuntimeError(f"local mapping failed: {self._error!r}") from self._error
 
     # ---- tracker side ------------------------------------------------------------------------
     def process(self, index: int, timestamp: float, image: np.ndarray) -> TrackResult:
         self._check_mapper()
-        for msg in self.to_tracker.drain():
+        updates = self._proc.drain() if self._proc is not None else self.to_tracker.drain()
+        for msg in updates:
             if isinstance(msg, MapUpdate):
                 self.tracker.on_map_update(msg)
         res = self.tracker.track(index, timestamp, image)
@@ -157,20 +157,19 @@ class SlamSystem:
         return res
 
     def finish(self) -> None:
-        """Let the mapper process what is queued, then stop its thread."""
-        if self._thread is not None:
-            while not self._mapper_idle() and self._error is None and self._thread.is_alive():
-                self._stop.wait(0.005)
-            self._stop.set()
-            self._thread.join(timeout=60)
+        """Let the mapper process what is queued; in the concurrent modes take its final state back."""
+        if self._proc is not None:
+            result = self._proc.finish()
+            if result is not None:
+                result.emit = self.to_tracker.send
+                self.mapper = result
         else:
             self._run_mapper_now()
         self._check_mapper()
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5)
+        if self._proc is not None:
+            self._proc.close()
 
     # ---- results -----------------------------------------------------------------------------
     def frame_poses(self) -> tuple[np.ndarray, np.ndarray]:

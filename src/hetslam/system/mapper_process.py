@@ -1,0 +1,106 @@
+"""The local mapper in a child process, so tracking and mapping use both cores instead of sharing
+one interpreter lock. Messages cross as pickles (they are already copies); at the end the child
+sends its LocalMapper back, map and timings included, for the run's outputs."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import pickle
+import queue
+
+from hetslam.map.messages import NewKeyFrame, ResetMap
+
+_FINISH = "finish"
+
+
+def _serve(mapper, inbox, outbox, processed) -> None:
+    mapper.emit = outbox.put
+    try:
+        finishing = False
+        while True:
+            try:
+                msg = inbox.get(timeout=0.005)
+            except queue.Empty:
+                msg = None
+            while msg is not None:
+                if msg == _FINISH:
+                    finishing = True
+                else:
+                    if isinstance(msg, ResetMap):  # queued keyframes are dropped: count them as done
+                        with processed.get_lock():
+                            processed.value += len(mapper.queue)
+                    mapper.receive(msg)
+                try:
+                    msg = inbox.get_nowait()
+                except queue.Empty:
+                    msg = None
+            while mapper.step():
+                with processed.get_lock():
+                    processed.value += 1
+                if not finishing:
+                    break
+            if finishing and not mapper.queue:
+                mapper.emit = None
+                outbox.put(("mapper", pickle.dumps(mapper, protocol=pickle.HIGHEST_PROTOCOL)))
+                return
+    except BaseException as exc:  # reported to the parent, which raises it
+        outbox.put(("error", repr(exc)))
+
+
+class MapperProcess:
+    def __init__(self, mapper) -> None:
+        ctx = mp.get_context("fork")  # the child starts from the parent's loaded modules and state
+        self._inbox = ctx.Queue()
+        self._outbox = ctx.Queue()
+        self._processed = ctx.Value("q", 0)
+        self._sent = 0
+        self.error: str | None = None
+        self.result = None
+        self._proc = ctx.Process(target=_serve, args=(mapper, self._inbox, self._outbox, self._processed),
+                                 name="hetslam-mapper", daemon=True)
+        self._proc.start()
+
+    def send(self, msg) -> None:
+        if isinstance(msg, NewKeyFrame):
+            self._sent += 1
+        self._inbox.put(msg)
+
+    def idle(self) -> bool:
+        return self._processed.value >= self._sent
+
+    def drain(self) -> list:
+        out = []
+        while True:
+            try:
+                item = self._outbox.get_nowait()
+            except queue.Empty:
+                return out
+            if isinstance(item, tuple) and item and item[0] == "error":
+                self.error = item[1]
+            elif isinstance(item, tuple) and item and item[0] == "mapper":
+                self.result = pickle.loads(item[1])
+            else:
+                out.append(item)
+
+    def finish(self, timeout_s: float = 600.0):
+        """Process what is queued, stop the child, and return its LocalMapper (None on failure)."""
+        self._inbox.put(_FINISH)
+        while self.result is None and self.error is None:
+            try:
+                item = self._outbox.get(timeout=timeout_s)
+            except queue.Empty:
+                self.error = f"the mapper process gave no result within {timeout_s:.0f} s"
+                break
+            if isinstance(item, tuple) and item and item[0] == "error":
+                self.error = item[1]
+            elif isinstance(item, tuple) and item and item[0] == "mapper":
+                self.result = pickle.loads(item[1])
+        self._proc.join(timeout=10)
+        if self._proc.is_alive():
+            self._proc.terminate()
+        return self.result
+
+    def close(self) -> None:
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=5)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import pickle
 import queue
+import signal
 
 from hetslam.map.messages import NewKeyFrame, ResetMap
 
@@ -14,6 +15,8 @@ _FINISH = "finish"
 
 
 def _serve(mapper, inbox, outbox, processed) -> None:
+    # Ctrl-C goes to the parent, which then asks for the map so far (finish) instead of losing it
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     mapper.emit = outbox.put
     try:
         finishing = False
@@ -54,6 +57,7 @@ class MapperProcess:
         self._outbox = ctx.Queue()
         self._processed = ctx.Value("q", 0)
         self._sent = 0
+        self._updates: list = []
         self.error: str | None = None
         self.result = None
         self._proc = ctx.Process(target=_serve, args=(mapper, self._inbox, self._outbox, self._processed),
@@ -68,33 +72,37 @@ class MapperProcess:
     def idle(self) -> bool:
         return self._processed.value >= self._sent
 
-    def drain(self) -> list:
-        out = []
+    def poll(self, timeout_s: float = 0.0) -> int:
+        """Move what the child sent into place: updates, its error, or its final mapper. Returns the count."""
+        n = 0
         while True:
             try:
-                item = self._outbox.get_nowait()
+                item = self._outbox.get(timeout=timeout_s) if timeout_s else self._outbox.get_nowait()
             except queue.Empty:
-                return out
+                break
+            timeout_s, n = 0.0, n + 1
             if isinstance(item, tuple) and item and item[0] == "error":
                 self.error = item[1]
             elif isinstance(item, tuple) and item and item[0] == "mapper":
                 self.result = pickle.loads(item[1])
             else:
-                out.append(item)
+                self._updates.append(item)
+        if self.error is None and self.result is None and not self._proc.is_alive():
+            self.error = f"the mapper process exited (code {self._proc.exitcode}) without a result"
+        return n
+
+    def drain(self) -> list:
+        self.poll()
+        out, self._updates = self._updates, []
+        return out
 
     def finish(self, timeout_s: float = 600.0):
         """Process what is queued, stop the child, and return its LocalMapper (None on failure)."""
-        self._inbox.put(_FINISH)
+        if self.result is None and self.error is None:
+            self._inbox.put(_FINISH)
         while self.result is None and self.error is None:
-            try:
-                item = self._outbox.get(timeout=timeout_s)
-            except queue.Empty:
+            if self.poll(timeout_s) == 0 and self.result is None and self.error is None:
                 self.error = f"the mapper process gave no result within {timeout_s:.0f} s"
-                break
-            if isinstance(item, tuple) and item and item[0] == "error":
-                self.error = item[1]
-            elif isinstance(item, tuple) and item and item[0] == "mapper":
-                self.result = pickle.loads(item[1])
         self._proc.join(timeout=10)
         if self._proc.is_alive():
             self._proc.terminate()

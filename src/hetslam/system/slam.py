@@ -120,6 +120,10 @@ class SlamSystem:
 
     def _wait_mapper_idle(self) -> None:
         while not self._mapper_idle() and self._error is None:
+            if self._proc is not None:
+                self._proc.poll()  # notices a child that failed or died instead of waiting forever
+                if self._proc.error is not None:
+                    break
             time.sleep(0.001)
         self._check_mapper()
 
@@ -168,7 +172,13 @@ class SlamSystem:
         self._check_mapper()
 
     def close(self) -> None:
+        """Stop the mapper; after an interruption first take back what it mapped, so outputs keep it."""
         if self._proc is not None:
+            if self._proc.result is None and self._proc.error is None:
+                try:
+                    self.finish()
+                except Exception:  # already failing: the caller's error is the one to report
+                    pass
             self._proc.close()
 
     # ---- results -----------------------------------------------------------------------------

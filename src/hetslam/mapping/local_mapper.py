@@ -10,7 +10,6 @@ import time
 from collections import deque
 from typing import Callable
 
-import numpy as np
 
 from hetslam.camera import PinholeCamera
 from hetslam.map import MAPPER, IdAllocator, InitialMap, KeyFrame, Map, MapPoint, NewKeyFrame, ResetMap, ScalePyramid
@@ -138,5 +137,3 @@ class LocalMapper:
         })
         self.emit(self.map.take_update(processed_keyframe=kf.id))
 
-    def trajectory_keyframes(self) -> dict[int, np.ndarray]:
-        return {k: kf.T_cw.copy() for k, kf in self.map.keyframes.items()}

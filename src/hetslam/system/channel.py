@@ -1,17 +1,9 @@
-"""The message channel between tracker and mapper. In one process: a queue; as services: Zenoh."""
+"""The message channel between tracker and mapper in one process (the services carry the same
+messages on Zenoh)."""
 
 from __future__ import annotations
 
 import queue
-from typing import Protocol
-
-
-class Channel(Protocol):
-    def send(self, msg: object) -> None: ...
-
-    def receive(self, timeout: float | None = None) -> object | None: ...
-
-    def drain(self) -> list[object]: ...
 
 
 class InMemoryChannel:
@@ -22,12 +14,6 @@ class InMemoryChannel:
 
     def send(self, msg: object) -> None:
         self._q.put(msg)
-
-    def receive(self, timeout: float | None = None) -> object | None:
-        try:
-            return self._q.get(timeout=timeout)
-        except queue.Empty:
-            return None
 
     def drain(self) -> list[object]:
         out = []

@@ -96,10 +96,8 @@ class Tracker:
         self.last_reloc_frame = -10**9
         self.pending_updates: list[MapUpdate] = []
         self.last_init: tuple[int, int] | None = None
-        self.init_model = ""
         self.visible_delta: Counter = Counter()
         self.found_delta: Counter = Counter()
-        self.n_resets = getattr(self, "n_resets", -1) + 1
 
     def adopt_map(self, the_map: Map) -> None:
         """Track against an existing map (a loaded one): start LOST, so the first frames relocalize."""
@@ -226,7 +224,6 @@ class Tracker:
         self.ref_kf = kf1.id
         self.last_kf_frame = frame.index
         self.state, self.reason = TrackingState.OK, f"initialized with {res.model} ({len(self.map.points)} points)"
-        self.init_model = res.model
 
     def _restart_initialization(self, why: str) -> None:
         self.init_ref, self.prev_matched = None, None

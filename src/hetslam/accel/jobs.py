@@ -139,13 +139,11 @@ def _as_points(name: str, a, max_n: int, min_n: int) -> np.ndarray:
 
 def _distinct_matches_if_few(x1: np.ndarray, x2: np.ndarray, k: int) -> int | None:
     """None when there are at least k distinct matches (rows of [x1 | x2]), else their number.
-    Fast path: pairwise equality among the first 16, then 64 matches (np.unique over all of them
-    costs ~1 ms per 2000-match job); np.unique only when those heads hold fewer than k."""
+    Fast path: the first 16, then 64 matches as a set of tuples (float equality, as numpy's ==;
+    np.unique over all of them costs ~1 ms per 2000-match job); np.unique only when those heads
+    hold fewer than k."""
     for head in (16, 64):
-        a, b = x1[:head], x2[:head]
-        same = (a[:, None, :] == a[None, :, :]).all(axis=2) & (b[:, None, :] == b[None, :, :]).all(axis=2)
-        first_seen = ~np.tril(same, -1).any(axis=1)  # match i equals no earlier match
-        if int(first_seen.sum()) >= k:
+        if len(set(zip(map(tuple, x1[:head].tolist()), map(tuple, x2[:head].tolist())))) >= k:
             return None
         if head >= x1.shape[0]:
             break
@@ -173,16 +171,23 @@ def _check_not_collinear(name: str, p: np.ndarray) -> None:
 
 def _check_spread(names: tuple[str, ...], ps: tuple[np.ndarray, ...]) -> None:
     """_check_deviation then _check_not_collinear for each frame (same rules, same messages), for
-    all frames at once: one stacked pass and one batched eigvalsh instead of one per frame."""
-    p = np.stack(ps)  # (frames, N, 2)
-    c = p - p.mean(axis=1, keepdims=True)
+    all frames at once: the coordinates as rows of one (2 frames, N) array, so every reduction runs
+    along contiguous memory (reducing (frames, N, 2) over N took ~0.1 ms a pass), and one batched
+    eigvalsh of the 2x2 covariances instead of one per frame."""
+    c = np.empty((2 * len(ps), ps[0].shape[0]))  # C order (np.concatenate of .T views keeps F order)
+    for f, p in enumerate(ps):
+        c[2 * f : 2 * f + 2] = p.T  # rows x1, y1, x2, y2, ...
+    c -= c.mean(axis=1, keepdims=True)
     a = np.abs(c)
     if not (a.sum(axis=1) > 0).all():  # some frame has zero deviation: report in frame order, one by one
         for name, q in zip(names, ps):
             _check_deviation(name, q)
             _check_not_collinear(name, q)
-    c = c / a.max(axis=(1, 2))[:, None, None]
-    ev = np.linalg.eigvalsh(np.swapaxes(c, 1, 2) @ c)  # (frames, 2), ascending
+    m = a.reshape(len(ps), -1).max(axis=1)  # per frame, as _check_not_collinear scales
+    c /= np.repeat(m, 2)[:, None]
+    g = c @ c.T  # (2 frames)^2 products; the per-frame 2x2 blocks are the covariances
+    cov = np.stack([g[2 * f : 2 * f + 2, 2 * f : 2 * f + 2] for f in range(len(ps))])
+    ev = np.linalg.eigvalsh(cov)  # (frames, 2), ascending
     for name, e in zip(names, ev):
         if e[0] <= 1e-18 * max(e[1], 1e-300):
             raise AccelJobError(f"{name}: all points are collinear")

@@ -27,11 +27,12 @@ def sample_sets(n_matches: int, iterations: int, seed: int) -> np.ndarray:
     # One call with per-position bounds consumes the stream exactly as the 8 calls of the
     # specification do (element by element, position-major); test_accel_reference checks it.
     r = rng.integers(0, (n_matches - np.arange(SAMPLE_SIZE))[:, None], size=(SAMPLE_SIZE, iterations)).T
-    # The common case when n >> 8: no step takes a slot an earlier step changed (no repeated draw)
-    # and no slot among the last 8 is drawn (so no step's last slot was changed before): the sets
-    # are the draws. Other iterations (a superset of those that need it) are drawn exactly.
+    # The swap-remove only ever changes a slot that was drawn (slot r_i gets the last entry); a
+    # later step reads a changed slot only by drawing the same slot again. So an iteration whose 8
+    # draws are distinct takes exactly its draws (the common case when n >> 8: ~1.4 % of the
+    # iterations repeat a draw at n = 2000); the others are drawn by the literal loop.
     srt = np.sort(r, axis=1)
-    rows = np.flatnonzero((srt[:, 1:] == srt[:, :-1]).any(axis=1) | (srt[:, -1] >= n_matches - SAMPLE_SIZE))
+    rows = np.flatnonzero((srt[:, 1:] == srt[:, :-1]).any(axis=1))
     sets = r.astype(np.int32, order="C")  # r is a transposed view: C order for the device copy
     if rows.size > 32:  # few matches: nearly every iteration clashes, do them all at once
         sets[:] = _swap_remove_vectorized(r, n_matches)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from hetslam.geometry import make_pose, so3_exp
-from hetslam.store import KeyframeRecord, PoseRecord, SqliteStore, StoreError
+from hetslam.store import KeyframeRecord, LoopRecord, PoseRecord, SqliteStore, StoreError
 from hetslam.store.compose import keyframe_pose, place_frames
 
 
@@ -97,3 +97,34 @@ def test_a_version_1_store_is_migrated_by_its_writer(tmp_path):
         s.put_pose("old", PoseRecord(1, 0.1, np.eye(4), "OK", ref_kf=0, T_cr=np.eye(4)))
     with SqliteStore(path, readonly=True) as r:
         assert [p.frame_index for p in r.poses("old")] == [1]
+
+
+def test_closed_loops_are_stored_per_run_and_leave_with_a_reset_map(tmp_path):
+    path = tmp_path / "loops.db"
+    # a version-2 store made before the loops table existed: a reader sees no loops, a writer adds it
+    conn = sqlite3.connect(path)
+    conn.executescript("""
+        CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+        INSERT INTO meta VALUES ('schema_version', '2');
+    """)
+    conn.commit()
+    conn.close()
+    with SqliteStore(path, readonly=True) as r:
+        assert r.loops("a") == []
+    loop = LoopRecord(40, 3, 290, 12, 85, 1.02, {"fused": 30, "timings_ms": {"compute_sim3": 41.0}})
+    with SqliteStore(path) as s:
+        s.put_loop("a", loop)
+        s.put_loop("a", LoopRecord(20, 2, 150, 9, 60, 0.98))
+        s.put_loop("b", LoopRecord(7, 1, 70, 5, 50, 1.0))
+        with pytest.raises(StoreError, match="keyframe 9: Sim.3. scale nan"):
+            s.put_loop("a", LoopRecord(9, 1, 1, 1, 50, float("nan")))
+        with pytest.raises(StoreError, match="keyframe 8: detail is not JSON"):
+            s.put_loop("a", LoopRecord(8, 1, 1, 1, 50, 1.0, {"x": object()}))
+    with SqliteStore(path, readonly=True) as r:
+        got = r.loops("a")
+        assert [(g.kf_id, g.frame_index) for g in got] == [(20, 150), (40, 290)]  # in frame order
+        assert got[1].detail == loop.detail and got[1].scale == 1.02 and got[1].closed_at > 0
+        assert [g.kf_id for g in r.loops("b")] == [7]
+    with SqliteStore(path) as s:
+        s.reset_map("a")  # a new map: the old loops' keyframes are gone
+        assert s.loops("a") == [] and len(s.loops("b")) == 1

@@ -8,6 +8,7 @@
 from hetslam.store.records import (
     TRACKING_STATES,
     KeyframeRecord,
+    LoopRecord,
     PoseRecord,
     RunStatus,
     RunSummary,
@@ -18,6 +19,7 @@ from hetslam.store.sqlite import SqliteStore
 __all__ = [
     "TRACKING_STATES",
     "KeyframeRecord",
+    "LoopRecord",
     "PoseRecord",
     "RunStatus",
     "RunSummary",

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -39,6 +39,20 @@ class KeyframeRecord:
     frame_index: int
     timestamp: float
     T_wc: np.ndarray  # latest pose (after local BA / loop correction)
+
+
+@dataclass(frozen=True)
+class LoopRecord:
+    """One loop the mapper closed: keyframe kf_id (frame frame_index) onto the earlier loop_kf."""
+
+    kf_id: int
+    loop_kf: int
+    frame_index: int
+    loop_frame_index: int
+    matches: int  # map point matches of the corrected Sim(3)
+    scale: float  # the Sim(3)'s scale (1 = no scale drift)
+    detail: dict = field(default_factory=dict)  # the rest of the loop closer's record and timings (JSON)
+    closed_at: float = 0.0  # unix seconds when the store received it
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""The run store on SQLite: per-frame poses, keyframes, map points and status of every run.
+"""The run store on SQLite: per-frame poses, keyframes, map points, status and closed loops of every run.
 
 Durability: WAL journal, each write one transaction, synchronous=NORMAL — a committed write
 survives a crash or kill of the writing process (a power cut may lose the last commits). One
@@ -9,6 +9,7 @@ connections must not cross threads.
 
 from __future__ import annotations
 
+import json
 import os
 import sqlite3
 import threading
@@ -19,6 +20,7 @@ import numpy as np
 
 from hetslam.store.records import (
     KeyframeRecord,
+    LoopRecord,
     PoseRecord,
     RunStatus,
     RunSummary,
@@ -53,7 +55,14 @@ CREATE TABLE IF NOT EXISTS status (
 CREATE TABLE IF NOT EXISTS culled_keyframes (
     run TEXT NOT NULL, kf_id INTEGER NOT NULL, parent INTEGER NOT NULL, T_cp BLOB NOT NULL,
     PRIMARY KEY (run, kf_id)) WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS loops (
+    run TEXT NOT NULL, kf_id INTEGER NOT NULL, loop_kf INTEGER NOT NULL, frame_index INTEGER NOT NULL,
+    loop_frame_index INTEGER NOT NULL, matches INTEGER NOT NULL, scale REAL NOT NULL, detail TEXT NOT NULL,
+    closed_at REAL NOT NULL, PRIMARY KEY (run, kf_id)) WITHOUT ROWID;
 """
+# The loops table is a compatible addition within version 2: every writer creates it when it opens a
+# store (IF NOT EXISTS), older readers never look at it, and a reader of a store written before it
+# existed sees no loops.
 # What a version-1 store lacks; a writer adds it (new columns have defaults, so old rows stay valid).
 _MIGRATE_1_TO_2 = (
     "ALTER TABLE poses ADD COLUMN ref_kf INTEGER NOT NULL DEFAULT -1",
@@ -262,6 +271,23 @@ class SqliteStore:
             conn.execute("DELETE FROM keyframes WHERE run = ?", (run,))
             conn.execute("DELETE FROM map_points WHERE run = ?", (run,))
             conn.execute("DELETE FROM culled_keyframes WHERE run = ?", (run,))
+            conn.execute("DELETE FROM loops WHERE run = ?", (run,))  # their keyframes are gone
+
+    def put_loop(self, run: str, loop: LoopRecord) -> None:
+        """Record a closed loop (one per closing keyframe; a repeat replaces it)."""
+        if not np.isfinite(loop.scale) or loop.scale <= 0:
+            raise StoreError(f"loop at keyframe {loop.kf_id}: Sim(3) scale {loop.scale} is not a positive number")
+        try:
+            detail = json.dumps(loop.detail)
+        except (TypeError, ValueError) as exc:
+            raise StoreError(f"loop at keyframe {loop.kf_id}: detail is not JSON ({exc})") from None
+        now = time.time()
+        conn = self._write()
+        with conn:
+            self._touch(conn, run, now)
+            conn.execute("INSERT OR REPLACE INTO loops VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                         (run, int(loop.kf_id), int(loop.loop_kf), int(loop.frame_index), int(loop.loop_frame_index),
+                          int(loop.matches), float(loop.scale), detail, now))  # fmt: skip
 
     def put_status(self, status: RunStatus) -> None:
         check_state(status.state)
@@ -383,6 +409,19 @@ class SqliteStore:
             return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
         a = np.array(rows, dtype=np.float64)
         return np.array([r[0] for r in rows], dtype=np.int64), a[:, 1:4]
+
+    def loops(self, run: str) -> list[LoopRecord]:
+        """The run's closed loops, in the order of their keyframes' frames."""
+        try:
+            rows = self._conn().execute(
+                "SELECT kf_id, loop_kf, frame_index, loop_frame_index, matches, scale, detail, closed_at FROM loops "
+                "WHERE run = ? ORDER BY frame_index", (run,)).fetchall()  # fmt: skip
+        except sqlite3.OperationalError as exc:
+            if "no such table" in str(exc):  # a store its writer made before loops were recorded
+                return []
+            raise StoreError(f"store {self.path}: {exc}") from None
+        return [LoopRecord(int(k), int(lk), int(f), int(lf), int(m), float(sc), json.loads(d), float(t))
+                for k, lk, f, lf, m, sc, d, t in rows]
 
     def status(self, run: str) -> RunStatus | None:
         r = self._conn().execute(f"SELECT {_STATUS_COLUMNS} FROM status WHERE run = ?", (run,)).fetchone()

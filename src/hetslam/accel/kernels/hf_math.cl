@@ -4,11 +4,12 @@
 //
 // The null vector of the DLT (16x9) and 8-point (8x9) systems is the eigenvector of M = A^T A with
 // the smallest eigenvalue: the last right singular vector ORB-SLAM2 takes from cv::SVDecomp. It is
-// found the way LAPACK's symmetric eigensolvers do (Golub & Van Loan, ch. 8.3): Householder
-// tridiagonalization, eigenvalues by implicit QR steps with the Wilkinson shift, then the one
-// eigenvector needed by inverse iteration on the tridiagonal matrix, mapped back through the
-// Householder reflectors. About 5 kflop per 9x9 solve, where cyclic Jacobi with fixed sweeps took
-// 40 kflop. Everything here is double precision.
+// found from the tridiagonal form (Golub & Van Loan, ch. 8.3-8.4): Householder tridiagonalization,
+// the smallest and largest eigenvalues by Laguerre's method on the characteristic polynomial, the
+// degeneracy rule by a Sturm count, then the one eigenvector needed by inverse iteration on the
+// tridiagonal matrix, mapped back through the Householder reflectors. About 2.5 kflop per 9x9
+// solve (implicit QR for all eigenvalues took 5 kflop, cyclic Jacobi with fixed sweeps 40 kflop).
+// Everything here is double precision.
 // ORB-SLAM2 would return an arbitrary vector of a >1-dimensional null space; we score it 0 instead.
 // sqrt(lambda_second_smallest / lambda_max) <= DEGENERATE_SV_RATIO, the same rule as reference.py.
 #define DEGENERATE_SV_RATIO 1e-6
@@ -24,7 +25,7 @@
 #define HF_SQRT(x) sqrt(x)
 #endif
 #define EIG_MAXN 9                  // the largest matrix solved here (9x9)
-#define EIG_MAX_QR_STEPS 30         // per eigenvalue; typically 1-3 (cubic convergence)
+#define EIG_MAX_LAGUERRE 40         // Laguerre steps per eigenvalue; typically 3-6 (cubic convergence)
 
 // Householder tridiagonalization of the symmetric n x n A (row-major, full storage), GvL alg. 8.3.1:
 // Q^T A Q = T with Q = H_0 H_1 ... H_{n-3}. d = diag(T), e = sub-diagonal (n-1). The reflector
@@ -75,40 +76,55 @@ HF_FN void householder_apply(const double *A, const int n, const double *bet, do
     }
 }
 
-// Eigenvalues of the symmetric tridiagonal (d, e), into d (unordered); d and e are overwritten.
-// Implicit symmetric QR steps with the Wilkinson shift on the trailing unreduced block (GvL alg.
-// 8.3.2), deflating where |e_k| <= eps (|d_k| + |d_k+1|); the step count is bounded.
-HF_FN void tridiagonal_eigenvalues(double *d, double *e, const int n)
+// The smallest or the largest eigenvalue of the symmetric tridiagonal (d, e) by Laguerre's method
+// on p(x) = det(T - x I) (three-term recurrences for p, p', p''), from x beyond every eigenvalue
+// (a Gershgorin bound): every root of p is real, so from there the iterates move monotonically to
+// the nearest eigenvalue, cubically for a simple one (Wilkinson, The Algebraic Eigenvalue Problem,
+// ch. 7). Stops when a step is below rtol |x| + atol, or changes direction (rounding noise at the
+// root), or p(x) = 0. About 100 flop a step, no rotations: the implicit QR sweeps that found all n
+// eigenvalues (a sqrt and a division per rotation) were over half of a 9x9 solve's time, and
+// only the extreme eigenvalues are needed.
+HF_FN double tridiagonal_extreme_eigenvalue(const double *d, const double *e, const int n, double x,
+                                            const double rtol, const double atol)
 {
-    int hi = n - 1;
-    for (int step = 0; step < EIG_MAX_QR_STEPS * n && hi > 0; step++) {
-        if (HF_ABS(e[hi - 1]) <= EIG_EPS * (HF_ABS(d[hi - 1]) + HF_ABS(d[hi]))) {
-            hi--;
-            continue;
+    double last = 0.0;
+    for (int it = 0; it < EIG_MAX_LAGUERRE; it++) {
+        double p0 = 1.0, p1 = d[0] - x, q0 = 0.0, q1 = -1.0, r0 = 0.0, r1 = 0.0;
+        for (int k = 1; k < n; k++) {
+            const double a = d[k] - x, b = e[k - 1] * e[k - 1];
+            const double p2 = a * p1 - b * p0;
+            const double q2 = a * q1 - p1 - b * q0;
+            const double r2 = a * r1 - 2.0 * q1 - b * r0;
+            p0 = p1; p1 = p2; q0 = q1; q1 = q2; r0 = r1; r1 = r2;
         }
-        int lo = hi - 1;
-        while (lo > 0 && HF_ABS(e[lo - 1]) > EIG_EPS * (HF_ABS(d[lo - 1]) + HF_ABS(d[lo]))) lo--;
-        const double dd = 0.5 * (d[hi - 1] - d[hi]);
-        const double e2 = e[hi - 1] * e[hi - 1];
-        const double mu = d[hi] - e2 / (dd + (dd >= 0.0 ? 1.0 : -1.0) * HF_SQRT(dd * dd + e2));
-        double x = d[lo] - mu, z = e[lo];
-        for (int k = lo; k < hi; k++) {
-            // Givens rotation in the (k, k+1) plane zeroing z (the bulge, or the shifted first column)
-            const double r = HF_SQRT(x * x + z * z);
-            const double ir = r > 0.0 ? 1.0 / r : 0.0;
-            const double c = r > 0.0 ? x * ir : 1.0, s = z * ir;
-            if (k > lo) e[k - 1] = r;
-            const double dk = d[k], dk1 = d[k + 1], ek = e[k];
-            d[k] = c * c * dk + 2.0 * c * s * ek + s * s * dk1;
-            d[k + 1] = s * s * dk - 2.0 * c * s * ek + c * c * dk1;
-            e[k] = c * s * (dk1 - dk) + (c * c - s * s) * ek;
-            if (k + 1 < hi) {
-                z = s * e[k + 1];  // the bulge at (k+2, k)
-                e[k + 1] *= c;
-                x = e[k];
-            }
-        }
+        if (p1 == 0.0) break;  // x is an eigenvalue
+        const double g = q1 / p1, h = g * g - r1 / p1;
+        const double disc = HF_SQRT(HF_MAX((double)(n - 1) * ((double)n * h - g * g), 0.0));
+        const double den = g < 0.0 ? g - disc : g + disc;  // the larger magnitude: towards the nearest root
+        if (den == 0.0) break;
+        const double step = (double)n / den;  // x_new = x - step
+        if (it > 0 && step * last < 0.0) break;  // direction reversed: at the root to rounding
+        x -= step;
+        last = step;
+        if (HF_ABS(step) <= rtol * HF_ABS(x) + atol) break;
     }
+    return x;
+}
+
+// The number of eigenvalues of the symmetric tridiagonal (d, e) below x: the negative pivots of
+// the LDL^T of T - x I (Sylvester's law of inertia; a zero pivot is nudged to -pivmin, LAPACK
+// dlaneg's rule).
+HF_FN int tridiagonal_count_below(const double *d, const double *e, const int n, const double x, const double pivmin)
+{
+    int count = 0;
+    double q = d[0] - x;
+    for (int k = 0;; k++) {
+        if (HF_ABS(q) < pivmin) q = -pivmin;
+        count += q < 0.0;
+        if (k == n - 1) break;
+        q = (d[k + 1] - x) - e[k] * e[k] / q;
+    }
+    return count;
 }
 
 // One eigenvector z of the tridiagonal (d, e) for the eigenvalue lambda: two steps of inverse
@@ -162,25 +178,28 @@ HF_FN void tridiagonal_eigvec(const double *d, const double *e, const int n, con
 // second-smallest eigenvalue <= DEGENERATE_SV_RATIO^2 * the largest (singular values squared).
 HF_FN int smallest_eigvec(double *M, const int n, double *out)
 {
-    double d[EIG_MAXN], e[EIG_MAXN], lam[EIG_MAXN], le[EIG_MAXN], bet[EIG_MAXN];
+    double d[EIG_MAXN], e[EIG_MAXN], bet[EIG_MAXN];
     householder_tridiagonal(M, n, d, e, bet);
-    for (int i = 0; i < n; i++) { lam[i] = d[i]; le[i] = i < n - 1 ? e[i] : 0.0; }
-    tridiagonal_eigenvalues(lam, le, n);
-    int kmin = 0;
-    double lmax = lam[0];
-    for (int k = 1; k < n; k++) {
-        kmin = lam[k] < lam[kmin] ? k : kmin;
-        lmax = lam[k] > lmax ? lam[k] : lmax;
+    double lo = d[0], hi = d[0], tnorm = 0.0;  // Gershgorin: every eigenvalue is in [lo, hi]
+    for (int i = 0; i < n; i++) {
+        const double r = (i > 0 ? HF_ABS(e[i - 1]) : 0.0) + (i < n - 1 ? HF_ABS(e[i]) : 0.0);
+        lo = d[i] - r < lo ? d[i] - r : lo;
+        hi = d[i] + r > hi ? d[i] + r : hi;
+        tnorm = HF_MAX(tnorm, HF_ABS(d[i]) + r);
     }
-    double second = 1e300;
-    for (int k = 0; k < n; k++) second = (k != kmin && lam[k] < second) ? lam[k] : second;
-    tridiagonal_eigvec(d, e, n, lam[kmin], out);
+    const double lmin = tridiagonal_extreme_eigenvalue(d, e, n, lo, 4.0 * EIG_EPS, EIG_EPS * EIG_EPS * tnorm);
+    // lambda_max only sets the degeneracy threshold: 1e-3 relative moves it by 0.05 % in singular values
+    const double lmax = tridiagonal_extreme_eigenvalue(d, e, n, hi, 1e-3, 0.0);
+    // degenerate iff the second-smallest eigenvalue is <= ratio^2 lambda_max, i.e. two eigenvalues below it
+    const double tau = DEGENERATE_SV_RATIO * DEGENERATE_SV_RATIO * lmax;
+    const int below = tridiagonal_count_below(d, e, n, tau, EIG_EPS * EIG_EPS * (tnorm > 0.0 ? tnorm : 1.0));
+    tridiagonal_eigvec(d, e, n, lmin, out);
     householder_apply(M, n, bet, out);
     double nrm = 0.0;
     for (int i = 0; i < n; i++) nrm += out[i] * out[i];
     nrm = 1.0 / HF_SQRT(nrm);
     for (int i = 0; i < n; i++) out[i] *= nrm;
-    return second > DEGENERATE_SV_RATIO * DEGENERATE_SV_RATIO * lmax;
+    return below < 2 && lmax > 0.0;
 }
 
 HF_FN void matmul3(const double *A, const double *B, double *C)

@@ -7,4 +7,6 @@ listen: []
 db: hetslam-runs.db       # SQLite store of every run; this process is its only writer
 settings: KITTI04-12      # ORB-SLAM2 settings (shipped name or YAML path) of every run
 local_ba: true
+loop_closing: true        # detect and close loops after each keyframe (as `hetslam run`)
+vocabulary: ""            # ORB vocabulary (.hsv) for loop detection; empty: the shipped one
 log_level: INFO

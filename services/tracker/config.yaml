@@ -11,4 +11,6 @@ ring_size: 1              # frames kept per run while busy; older ones are dropp
 pool_timeout_s: 10.0      # per-attempt timeout of an accelerator job
 device_type: ""           # preferred worker device type: cpu | gpu | fpga; empty: any
 worker_fallback: true     # run a job in-process when no worker serves it
+relocalization: true      # a LOST run relocalizes on its map (as `hetslam run`); false: it stays LOST
+vocabulary: ""            # ORB vocabulary (.hsv) for relocalization; empty: the shipped one
 log_level: INFO

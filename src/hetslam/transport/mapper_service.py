@@ -1,5 +1,5 @@
-"""The mapper service: keyframes of any run in, map updates out, one LocalMapper per run, and the
-durable record of every run (SQLite) — the store's single writer.
+"""The mapper service: keyframes of any run in, map updates out, one LocalMapper (with its loop
+closer) per run, and the durable record of every run (SQLite) — the store's single writer.
 
     python services/mapper/mapper.py --config services/mapper/config.yaml
     python -m hetslam.transport.mapper_service --connect tcp/127.0.0.1:7447 --db runs.db
@@ -15,7 +15,15 @@ Wiring (docs/architecture.md "services"), the mapper half of hetslam.system.slam
   updates are not mistaken for duplicates;
 - a RunRecorder on poses and status writes the tracker's per-frame records;
 - a NewKeyframe for a run whose map this process does not hold (it restarted) is answered with a
-  MapUpdate carrying map_missing, and the tracker sends its map again as an InitialMap.
+  MapUpdate carrying map_missing, and the tracker sends its map again as an InitialMap;
+- loop closing (on by default, as `hetslam run`): after local mapping each keyframe goes through the
+  run's LoopCloser (ORB-SLAM2 LoopClosing, in this thread as the in-process mapper does); a closed
+  loop's corrected keyframe poses, points and fused points go out as one more MapUpdate, which the
+  tracker applies to its replica like any other. The updates of one keyframe are published after
+  both steps and only the last carries processed_keyframe, so "mapper idle" means what it means
+  in-process: local mapping and loop closing are done with every keyframe sent. Each loop is
+  logged ("loop closed") and recorded in the store (SqliteStore.loops); the vocabulary is loaded
+  once per process.
 Bad messages are logged, counted by (stream, code) and dropped (the recorder counts its own).
 """
 
@@ -39,12 +47,19 @@ from hetslam.transport import codec, keys
 from hetslam.transport import slam_messages as sm
 from hetslam.transport.errors import BadKeyError, MalformedMessageError, WireError
 from hetslam.transport.health import HealthQueryable
-from hetslam.transport.logs import log_event, setup_json_logging
+from hetslam.transport.logs import log_event
 from hetslam.transport.proto_gen import slam_pb2
-from hetslam.transport.session import DEFAULT_ROUTER, open_session
+from hetslam.transport.session import DEFAULT_ROUTER
 
 ENV_PREFIX = "HETSLAM_MAPPER_"
 _STOP = object()
+
+
+def _plain(v):
+    """A loop record's field as JSON (numpy scalars and tuples of them)."""
+    if isinstance(v, (tuple, list)):
+        return [_plain(x) for x in v]
+    return v.item() if isinstance(v, np.generic) else v
 
 
 class MapperServiceConfig(BaseModel):
@@ -57,6 +72,8 @@ class MapperServiceConfig(BaseModel):
     db: str = Field("hetslam-runs.db", description="SQLite store of every run (this process is its writer)")
     settings: str = Field("KITTI04-12", description="ORB-SLAM2 settings YAML or shipped name, for every run")
     local_ba: bool = True
+    loop_closing: bool = Field(True, description="detect and close loops after each keyframe (as `hetslam run`)")
+    vocabulary: str = Field("", description="ORB vocabulary (.hsv) for loop detection; empty: the shipped one")
     log_level: str = "INFO"
 
 
@@ -71,6 +88,9 @@ class RunMapper:
         self.seq = service.store.map_seq(run)  # wire seq continues from the store's
         self.processed = 0
         self.map_missing_sent = 0
+        self.loop_unchecked = 0  # keyframes culled by local mapping before loop detection saw them
+        self._loops_recorded = 0
+        self._batch: list[MapUpdate] | None = None  # the updates of the keyframe being processed
         self._map_key = keys.map_updates(run)
         self._thread = threading.Thread(target=self._loop, name=f"map-{run}", daemon=True)
         self._thread.start()
@@ -82,11 +102,57 @@ class RunMapper:
         s = self.service.settings
         if width > 0 and height > 0:
             s = s.with_image_size(width, height)
-        return LocalMapper(s.camera, ScalePyramid(s.orb.scale_factor, s.orb.n_levels), self._publish, run=self.run,
-                           local_ba=self.service.config.local_ba)  # fmt: skip
+        loop_closer = None
+        if self.service.vocabulary is not None:
+            from hetslam.loop.loop_closer import LoopCloser
+
+            loop_closer = LoopCloser(s.camera, self.service.vocabulary)
+        self._loops_recorded = 0
+        return LocalMapper(s.camera, ScalePyramid(s.orb.scale_factor, s.orb.n_levels), self._emit, run=self.run,
+                           local_ba=self.service.config.local_ba, loop_closer=loop_closer)  # fmt: skip
+
+    def _emit(self, upd: MapUpdate) -> None:
+        """LocalMapper's emit: while a keyframe is processed its updates wait for the end of it."""
+        if self._batch is not None:
+            self._batch.append(upd)
+        else:
+            self._publish(upd)
+
+    def _step(self) -> bool:
+        """One keyframe through local mapping and loop closing; its updates published in order,
+        processed_keyframe only on the last (the tracker's ack must not come before loop closing)."""
+        lc = self.mapper.loop_closer
+        checks = len(lc.timings) if lc is not None else 0
+        self._batch = []
+        try:
+            stepped = self.mapper.step()
+        finally:
+            batch, self._batch = self._batch, None
+            for upd in batch[:-1]:
+                upd.processed_keyframe = -1
+            for upd in batch:
+                self._publish(upd)
+        if stepped and lc is not None:
+            if len(lc.timings) == checks:
+                self.loop_unchecked += 1
+            self._record_loops(lc)
+        return stepped
+
+    def _record_loops(self, lc) -> None:
+        import dataclasses
+
+        from hetslam.store.records import LoopRecord
+
+        for loop in lc.loops[self._loops_recorded :]:
+            timing = lc.timings[-1] if lc.timings else {}
+            detail = {k: _plain(v) for k, v in dataclasses.asdict(loop).items()} | {"timings_ms": timing}
+            log_event(self.service.log, "loop closed", run=self.run, **detail)
+            self.service.store.put_loop(self.run, LoopRecord(loop.kf, loop.loop_kf, loop.frame_index, loop.loop_frame_index,
+                                                             loop.matches, float(loop.scale), detail))  # fmt: skip
+        self._loops_recorded = len(lc.loops)
 
     def _publish(self, upd: MapUpdate, map_missing: bool = False) -> None:
-        """LocalMapper's emit: renumber, publish to the tracker, record with the culled keyframes."""
+        """Renumber, publish to the tracker, record with the culled keyframes."""
         self.seq += 1
         upd.seq = self.seq
         wire = sm.map_message_to_proto(upd)
@@ -125,14 +191,26 @@ class RunMapper:
                 self._publish(MapUpdate(self.run, 0, processed_keyframe=int(msg.keyframe.id)), map_missing=True)
                 return
             self.mapper.receive(msg)
-            while self.mapper.step():  # emits one MapUpdate per keyframe through _publish
+            while self._step():  # one MapUpdate per keyframe, one more for a closed loop
                 self.processed += 1
+
+    def loop_closing_stats(self) -> dict:
+        lc = self.mapper.loop_closer if self.mapper is not None else None
+        if lc is None:
+            return {"enabled": self.service.vocabulary is not None}
+        timings = list(lc.timings)
+        detect = [t.get("candidate_detection", 0.0) for t in timings]
+        return {"enabled": True, "keyframes_checked": len(timings), "keyframes_unchecked": self.loop_unchecked,
+                "loops": len(lc.loops), "loop_keyframes": [[lp.kf, lp.loop_kf] for lp in lc.loops],
+                "candidate_detection_ms_mean": float(np.mean(detect)) if detect else 0.0,
+                "loop_closing_ms_total": float(sum(t.get("loop_closing_total", 0.0) for t in timings))}  # fmt: skip
 
     def describe(self) -> dict:
         return {"has_map": self.mapper is not None and self.mapper.first_kf >= 0, "queued": self.queue.qsize(),
                 "processed_keyframes": self.processed, "map_seq": self.seq, "map_missing_sent": self.map_missing_sent,
                 "keyframes": len(self.mapper.map.keyframes) if self.mapper else 0,
-                "map_points": len(self.mapper.map.points) if self.mapper else 0}  # fmt: skip
+                "map_points": len(self.mapper.map.points) if self.mapper else 0,
+                "loop_closing": self.loop_closing_stats()}  # fmt: skip
 
     def stop(self, timeout_s: float) -> None:
         self.queue.put(_STOP)
@@ -142,6 +220,7 @@ class RunMapper:
 class MapperService:
     def __init__(self, config: MapperServiceConfig, session, log: logging.Logger):
         import hetslam.mapping.local_mapper  # noqa: F401  imported now, not in a Zenoh callback's run start
+        import hetslam.loop.loop_closer  # noqa: F401
         from hetslam.io import find_settings, load_settings
         from hetslam.store import SqliteStore
         from hetslam.transport.recorder import RunRecorder
@@ -153,6 +232,11 @@ class MapperService:
         keys.check_segment("service id", self.service_id)
         path = config.settings if os.path.isfile(config.settings) else find_settings(config.settings)
         self.settings = load_settings(path)
+        self.vocabulary = None
+        if config.loop_closing:  # once per process: every run's LoopCloser shares it (read-only)
+            from hetslam.vocab import load_default_vocabulary, load_vocabulary
+
+            self.vocabulary = load_vocabulary(config.vocabulary) if config.vocabulary else load_default_vocabulary()
         self.store = SqliteStore(config.db)
         self.recorder = RunRecorder(session, self.store, streams=("poses", "status"))
         self.rejected: Counter = Counter()
@@ -165,7 +249,8 @@ class MapperService:
     def start(self) -> None:
         self._sub = self.session.declare_subscriber(keys.all_runs("keyframes"), self._on_keyframes)
         self._health = HealthQueryable(self.session, "mapper", self.service_id, self.describe)
-        log_event(self.log, "ready", service_id=self.service_id, db=self.config.db, settings=str(self.settings.path))
+        log_event(self.log, "ready", service_id=self.service_id, db=self.config.db, settings=str(self.settings.path),
+                  loop_closing=self.config.loop_closing, vocabulary=self.config.vocabulary or "shipped")  # fmt: skip
 
     def put(self, key: str, msg) -> None:
         """Publish with congestion control BLOCK: Zenoh's default (DROP) loses messages when a queue
@@ -227,32 +312,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--db")
     p.add_argument("--settings")
     p.add_argument("--no-local-ba", dest="local_ba", action="store_const", const=False)
+    p.add_argument("--loop-closing", dest="loop_closing", action="store_const", const=True)
+    p.add_argument("--no-loop-closing", dest="loop_closing", action="store_const", const=False,
+                   help="do not detect and close loops")
+    p.add_argument("--vocabulary", help="ORB vocabulary file (.hsv) for loop detection (default: the shipped one)")
     p.add_argument("--log-level")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hetslam.errors import HetslamError
-    from hetslam.transport.config import load_config
-    from hetslam.transport.service import StopSignal
+    from hetslam.transport.service import run_service_process
 
-    args = build_parser().parse_args(argv)
-    try:
-        config = load_config(MapperServiceConfig, args.config, ENV_PREFIX, {k: v for k, v in vars(args).items() if k != "config"})
-        log = setup_json_logging("mapper", config.log_level)
-        stop = StopSignal()
-        session = open_session(config.mode, config.connect, config.listen)
-        service = MapperService(config, session, log)
-        service.start()
-    except HetslamError as exc:
-        print(f"hetslam-mapper: error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        stop.wait()
-    finally:
-        service.stop(stop.received or "exit")
-        session.close()
-    return 0
+    return run_service_process("mapper", build_parser(), MapperServiceConfig, ENV_PREFIX, MapperService, argv)
 
 
 if __name__ == "__main__":

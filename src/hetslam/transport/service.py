@@ -1,9 +1,13 @@
-"""What every service process shares: SIGTERM/SIGINT -> an orderly stop."""
+"""What every service process shares: SIGTERM/SIGINT -> an orderly stop, and the start-up of a
+Zenoh service process (config layers, JSON logs, session, signals, the service object)."""
 
 from __future__ import annotations
 
+import argparse
 import signal
+import sys
 import threading
+from typing import Callable
 
 
 class StopSignal:
@@ -24,3 +28,40 @@ class StopSignal:
 
     def set(self) -> None:
         self.event.set()
+
+
+def run_service_process(name: str, parser: argparse.ArgumentParser, config_model, env_prefix: str,
+                        make_service: Callable, argv: list[str] | None = None) -> int:
+    """main() of a Zenoh service (tracker, mapper): config YAML < `env_prefix`* environment < flags,
+    JSON logs, signal handlers, a client/peer session, make_service(config, session, log).start();
+    then wait for SIGTERM/SIGINT, stop the service and close the session. -> exit code: 0 after an
+    orderly stop, 2 for bad config (printed as `hetslam-<name>: error: ...`).
+
+    The config model needs the fields log_level, mode, connect and listen; the parser a --config
+    flag, and every other flag named as a config field (None: not given)."""
+    from hetslam.errors import HetslamError
+    from hetslam.transport.config import load_config
+    from hetslam.transport.logs import setup_json_logging
+    from hetslam.transport.session import open_session
+
+    args = parser.parse_args(argv)
+    session = None
+    try:
+        cli = {k: v for k, v in vars(args).items() if k != "config"}
+        config = load_config(config_model, args.config, env_prefix, cli)
+        log = setup_json_logging(name, config.log_level)
+        stop = StopSignal()
+        session = open_session(config.mode, config.connect, config.listen)
+        service = make_service(config, session, log)
+        service.start()
+    except HetslamError as exc:
+        if session is not None:
+            session.close()
+        print(f"hetslam-{name}: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        stop.wait()
+    finally:
+        service.stop(stop.received or "exit")
+        session.close()
+    return 0

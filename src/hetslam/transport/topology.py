@@ -89,7 +89,7 @@ class Topology:
 
     def __init__(self, workdir: str | os.PathLike, workers: int = 2, router_port: int = 7447, api_port: int = 8000,
                  settings: str = "KITTI04-12", db: str | os.PathLike | None = None, worker_backends: str = "numpy",
-                 tracker_args: tuple[str, ...] = (), env: dict | None = None):  # fmt: skip
+                 tracker_args: tuple[str, ...] = (), mapper_args: tuple[str, ...] = (), env: dict | None = None):  # fmt: skip
         self.workdir = Path(workdir)
         self.logs = self.workdir / "logs"
         self.n_workers = workers
@@ -101,6 +101,7 @@ class Topology:
         self.db = Path(db) if db else self.workdir / "runs.db"
         self.worker_backends = worker_backends
         self.tracker_args = tuple(tracker_args)
+        self.mapper_args = tuple(mapper_args)
         self.env = env or {}
         self.services: dict[str, Service] = {}
 
@@ -121,7 +122,8 @@ class Topology:
 
     def start_mapper(self) -> Service:
         return self._spawn("mapper", ["-m", "hetslam.transport.mapper_service", "--connect", self.endpoint,
-                                      "--service-id", "mapper", "--db", str(self.db), "--settings", self.settings])  # fmt: skip
+                                      "--service-id", "mapper", "--db", str(self.db), "--settings", self.settings,
+                                      *self.mapper_args])  # fmt: skip
 
     def start_tracker(self) -> Service:
         return self._spawn("tracker", ["-m", "hetslam.transport.tracker_service", "--connect", self.endpoint,

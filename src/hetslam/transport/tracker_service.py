@@ -18,6 +18,11 @@ hetslam.system.slam.SlamSystem:
   not stop tracking); without it (realtime) no keyframe is inserted while the mapper is busy.
 - a MapUpdate with map_missing (the mapper restarted and lost its map) makes the run send its
   whole map again as an InitialMap.
+- relocalization (on by default, as `hetslam run`): a LOST run relocalizes against its replica of
+  the map (ORB-SLAM2 Tracking::Relocalization, hetslam.tracking.relocalization); the replica's
+  keyframes arrive with their descriptors (the tracker's own, and every MapUpdate), so each run's
+  Relocalizer builds its keyframe database from them; the vocabulary is loaded once per process.
+  Loop corrections of the mapper reach the replica as ordinary MapUpdates.
 Bad messages on either key are logged, counted by (stream, code) and dropped.
 """
 
@@ -41,11 +46,11 @@ from hetslam.map.messages import InitialMap, MapUpdate, NewKeyFrame, ResetMap
 from hetslam.store.records import PoseRecord, RunStatus
 from hetslam.transport import codec, keys
 from hetslam.transport import slam_messages as sm
-from hetslam.transport.errors import BadKeyError, MalformedMessageError, ServiceConfigError, WireError
+from hetslam.transport.errors import BadKeyError, MalformedMessageError, WireError
 from hetslam.transport.health import HealthQueryable
-from hetslam.transport.logs import log_event, setup_json_logging
+from hetslam.transport.logs import log_event
 from hetslam.transport.proto_gen import frames_pb2, slam_pb2
-from hetslam.transport.session import DEFAULT_ROUTER, open_session
+from hetslam.transport.session import DEFAULT_ROUTER
 
 ENV_PREFIX = "HETSLAM_TRACKER_"
 
@@ -64,6 +69,8 @@ class TrackerServiceConfig(BaseModel):
     pool_timeout_s: float = Field(10.0, gt=0, description="per-attempt timeout of an accelerator job")
     device_type: str = Field("", description="preferred accelerator device type (cpu | gpu | fpga), empty: any")
     worker_fallback: bool = Field(True, description="run a job in-process when no worker serves it")
+    relocalization: bool = Field(True, description="a LOST run relocalizes on its map (as `hetslam run`); false: stays LOST")
+    vocabulary: str = Field("", description="ORB vocabulary (.hsv) for relocalization; empty: the shipped one")
     log_level: str = "INFO"
 
 
@@ -87,9 +94,16 @@ class RunTracker:
         self.last_state, self.last_reason, self.last_index, self.last_timestamp = "NOT_INITIALIZED", "", -1, 0.0
         self.mapper_waits_timed_out = 0
         cfg = service.config
+        self.relocalizer = None
+        if service.vocabulary is not None:  # one database per run (it follows that run's replica)
+            from hetslam.tracking.relocalization import Relocalizer
+
+            self.relocalizer = Relocalizer(service.vocabulary)
+        self.relocalizations = 0
         self.tracker = Tracker(
             settings.camera, tracker_config(settings), self._emit, run=run, run_job=service.pool.run_job,
             mapper_idle=self._mapper_idle, wait_for_mapper=self._wait_mapper_idle if cfg.wait_for_mapper else None,
+            relocalize=self.relocalizer,
         )  # fmt: skip
         self._keys = {s: keys.run_key(run, s) for s in ("keyframes", "poses", "status")}
         self._thread = threading.Thread(target=self._loop, name=f"track-{run}", daemon=True)
@@ -217,12 +231,31 @@ class RunTracker:
             if kf is not None:
                 self._publish_pose(PoseRecord(ref_index, kf.timestamp, sm.invert_rigid(kf.T_cw), "OK", "",
                                               keyframe_id=kf0, ref_kf=kf0, T_cr=np.eye(4)))  # fmt: skip
+        self._log_relocalization_attempts()
         self.frames_seen += 1
         self.frames_lost += res.state.value == "LOST"
         self.last_state, self.last_reason = res.state.value, res.reason
         self.last_index, self.last_timestamp = frame.index, frame.timestamp
         self._publish_pose(sm.pose_record_from_track_result(res))
         self.service.put(self._keys["status"], sm.status_to_proto(self.status()))
+
+    def _log_relocalization_attempts(self) -> None:
+        """A success is an event worth a line; a failed attempt is one per LOST frame (debug)."""
+        if self.relocalizer is None:
+            return
+        for att in self.relocalizer.attempts:
+            if att.ok:
+                self.relocalizations += 1
+                log_event(self.log, "relocalized", run=self.run, frame=att.frame_index, keyframe=att.keyframe,
+                          inliers=att.inliers, candidates=att.candidates)  # fmt: skip
+            else:
+                log_event(self.log, "relocalization failed", logging.DEBUG, run=self.run, frame=att.frame_index,
+                          candidates=att.candidates, reason=att.reason)  # fmt: skip
+        # kept for these lines only: a run LOST for hours must not grow a list
+        self.relocalizer.attempts.clear()
+
+    def relocalization_stats(self) -> dict:
+        return {"enabled": self.relocalizer is not None, "relocalizations": self.relocalizations}
 
     def join(self, timeout_s: float) -> None:
         self._thread.join(timeout_s)
@@ -233,6 +266,7 @@ class TrackerService:
         import cv2  # noqa: F401  the heavy imports now, not inside the first frame's Zenoh callback
         import hetslam.system.slam  # noqa: F401
         import hetslam.tracking.tracker  # noqa: F401
+        import hetslam.tracking.relocalization  # noqa: F401
         from hetslam.io import find_settings, load_settings
         from hetslam.transport.pool import WorkerPool
 
@@ -248,6 +282,11 @@ class TrackerService:
         self.runs: dict[str, RunTracker] = {}
         self._runs_lock = threading.Lock()
         self._put_lock = threading.Lock()
+        self.vocabulary = None
+        if config.relocalization:  # once per process: every run's Relocalizer shares it (read-only)
+            from hetslam.vocab import load_default_vocabulary, load_vocabulary
+
+            self.vocabulary = load_vocabulary(config.vocabulary) if config.vocabulary else load_default_vocabulary()
         self.pool = WorkerPool(session, timeout_s=config.pool_timeout_s, device_type=config.device_type,
                                fallback=config.worker_fallback)  # fmt: skip
         self._subs: list = []
@@ -260,7 +299,8 @@ class TrackerService:
         ]
         self._health = HealthQueryable(self.session, "tracker", self.service_id, self.describe)
         log_event(self.log, "ready", service_id=self.service_id, settings=str(self.settings.path),
-                  wait_for_mapper=self.config.wait_for_mapper, ring_size=self.config.ring_size)  # fmt: skip
+                  wait_for_mapper=self.config.wait_for_mapper, ring_size=self.config.ring_size,
+                  relocalization=self.config.relocalization, vocabulary=self.config.vocabulary or "shipped")  # fmt: skip
 
     def put(self, key: str, msg) -> None:
         """Publish with congestion control BLOCK: Zenoh's default (DROP) loses messages when a queue
@@ -316,7 +356,9 @@ class TrackerService:
     def describe(self) -> dict:
         return {
             "state": "stopping" if self.stopping.is_set() else "serving",
-            "runs": {r: vars(rt.status()) | {"mapper_waits_timed_out": rt.mapper_waits_timed_out} for r, rt in list(self.runs.items())},
+            "runs": {r: vars(rt.status()) | {"mapper_waits_timed_out": rt.mapper_waits_timed_out,
+                                             "relocalization": rt.relocalization_stats()}
+                     for r, rt in list(self.runs.items())},
             "rejected": {f"{s}/{c}": n for (s, c), n in self.rejected.items()},
             "pool": self.pool.stats(),
         }
@@ -349,32 +391,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ring-size", type=int)
     p.add_argument("--pool-timeout-s", type=float)
     p.add_argument("--device-type")
+    p.add_argument("--relocalization", dest="relocalization", action="store_const", const=True)
+    p.add_argument("--no-relocalization", dest="relocalization", action="store_const", const=False,
+                   help="a LOST run stays LOST instead of relocalizing on its map")
+    p.add_argument("--vocabulary", help="ORB vocabulary file (.hsv) for relocalization (default: the shipped one)")
     p.add_argument("--log-level")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hetslam.errors import HetslamError
-    from hetslam.transport.config import load_config
-    from hetslam.transport.service import StopSignal
+    from hetslam.transport.service import run_service_process
 
-    args = build_parser().parse_args(argv)
-    try:
-        config = load_config(TrackerServiceConfig, args.config, ENV_PREFIX, {k: v for k, v in vars(args).items() if k != "config"})
-        log = setup_json_logging("tracker", config.log_level)
-        stop = StopSignal()
-        session = open_session(config.mode, config.connect, config.listen)
-        service = TrackerService(config, session, log)
-        service.start()
-    except HetslamError as exc:
-        print(f"hetslam-tracker: error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        stop.wait()
-    finally:
-        service.stop(stop.received or "exit")
-        session.close()
-    return 0
+    return run_service_process("tracker", build_parser(), TrackerServiceConfig, ENV_PREFIX, TrackerService, argv)
 
 
 if __name__ == "__main__":

@@ -158,6 +158,9 @@ class DeviceRunner:
             )
             self.is_cpu = device_type_name(dev) == "cpu"
         self._buffers: dict[str, tuple[int, object]] = {}
+        self._subs: dict[tuple, tuple] = {}  # sub-buffers, each with the buffer it views (kept alive)
+        self._up: np.ndarray | None = None
+        self.align = max(int(dev.mem_base_addr_align) // 8, 16)  # bytes
 
     def program_binary(self) -> bytes:
         """The built program as the device's binary (what the fpga backend can load)."""
@@ -171,6 +174,23 @@ class DeviceRunner:
             have = (size, cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, size))
             self._buffers[key] = have
         return have[1]
+
+    def _staging(self, nbytes: int) -> np.ndarray:
+        """The reusable host array a ransac job's upload is assembled in (each job ends with a
+        blocking read, so no copy from it is pending when the next job writes it)."""
+        if self._up is None or self._up.nbytes < nbytes:
+            self._up = np.empty(max(nbytes, 64 * 1024), dtype=np.uint8)
+        return self._up[:nbytes]
+
+    def _sub_buffer(self, buf, origin: int, size: int):
+        """size bytes of buf from byte origin (a multiple of the base address alignment), cached."""
+        key = (id(buf), origin, size)
+        sub = self._subs.get(key)
+        if sub is None:
+            if len(self._subs) > 64:
+                self._subs.clear()
+            sub = self._subs[key] = (buf, buf.get_sub_region(origin, size))
+        return sub[1]
 
     def _local_bytes(self, n: int, itemsize: int) -> int:
         need = (n + NORMALIZE_WG) * itemsize
@@ -219,9 +239,11 @@ class DeviceRunner:
             raise AccelJobError(f"{self.caps.name}: ransac_hf needs double precision (cl_khr_fp64), which this device lacks")
         x1, x2, sets, sigma = validate_ransac(job)
         n, it = x1.shape[0], sets.shape[0]
-        pts = np.concatenate([x1, x2]).ravel()  # float64, both frames, (x, y) interleaved
-        csets = np.ascontiguousarray(canonical_sets(sets), dtype=np.int32)
         self._local_bytes(n, 16)
+        # one upload: both frames' points (float64, (x, y) interleaved) then, at the device's base
+        # address alignment, the canonical sets (int32); the sets reach the kernel as a sub-buffer
+        sets_at = -(-32 * n // self.align) * self.align
+        csets = canonical_sets(sets)
         nchunks = -(-n // self.score_chunk)
         hyp_per_item = -(-it // SCORE_ITEMS_PER_CHUNK)
         nblocks = -(-it // hyp_per_item)
@@ -229,19 +251,24 @@ class DeviceRunner:
         n_out = 4 * it + 29  # doubles (scores, counts, best iterations and models), then 2 n mask bytes
         result = np.empty(8 * n_out + 2 * n, dtype=np.uint8)
         with self.lock:
+            up = self._staging(sets_at + 32 * it)  # shared by the runner's jobs: written under the lock
+            pts = up[: 32 * n].view(np.float64).reshape(2 * n, 2)
+            pts[:n] = x1
+            pts[n:] = x2
+            up[sets_at : sets_at + 32 * it].view(np.int32).reshape(it, 8)[:] = csets
             q = self.queue
-            b_pts = self._buffer("r_pts", pts.nbytes)
-            b_pn = self._buffer("r_pn", pts.nbytes)
+            b_in = self._buffer("r_in", up.nbytes)
+            b_pts = self._sub_buffer(b_in, 0, 32 * n)  # only the points: a __constant argument where it fits
+            b_sets = self._sub_buffer(b_in, sets_at, 32 * it)
+            b_pn = self._buffer("r_pn", 32 * n)
             b_par = self._buffer("r_par", 8 * 8)
-            b_sets = self._buffer("r_sets", csets.nbytes)
             b_md = self._buffer("r_models_d", it * 27 * 8)
             b_ms = self._buffer("r_models_s", it * 27 * sreal)
             b_valid = self._buffer("r_valid", it * 2 * 4)
             b_psc = self._buffer("r_psc", it * nchunks * 2 * 4)
             b_pcnt = self._buffer("r_pcnt", it * nchunks * 2 * 4)
             b_out = self._buffer("r_out", result.nbytes)
-            cl.enqueue_copy(q, b_pts, pts, is_blocking=False)
-            cl.enqueue_copy(q, b_sets, csets, is_blocking=False)
+            cl.enqueue_copy(q, b_in, up, is_blocking=False)
             self.k_norm_d.set_args(b_pts, n, n, b_pn, b_par, cl.LocalMemory(n * 16), cl.LocalMemory(NORMALIZE_WG * 16))
             evs = [cl.enqueue_nd_range_kernel(q, self.k_norm_d, (2 * NORMALIZE_WG,), (NORMALIZE_WG,))]
             self.k_hyp.set_args(b_pn, n, b_par, b_sets, it, sigma, b_md, b_ms, b_valid)

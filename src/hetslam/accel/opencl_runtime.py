@@ -280,8 +280,9 @@ class DeviceRunner:
             self.k_select.set_args(b_psc, b_pcnt, nchunks, b_valid, it, b_md, b_pts, n, b_par, inv_sigma, b_ms, b_out)
             evs.append(cl.enqueue_nd_range_kernel(q, self.k_select, (SELECT_WG,), (SELECT_WG,)))
             cl.enqueue_copy(q, result, b_out, is_blocking=True)
-            kms = self._kernel_ms(evs)
-            self.last_kernel_ms = dict(zip(RANSAC_KERNELS, (self._kernel_ms([e]) for e in evs)))
+            per_kernel = [self._kernel_ms([e]) for e in evs]  # each event's profile read once (~3 us a read)
+            kms = sum(per_kernel)
+            self.last_kernel_ms = dict(zip(RANSAC_KERNELS, per_kernel))
         out = result[: 8 * n_out].view(np.float64)
         return result_from_device(x1, sets, out, result[8 * n_out :], self.caps.backend, kms)
 

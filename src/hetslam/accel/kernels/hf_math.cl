@@ -240,38 +240,45 @@ HF_FN void t_transpose(const double *p, double *T)
 // A (8x9, row-major) is overwritten; out gets the unit null vector.
 HF_FN void null_vector_8x9(double *A, double *out)
 {
+    // columns are swapped in A itself (col remembers the order): every inner loop then indexes A
+    // directly, where the indirection A[.. + col[j]] made each access a dependent load (the same
+    // arithmetic in the same order, so bitwise the same result)
     int col[9];
     for (int j = 0; j < 9; j++) col[j] = j;
     for (int k = 0; k < 8; k++) {
         int pi = k, pj = k;
         double best = -1.0;
         for (int i = k; i < 8; i++)
-            for (int j = k; j < 9; j++) {
-                const double v = HF_ABS(A[9 * i + col[j]]);
-                if (v > best) { best = v; pi = i; pj = j; }
+            for (int j = k; j < 9; j++) {  // selects, not branches: the outcomes are data, unpredictable
+                const double v = HF_ABS(A[9 * i + j]);
+                const int take = v > best;
+                pi = take ? i : pi;
+                pj = take ? j : pj;
+                best = take ? v : best;
             }
-        const int t = col[k]; col[k] = col[pj]; col[pj] = t;  // column swaps by permutation
         for (int j = 0; j < 9; j++) { const double x = A[9 * k + j]; A[9 * k + j] = A[9 * pi + j]; A[9 * pi + j] = x; }
-        const double piv = A[9 * k + col[k]];
+        for (int i = 0; i < 8; i++) { const double x = A[9 * i + k]; A[9 * i + k] = A[9 * i + pj]; A[9 * i + pj] = x; }
+        const int t = col[k]; col[k] = col[pj]; col[pj] = t;
+        const double piv = A[9 * k + k];
         const double ip = piv != 0.0 ? 1.0 / piv : 0.0;  // a zero pivot: A is 0 below row k
         for (int i = k + 1; i < 8; i++) {
-            const double m = A[9 * i + col[k]] * ip;
-            for (int j = k; j < 9; j++) A[9 * i + col[j]] -= m * A[9 * k + col[j]];
+            const double m = A[9 * i + k] * ip;
+            for (int j = k; j < 9; j++) A[9 * i + j] -= m * A[9 * k + j];
         }
     }
-    // U x = 0 with x[col[8]] = 1: back-substitution over the pivot columns
-    double x[9];
-    x[col[8]] = 1.0;
+    // U y = 0 with y[8] = 1 (y in the pivot order, x[col[j]] = y[j]): back-substitution
+    double y[9];
+    y[8] = 1.0;
     for (int k = 7; k >= 0; k--) {
         double s = 0.0;
-        for (int j = k + 1; j < 9; j++) s += A[9 * k + col[j]] * x[col[j]];
-        const double piv = A[9 * k + col[k]];
-        x[col[k]] = piv != 0.0 ? -s / piv : 0.0;
+        for (int j = k + 1; j < 9; j++) s += A[9 * k + j] * y[j];
+        const double piv = A[9 * k + k];
+        y[k] = piv != 0.0 ? -s / piv : 0.0;
     }
     double nrm = 0.0;
-    for (int j = 0; j < 9; j++) nrm += x[j] * x[j];
+    for (int j = 0; j < 9; j++) nrm += y[j] * y[j];
     nrm = 1.0 / HF_SQRT(nrm);
-    for (int j = 0; j < 9; j++) out[j] = x[j] * nrm;
+    for (int j = 0; j < 9; j++) out[col[j]] = y[j] * nrm;
 }
 
 // The degeneracy rule of reference.py for an 8x9 A: usable iff s7 > DEGENERATE_SV_RATIO * s0.

@@ -13,6 +13,7 @@ import numpy as np
 from hetslam.features import hamming_matrix
 from hetslam.map.entities import KeyFrame, MapPoint
 from hetslam.map.messages import KeyFrameState, MapUpdate, PointState
+from hetslam.map.point_table import PointTable
 from hetslam.map.pyramid import ScalePyramid
 
 COVISIBILITY_MIN_WEIGHT = 15  # ORB-SLAM2 UpdateConnections keeps edges with at least 15 shared points
@@ -33,10 +34,21 @@ class Map:
         self._covis: defaultdict[int, Counter] = defaultdict(Counter)
         self._merged_into: dict[int, int] = {}  # every replacement ever made, for resolve()
         self._seq = 0
+        self._table: PointTable | None = None
         self._reset_changes()
+
+    def enable_point_table(self) -> None:
+        """Serve point_arrays from a columnar copy kept current by the change marks (PointTable): for a
+        map that gathers many points per frame (the tracker's replica), and whose point changes all go
+        through Map methods, apply_update, or a dirty_points mark."""
+        if self._table is None:
+            self._table = PointTable()
 
     # ---- change tracking (mapper side) -------------------------------------------------------
     def _reset_changes(self) -> None:
+        if self._table is not None and hasattr(self, "dirty_points"):
+            self._table.mark_stale(self.dirty_points)
+            self._table.mark_stale(self.removed_points)
         self.dirty_kfs: set[int] = set()
         self.dirty_points: set[int] = set()
         self.removed_points: set[int] = set()
@@ -83,6 +95,9 @@ class Map:
     # ---- replica side ------------------------------------------------------------------------
     def apply_update(self, upd: MapUpdate) -> None:
         """Bring a replica up to date with the owner's changes."""
+        if self._table is not None:
+            self._table.mark_stale(ps.id for ps in upd.points)
+            self._table.mark_stale(upd.removed_points)
         for ps in upd.points:
             p = self.points.get(ps.id)
             if p is None:
@@ -329,14 +344,22 @@ class Map:
         p.min_dist = p.max_dist / self.pyramid.scale_factors[-1]
         self.dirty_points.add(pt_id)
 
-    def point_arrays(self, ids: list[int]) -> dict[str, np.ndarray]:
-        """Gather the state of many points into arrays for vectorized projection and matching."""
-        pts = [self.points[i] for i in ids]
+    def point_arrays(self, ids) -> dict[str, np.ndarray]:
+        """Gather the state of many points (a list or array of ids, all in the map) into arrays for
+        vectorized projection and matching."""
+        if self._table is not None:
+            t = self._table
+            t.mark_stale(self.dirty_points)
+            t.mark_stale(self.removed_points)
+            rows = t.rows(ids, self.points)
+            return {"ids": t.ids[rows], "pos": t.pos[rows], "desc": t.desc[rows], "normal": t.normal[rows],
+                    "min_dist": t.min_dist[rows], "max_dist": t.max_dist[rows]}
+        pts = [self.points[int(i)] for i in ids]
         return {
-            "ids": np.array(ids, np.int64),
-            "pos": np.array([p.pos for p in pts]).reshape(-1, 3),
-            "desc": np.array([p.desc for p in pts], np.uint8).reshape(-1, 32),
-            "normal": np.array([p.normal for p in pts]).reshape(-1, 3),
-            "min_dist": np.array([p.min_dist for p in pts]),
-            "max_dist": np.array([p.max_dist for p in pts]),
+            "ids": np.array([p.id for p in pts], np.int64),
+            "pos": np.concatenate([p.pos for p in pts] or [np.zeros(0)]).reshape(-1, 3).astype(np.float64),
+            "desc": np.concatenate([p.desc for p in pts] or [np.zeros(0, np.uint8)]).reshape(-1, 32).astype(np.uint8),
+            "normal": np.concatenate([p.normal for p in pts] or [np.zeros(0)]).reshape(-1, 3).astype(np.float64),
+            "min_dist": np.array([p.min_dist for p in pts], np.float64),
+            "max_dist": np.array([p.max_dist for p in pts], np.float64),
         }

@@ -11,6 +11,7 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Callable
 
+import cv2
 import numpy as np
 
 from hetslam.camera import PinholeCamera
@@ -49,6 +50,11 @@ class TrackerConfig:
     max_local_keyframes: int = 80
     reset_if_lost_with_keyframes: int = 5  # ORB-SLAM2 resets a young map that loses tracking
     localize_only: bool = False  # track against the map without inserting keyframes (ORB-SLAM2's localization mode)
+    # OpenCV's thread pool for this process (cv2.setNumThreads; None leaves it alone). Tracking shares
+    # two cores with the mapper: extraction's small parallel loops (pyramid, blur) lost more to the pool
+    # fighting the mapper for the cores than they gained (KITTI offline median tracking time 224 -> 170 ms
+    # on a loaded 2-core box, the same run back to back).
+    opencv_threads: int | None = 1
 
 
 class Tracker:
@@ -65,6 +71,8 @@ class Tracker:
     ) -> None:
         self.camera = camera
         self.cfg = config
+        if config.opencv_threads is not None:
+            cv2.setNumThreads(int(config.opencv_threads))
         self.emit = emit
         self.run = run
         self.run_job = run_job
@@ -85,6 +93,7 @@ class Tracker:
     # ---- lifecycle ---------------------------------------------------------------------------
     def reset(self) -> None:
         self.map = Map(self.pyramid, self.run)
+        self.map.enable_point_table()  # the local map gathers thousands of points per frame
         self.state = TrackingState.NOT_INITIALIZED
         self.reason = "waiting for the first frame"
         self.init_ref: Frame | None = None
@@ -96,13 +105,16 @@ class Tracker:
         self.last_reloc_frame = -10**9
         self.pending_updates: list[MapUpdate] = []
         self.last_init: tuple[int, int] | None = None
-        self.visible_delta: Counter = Counter()
-        self.found_delta: Counter = Counter()
+        # point ids seen in the frustum / matched, one array per tracked frame since the last keyframe;
+        # counted when a keyframe goes out (the mapper's culling needs them, ORB-SLAM2 IncreaseVisible/Found)
+        self.visible_ids: list[np.ndarray] = []
+        self.found_ids: list[np.ndarray] = []
 
     def adopt_map(self, the_map: Map) -> None:
         """Track against an existing map (a loaded one): start LOST, so the first frames relocalize."""
         self.reset()
         self.map = the_map
+        self.map.enable_point_table()
         self.state, self.reason = TrackingState.LOST, "localizing in a loaded map: not relocalized yet"
         if the_map.keyframes:
             self.ref_kf = max(the_map.keyframes)
@@ -260,9 +272,9 @@ class Tracker:
         if len(idx) == 0:
             return False, "no points in the last frame"
         ids = last.point_ids[idx]
-        pos = np.array([self.map.points[int(i)].pos for i in ids])
-        desc = np.array([self.map.points[int(i)].desc for i in ids])
-        proj = project_points(pos, frame.T_cw, self.camera, self.pyramid)
+        arr = self.map.point_arrays(ids)
+        desc = arr["desc"]
+        proj = project_points(arr["pos"], frame.T_cw, self.camera, self.pyramid)
         octave = last.octave[idx]
         for th in (self.cfg.motion_model_th, 2 * self.cfg.motion_model_th):
             n = self._project_and_match(frame, ids, proj, desc, th * self.pyramid.scale_factors[octave],
@@ -317,7 +329,7 @@ class Tracker:
         if len(idx) < 3:
             frame.outlier[:] = False
             return 0
-        pos = np.array([self.map.points[int(i)].pos for i in frame.point_ids[idx]])
+        pos = self.map.point_arrays(frame.point_ids[idx])["pos"]
         T, outlier, n_in = optimize_pose(frame.T_cw, pos, frame.uvu[idx],
                                          self.pyramid.inv_level_sigma2[frame.octave[idx]], self.camera.K)
         frame.T_cw = T
@@ -349,25 +361,22 @@ class Tracker:
 
     def _track_local_map(self, frame: Frame) -> tuple[bool, str]:
         local_kfs = self._local_keyframes(frame)
-        in_frame = set(int(i) for i in frame.point_ids[frame.point_ids >= 0])
-        for pid in in_frame:
-            self.visible_delta[pid] += 1
-        ids = np.unique(np.concatenate([self.map.keyframes[k].point_ids for k in local_kfs] or [np.zeros(0, np.int64)]))
-        ids = ids[ids >= 0]
-        cand = [int(i) for i in ids[~np.isin(ids, np.fromiter(in_frame, np.int64, len(in_frame)))]]
-        if cand:
+        in_frame = np.unique(frame.point_ids[frame.point_ids >= 0])
+        self.visible_ids.append(in_frame)
+        ids = np.concatenate([self.map.keyframes[k].point_ids for k in local_kfs] or [np.zeros(0, np.int64)])
+        ids = np.unique(ids[ids >= 0])
+        cand = ids[~np.isin(ids, in_frame, assume_unique=True)]
+        if len(cand):
             arr = self.map.point_arrays(cand)
             proj = project_points(arr["pos"], frame.T_cw, self.camera, self.pyramid, arr["normal"], arr["min_dist"],
                                   arr["max_dist"])
-            for pid in arr["ids"][proj.visible]:
-                self.visible_delta[int(pid)] += 1
+            self.visible_ids.append(arr["ids"][proj.visible])
             th = self.cfg.local_map_th if frame.index > self.last_reloc_frame + 2 else 5.0
             radius = th * np.where(proj.view_cos > 0.998, 2.5, 4.0) * self.pyramid.scale_factors[proj.level]
             self._project_and_match(frame, arr["ids"], proj, arr["desc"], radius, proj.level - 1, proj.level,
                                     nn_ratio=0.8)
         n_in = self._optimize_pose(frame)
-        for pid in frame.point_ids[frame.point_ids >= 0]:
-            self.found_delta[int(pid)] += 1
+        self.found_ids.append(frame.point_ids[frame.point_ids >= 0])
         frame.ref_kf = self.ref_kf
         need = 50 if frame.index < self.last_reloc_frame + self.cfg.fps else self.cfg.min_inliers_local_map
         if n_in < need:
@@ -412,9 +421,9 @@ class Tracker:
         self.map.add_keyframe(kf)
         self.map._reset_changes()
         state = self.map.keyframe_state(kf.id)
-        self.emit(NewKeyFrame(self.run, state, dict(self.visible_delta), dict(self.found_delta)))
-        self.visible_delta.clear()
-        self.found_delta.clear()
+        self.emit(NewKeyFrame(self.run, state, _counts(self.visible_ids), _counts(self.found_ids)))
+        self.visible_ids.clear()
+        self.found_ids.clear()
         self.ref_kf = kf.id
         frame.ref_kf = kf.id
         frame.T_cr = np.eye(4)
@@ -431,3 +440,10 @@ class Tracker:
         self.velocity = None
         frame.T_cw = None
 
+
+def _counts(id_arrays: list[np.ndarray]) -> dict[int, int]:
+    """How often each point id occurs over the arrays, as {id: count}."""
+    if not id_arrays:
+        return {}
+    ids, n = np.unique(np.concatenate(id_arrays), return_counts=True)
+    return dict(zip(ids.tolist(), n.tolist()))

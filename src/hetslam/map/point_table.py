@@ -1,0 +1,97 @@
+"""A columnar copy of map-point state for vectorized gathers (the tracker's local map, every frame).
+
+Map.point_arrays gathers pos, desc, normal and the distance range of thousands of points per frame;
+reading them from MapPoint objects costs a Python step per point and field. The table keeps them as
+arrays, one row per point, and is brought up to date from the Map's change marks (dirty and removed
+points, which every change must set so that replicas hear of it), so a frame pays only for the
+points that changed since the last gather.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+FIELDS = ("pos", "desc", "normal", "min_dist", "max_dist")
+
+
+class PointTable:
+    def __init__(self) -> None:
+        self._n = 0  # rows in use (free rows of removed points stay, with id -1)
+        self.ids = np.zeros(0, np.int64)
+        self.pos = np.zeros((0, 3))
+        self.desc = np.zeros((0, 32), np.uint8)
+        self.normal = np.zeros((0, 3))
+        self.min_dist = np.zeros(0)
+        self.max_dist = np.zeros(0)
+        self._row: dict[int, int] = {}
+        self._stale: set[int] = set()
+        self._sorted: tuple[np.ndarray, np.ndarray] | None = None  # (ids ascending, their rows)
+
+    def mark_stale(self, ids) -> None:
+        """These points changed or went: re-read (or drop) them before the next lookup."""
+        self._stale.update(ids)
+
+    def rows(self, ids: np.ndarray, points: dict) -> np.ndarray:
+        """Row of every id (all must be in `points`, the map's id -> MapPoint), reading changed and
+        unseen points from their objects first."""
+        ids = np.asarray(ids, np.int64).reshape(-1)
+        if self._stale:
+            stale, self._stale = self._stale, set()
+            gone = [i for i in stale if i not in points]
+            self._drop(gone)
+            self._write([points[i] for i in stale if i in points])
+        rows = self._lookup(ids)
+        miss = rows < 0
+        if miss.any():
+            self._write([points[int(i)] for i in np.unique(ids[miss])])  # KeyError for an unknown id, as before
+            rows = self._lookup(ids)
+        return rows
+
+    def _lookup(self, ids: np.ndarray) -> np.ndarray:
+        if self._sorted is None:
+            live = np.flatnonzero(self.ids[: self._n] >= 0)
+            order = np.argsort(self.ids[live], kind="stable")
+            self._sorted = (self.ids[live][order], live[order])
+        sid, srow = self._sorted
+        if len(sid) == 0:
+            return np.full(len(ids), -1, np.int64)
+        at = np.minimum(np.searchsorted(sid, ids), len(sid) - 1)
+        return np.where(sid[at] == ids, srow[at], -1)
+
+    def _drop(self, ids) -> None:
+        for i in ids:
+            r = self._row.pop(i, None)
+            if r is not None:
+                self.ids[r] = -1
+                self._sorted = None
+
+    def _write(self, pts: list) -> None:
+        if not pts:
+            return
+        rows = np.empty(len(pts), np.int64)
+        for k, p in enumerate(pts):
+            r = self._row.get(p.id)
+            if r is None:
+                r = self._n
+                self._n += 1
+                self._row[p.id] = r
+                self._sorted = None
+            rows[k] = r
+        if self._n > len(self.ids):
+            self._grow(max(self._n, 2 * len(self.ids), 1024))
+        self.ids[rows] = [p.id for p in pts]
+        self.pos[rows] = np.concatenate([p.pos for p in pts]).reshape(-1, 3)
+        self.desc[rows] = np.concatenate([p.desc for p in pts]).reshape(-1, 32)
+        self.normal[rows] = np.concatenate([p.normal for p in pts]).reshape(-1, 3)
+        self.min_dist[rows] = [p.min_dist for p in pts]
+        self.max_dist[rows] = [p.max_dist for p in pts]
+
+    def _grow(self, cap: int) -> None:
+        def grown(a, fill=0):
+            out = np.full((cap,) + a.shape[1:], fill, a.dtype)
+            out[: len(a)] = a
+            return out
+
+        self.ids = grown(self.ids, -1)
+        for f in FIELDS:
+            setattr(self, f, grown(getattr(self, f)))

@@ -17,7 +17,7 @@ import numpy as np
 
 from hetslam.errors import OptimizationError
 from hetslam.geometry.poses import invert_pose
-from hetslam.optimize.robust import CHI2_MONO, huber_residuals
+from hetslam.optimize.robust import CHI2_MONO, HUBER_DELTA, huber_residuals
 
 POSE_KEY = gtsam.symbol("x", 0)
 ROUNDS = 4                 # ORB-SLAM2: 4 optimizations ...
@@ -75,27 +75,59 @@ def projection_residuals(T_wc: np.ndarray, P, uv, sqrt_w, K, robust: bool, want_
 
     p_c = R_wc^T (X - t_wc); under T_wc Exp(xi) it moves by -omega x p_c - v, so dp_c/domega = [p_c]_x and
     dp_c/dv = -I; the pinhole derivative is [[fx/z, 0, -fx x/z^2], [0, fy/z, -fy y/z^2]].
+    LM calls this ~40 times per pose, so it works on contiguous per-axis rows and writes the outputs
+    in place rather than stacking temporaries.
     """
     R_wc, t_wc = T_wc[:3, :3], T_wc[:3, 3]
-    Pc, inv_z, proj = _project(R_wc.T, -R_wc.T @ t_wc, P, K)
-    e = (proj - uv) * sqrt_w[:, None]
+    R_cw = R_wc.T
+    pc = R_cw @ (P - t_wc).T  # (3,M), contiguous rows x, y, z
+    x, y, z = pc[0], pc[1], pc[2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_z = 1.0 / z
+    fx, fy = K[0, 0], K[1, 1]
+    xn = x * inv_z
+    yn = y * inv_z
+    e = np.empty((len(P), 2))
+    e[:, 0] = (fx * xn + K[0, 2] - uv[:, 0]) * sqrt_w
+    e[:, 1] = (fy * yn + K[1, 2] - uv[:, 1]) * sqrt_w
     J = None
     if want_jacobian:
         # Rows of the pinhole derivative a (whitened); J_omega = a x p_c, J_v = -a, written out per row.
-        x, y, z = Pc[:, 0], Pc[:, 1], Pc[:, 2]
-        au_x = K[0, 0] * inv_z * sqrt_w
-        au_z = -au_x * x * inv_z
-        av_y = K[1, 1] * inv_z * sqrt_w
-        av_z = -av_y * y * inv_z
-        zero = np.zeros_like(x)
-        Ju = np.column_stack([-au_z * y, au_z * x - au_x * z, au_x * y, -au_x, zero, -au_z])
-        Jv = np.column_stack([av_y * z - av_z * y, av_z * x, -av_y * x, zero, -av_y, -av_z])
+        au_x = fx * inv_z * sqrt_w
+        au_z = -au_x * xn
+        av_y = fy * inv_z * sqrt_w
+        av_z = -av_y * yn
+        Ju = np.empty((len(P), 6))
+        Jv = np.empty((len(P), 6))
+        Ju[:, 0] = -au_z * y
+        Ju[:, 1] = au_z * x - fx * sqrt_w  # au_x z = fx sqrt_w
+        Ju[:, 2] = au_x * y
+        Ju[:, 3] = -au_x
+        Ju[:, 4] = 0.0
+        Ju[:, 5] = -au_z
+        Jv[:, 0] = fy * sqrt_w - av_z * y  # av_y z = fy sqrt_w
+        Jv[:, 1] = av_z * x
+        Jv[:, 2] = -av_y * x
+        Jv[:, 3] = 0.0
+        Jv[:, 4] = -av_y
+        Jv[:, 5] = -av_z
         J = (Ju, Jv)
     if robust:
-        e, J = huber_residuals(e, J)
-    if J is not None:
-        J = np.stack(J, axis=1)  # (M,2,6): rows interleaved as the residual (u0, v0, u1, v1, ...)
-    return e.reshape(-1), (J.reshape(-1, 6) if want_jacobian else None)
+        # Huber changes only the rows beyond delta (outliers, a minority): transform those alone
+        n2 = e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1]
+        big = np.flatnonzero(n2 > HUBER_DELTA * HUBER_DELTA)
+        if len(big):
+            eb, Jb = huber_residuals(e[big], None if J is None else (J[0][big], J[1][big]))
+            e[big] = eb
+            if J is not None:
+                J[0][big] = Jb[0]
+                J[1][big] = Jb[1]
+    if J is None:
+        return e.reshape(-1), None
+    out = np.empty((len(P), 2, 6))  # rows interleaved as the residual (u0, v0, u1, v1, ...)
+    out[:, 0] = J[0]
+    out[:, 1] = J[1]
+    return e.reshape(-1), out.reshape(-1, 6)
 
 
 def _vectorized_factor(P, uv, sqrt_w, K, robust):

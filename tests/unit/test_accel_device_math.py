@@ -93,6 +93,24 @@ def test_smallest_eigvec_equals_the_last_right_singular_vector(prog, n, grading)
     assert np.all(ok == 1)
 
 
+def test_smallest_eigvec_on_diagonal_and_clustered_spectra(prog):
+    """Laguerre's start at a Gershgorin bound that is itself an eigenvalue (diagonal matrices), and
+    repeated eigenvalues above the smallest one (Q diag(lam) Q^T with random rotations Q)."""
+    rng = np.random.default_rng(11)
+    lam = np.array([[0.3, 1, 1, 1, 2, 2, 5, 5, 5], [1e-9, 4, 4, 4, 4, 4, 4, 4, 9], [2, 2.5, 3, 3, 3, 7, 7, 8, 8]])
+    Ms, want = [], []
+    for lm in lam:
+        perm = rng.permutation(9)
+        Ms.append(np.diag(lm[perm]))  # diagonal: e = 0, the lower Gershgorin bound is the eigenvalue
+        want.append(np.eye(9)[np.argmin(lm[perm])])
+        q, _ = np.linalg.qr(rng.normal(size=(9, 9)))
+        Ms.append(q @ np.diag(lm) @ q.T)
+        want.append(q[:, 0])
+    vec, ok = _run(prog, "eig", [np.array(Ms)], [((len(Ms), 9), np.float64), ((len(Ms),), np.int32)], 9)
+    assert _sign_free_error(vec, np.array(want)).max() < 1e-9
+    assert np.all(ok == 1)
+
+
 def test_smallest_eigvec_flags_a_two_dimensional_null_space(prog):
     rng = np.random.default_rng(5)
     A = rng.normal(size=(50, 16, 9))

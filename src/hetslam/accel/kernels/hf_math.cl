@@ -174,9 +174,11 @@ HF_FN void tridiagonal_eigvec(const double *d, const double *e, const int n, con
 }
 
 // The unit eigenvector of the symmetric n x n M (destroyed) with the smallest eigenvalue, into out.
-// Returns 1 if the null space is one-dimensional (a usable hypothesis), 0 if degenerate: the
-// second-smallest eigenvalue <= DEGENERATE_SV_RATIO^2 * the largest (singular values squared).
-HF_FN int smallest_eigvec(double *M, const int n, double *out)
+// With check: returns 1 if the null space is one-dimensional (a usable hypothesis), 0 if
+// degenerate: the second-smallest eigenvalue <= DEGENERATE_SV_RATIO^2 * the largest (singular
+// values squared). Without check (F's rank-2 step, which has no such rule) it returns 1 and skips
+// the largest eigenvalue and the count.
+HF_FN int smallest_eigvec_checked(double *M, const int n, double *out, const int check)
 {
     double d[EIG_MAXN], e[EIG_MAXN], bet[EIG_MAXN];
     householder_tridiagonal(M, n, d, e, bet);
@@ -188,19 +190,24 @@ HF_FN int smallest_eigvec(double *M, const int n, double *out)
         tnorm = HF_MAX(tnorm, HF_ABS(d[i]) + r);
     }
     const double lmin = tridiagonal_extreme_eigenvalue(d, e, n, lo, 4.0 * EIG_EPS, EIG_EPS * EIG_EPS * tnorm);
-    // lambda_max only sets the degeneracy threshold: 1e-3 relative moves it by 0.05 % in singular values
-    const double lmax = tridiagonal_extreme_eigenvalue(d, e, n, hi, 1e-3, 0.0);
-    // degenerate iff the second-smallest eigenvalue is <= ratio^2 lambda_max, i.e. two eigenvalues below it
-    const double tau = DEGENERATE_SV_RATIO * DEGENERATE_SV_RATIO * lmax;
-    const int below = tridiagonal_count_below(d, e, n, tau, EIG_EPS * EIG_EPS * (tnorm > 0.0 ? tnorm : 1.0));
+    int ok = 1;
+    if (check) {
+        // lambda_max only sets the degeneracy threshold: 1e-3 relative moves it by 0.05 % in singular values
+        const double lmax = tridiagonal_extreme_eigenvalue(d, e, n, hi, 1e-3, 0.0);
+        // degenerate iff the second-smallest eigenvalue is <= ratio^2 lambda_max: two eigenvalues below it
+        const double tau = DEGENERATE_SV_RATIO * DEGENERATE_SV_RATIO * lmax;
+        ok = tridiagonal_count_below(d, e, n, tau, EIG_EPS * EIG_EPS * (tnorm > 0.0 ? tnorm : 1.0)) < 2 && lmax > 0.0;
+    }
     tridiagonal_eigvec(d, e, n, lmin, out);
     householder_apply(M, n, bet, out);
     double nrm = 0.0;
     for (int i = 0; i < n; i++) nrm += out[i] * out[i];
     nrm = 1.0 / HF_SQRT(nrm);
     for (int i = 0; i < n; i++) out[i] *= nrm;
-    return below < 2 && lmax > 0.0;
+    return ok;
 }
+
+HF_FN int smallest_eigvec(double *M, const int n, double *out) { return smallest_eigvec_checked(M, n, out, 1); }
 
 HF_FN void matmul3(const double *A, const double *B, double *C)
 {
@@ -398,7 +405,7 @@ HF_FN int fundamental_hypothesis(const double *a, const double *b, const double 
     null_vector_8x9(A, f);
     for (int i = 0; i < 3; i++)
         for (int j = 0; j < 3; j++) N[i * 3 + j] = f[i] * f[j] + f[3 + i] * f[3 + j] + f[6 + i] * f[6 + j];
-    smallest_eigvec(N, 3, v3);
+    smallest_eigvec_checked(N, 3, v3, 0);  // no degeneracy rule for the rank-2 step
     for (int i = 0; i < 3; i++) fv[i] = f[i * 3] * v3[0] + f[i * 3 + 1] * v3[1] + f[i * 3 + 2] * v3[2];
     for (int i = 0; i < 3; i++)
         for (int j = 0; j < 3; j++) f[i * 3 + j] -= fv[i] * v3[j];

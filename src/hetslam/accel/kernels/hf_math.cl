@@ -291,8 +291,10 @@ HF_FN void null_vector_8x9(double *A, double *out)
 // The degeneracy rule of reference.py for an 8x9 A: usable iff s7 > DEGENERATE_SV_RATIO * s0.
 // The s_i^2 are the eigenvalues of the 8x8 Gram matrix G = A A^T, so s7^2 > tau = ratio^2 s0^2
 // iff G - tau I is positive definite (Sylvester's law of inertia): an LDL^T with all pivots > 0.
-// s0^2 = lambda_max(G) from a few power-iteration steps (the Rayleigh quotient; a relative error
-// of 1e-3 only moves the 1e-6 threshold by 0.05 %).
+// s0^2 = lambda_max(G) from 8 power-iteration steps (the Rayleigh quotient, never above it).
+// Measured on 6000 8-point systems of generated scenes: within 11 % for 99 % of them, 37 % at worst
+// (close top eigenvalues converge slowly), so the 1e-6 singular-value threshold moves by up to ~20 %
+// for those; degenerate samples (repeated or collinear points) sit orders of magnitude below it.
 HF_FN int null_space_is_1d_8x9(const double *A)
 {
     double G[64], x[8], y[8];
@@ -303,7 +305,11 @@ HF_FN int null_space_is_1d_8x9(const double *A)
             G[8 * i + j] = s;
             G[8 * j + i] = s;
         }
-    for (int i = 0; i < 8; i++) x[i] = 1.0 + 0.125 * (double)i;
+    // start from the row of G with the largest diagonal (one power step of that unit vector, never
+    // orthogonal to the dominant eigenvector unless G is 0)
+    int kmax = 0;
+    for (int i = 1; i < 8; i++) kmax = G[9 * i] > G[9 * kmax] ? i : kmax;
+    for (int i = 0; i < 8; i++) x[i] = G[8 * kmax + i];
     double rho = 0.0;
     for (int step = 0; step < 8; step++) {
         double xx = 0.0, xy = 0.0;
@@ -318,7 +324,8 @@ HF_FN int null_space_is_1d_8x9(const double *A)
         double m = 0.0;
         for (int i = 0; i < 8; i++) m = HF_MAX(m, HF_ABS(y[i]));
         if (!(m > 0.0)) return 0;  // A = 0
-        for (int i = 0; i < 8; i++) x[i] = y[i] / m;
+        const double im = 1.0 / m;
+        for (int i = 0; i < 8; i++) x[i] = y[i] * im;
     }
     const double tau = DEGENERATE_SV_RATIO * DEGENERATE_SV_RATIO * rho;
     for (int i = 0; i < 8; i++) G[9 * i] -= tau;

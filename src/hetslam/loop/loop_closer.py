@@ -38,6 +38,7 @@ from hetslam.loop.bow_matching import NN_RATIO, TH_LOW
 from hetslam.loop.consistency import ConsistentGroup, check_consistency
 from hetslam.loop.database import KeyFrameDatabase, loop_min_score
 from hetslam.loop.sim3_refine import refine_sim3
+from hetslam.loop.sim3_search import Sim3SearchSide, search_by_sim3
 from hetslam.map.bundle import optimize_map
 from hetslam.map.entities import KeypointsView, grid_of
 from hetslam.map.map import Map
@@ -228,21 +229,26 @@ class LoopCloser:
             i1, i2 = point_matches(kf, ckf, has1, has2)
             if len(i1) < min(MIN_INITIAL_MATCHES, self.min_sim3_inliers):
                 continue
-            X1 = np.array([the_map.points[int(p)].pos for p in kf.point_ids[i1]])
-            X2 = np.array([the_map.points[int(p)].pos for p in ckf.point_ids[i2]])
-            P1 = X1 @ kf.T_cw[:3, :3].T + kf.T_cw[:3, 3]
-            P2 = X2 @ ckf.T_cw[:3, :3].T + ckf.T_cw[:3, 3]
+            P1, P2 = self._camera_points(the_map, kf, i1), self._camera_points(the_map, ckf, i2)
             sig1, sig2 = s2[kf.octave[i1]], s2[ckf.octave[i2]]
             try:
                 ransac = sim3_ransac(P1, P2, kf.uvu[i1], ckf.uvu[i2], K, K, sig1, sig2, fix_scale=False,
                                      iterations=300, min_inliers=self.min_sim3_inliers, seed=self.seed + len(self.timings))
                 if ransac is None:
                     continue
-                # refined on the RANSAC inliers, as ORB-SLAM2 refines matches consistent with the Sim3
-                # (SearchBySim3); gross outliers in the set make the refinement drift away
+                # ORB-SLAM2: the RANSAC inliers, plus the points SearchBySim3 finds under the RANSAC
+                # Sim(3) (window 7.5 x scale, both ways), go to OptimizeSim3 (chi2 10, >= 20 inliers)
                 q = ransac.inliers
-                ref = refine_sim3(ransac.s, ransac.R, ransac.t, P1[q], P2[q], kf.uvu[i1[q]], ckf.uvu[i2[q]], K, K,
-                                  sig1[q], sig2[q])
+                a1, a2 = i1[q], i2[q]
+                m1, m2 = np.zeros(kf.n, bool), np.zeros(ckf.n, bool)
+                m1[a1], m2[a2] = True, True
+                n1, n2 = search_by_sim3(self._side(the_map, kf, has1), self._side(the_map, ckf, has2), ransac.s,
+                                        ransac.R, ransac.t, self.camera, the_map.pyramid.scale_factors, m1, m2)
+                a1, a2 = np.concatenate([a1, n1]), np.concatenate([a2, n2])
+                Q1 = self._camera_points(the_map, kf, a1)
+                Q2 = self._camera_points(the_map, ckf, a2)
+                ref = refine_sim3(ransac.s, ransac.R, ransac.t, Q1, Q2, kf.uvu[a1], ckf.uvu[a2], K, K,
+                                  s2[kf.octave[a1]], s2[ckf.octave[a2]])
             except DegenerateGeometryError:
                 continue
             if ref.n_inliers < self.min_sim3_inliers:
@@ -250,14 +256,27 @@ class LoopCloser:
             # P2 ~ s R P1 + t takes the current camera to the candidate's: S_mc; the loop pose is S_cm S_mw.
             S_cw = sim3_inverse(sim3_matrix(ref.s, ref.R, ref.t)) @ ckf.T_cw
             matched = np.full(kf.n, -1, np.int64)
-            good = np.flatnonzero(q)[ref.inliers]
-            matched[i1[good]] = ckf.point_ids[i2[good]]
+            matched[a1[ref.inliers]] = ckf.point_ids[a2[ref.inliers]]
             loop_points = self._loop_points(the_map, c)
             self._match_by_projection(the_map, kf, S_cw, loop_points, matched)
             n = int((matched >= 0).sum())
             if n >= MIN_LOOP_MATCHES:
                 return _Candidate(c, S_cw, matched, loop_points, ref.n_inliers, ref.s)
         return None
+
+    @staticmethod
+    def _camera_points(the_map: Map, kf, kp: np.ndarray) -> np.ndarray:
+        """(K,3) the map points at keypoints kp of keyframe kf, in its camera coordinates."""
+        X = np.array([the_map.points[int(p)].pos for p in kf.point_ids[kp]]).reshape(-1, 3)
+        return X @ kf.T_cw[:3, :3].T + kf.T_cw[:3, 3]
+
+    def _side(self, the_map: Map, kf, has: np.ndarray) -> Sim3SearchSide:
+        """A keyframe's map points as SearchBySim3 takes them."""
+        kp = np.flatnonzero(has)
+        arr = the_map.point_arrays([int(p) for p in kf.point_ids[kp]])
+        X = arr["pos"] @ kf.T_cw[:3, :3].T + kf.T_cw[:3, 3]
+        return Sim3SearchSide(kp, X, arr["desc"], arr["min_dist"], arr["max_dist"], KeypointsView(kf),
+                              grid_of(kf, self.camera.image_bounds()))
 
     @staticmethod
     def _loop_points(the_map: Map, loop_kf: int) -> list[int]:

@@ -63,7 +63,7 @@ def test_gtsam_convention_matches_generic_projection_factor():
     for i in range(20):
         values.insert(gtsam.symbol("l", i), Xw[i])
         f = gtsam.GenericProjectionFactorCal3_S2(uv[i], noise, gtsam.symbol("x", 0), gtsam.symbol("l", i), cal)
-        np.testing.assert_allclose(f.unwhitenedError(values), e[2 * i:2 * i + 2], atol=1e-9)
+        np.testing.assert_allclose(f.unwhitenedError(values), e[[i, 20 + i]], atol=1e-9)  # u rows, then v rows
 
 
 @pytest.mark.parametrize("robust", [False, True])

@@ -71,63 +71,60 @@ def reprojection_chi2(T_cw, points_w, uv, inv_sigma2, K):
 
 def projection_residuals(T_wc: np.ndarray, P, uv, sqrt_w, K, robust: bool, want_jacobian: bool):
     """Whitened residuals (2M,) of all points and, if asked, their (2M,6) Jacobian in GTSAM's tangent
-    space of T_wc (xi = (omega, v), T_wc Exp(xi)).
+    space of T_wc (xi = (omega, v), T_wc Exp(xi)). Rows are ordered u_0..u_{M-1}, then v_0..v_{M-1}
+    (one factor holds them all, so the order is free; this one lets every column be written as two
+    contiguous runs, and the Jacobian comes back column-major, the layout Eigen takes as is).
 
     p_c = R_wc^T (X - t_wc); under T_wc Exp(xi) it moves by -omega x p_c - v, so dp_c/domega = [p_c]_x and
     dp_c/dv = -I; the pinhole derivative is [[fx/z, 0, -fx x/z^2], [0, fy/z, -fy y/z^2]].
-    LM calls this ~40 times per pose, so it works on contiguous per-axis rows and writes the outputs
-    in place rather than stacking temporaries.
     """
+    m = len(P)
     R_wc, t_wc = T_wc[:3, :3], T_wc[:3, 3]
-    R_cw = R_wc.T
-    pc = R_cw @ (P - t_wc).T  # (3,M), contiguous rows x, y, z
+    pc = R_wc.T @ (P - t_wc).T  # (3,M), contiguous rows x, y, z
     x, y, z = pc[0], pc[1], pc[2]
     with np.errstate(divide="ignore", invalid="ignore"):
         inv_z = 1.0 / z
     fx, fy = K[0, 0], K[1, 1]
     xn = x * inv_z
     yn = y * inv_z
-    e = np.empty((len(P), 2))
-    e[:, 0] = (fx * xn + K[0, 2] - uv[:, 0]) * sqrt_w
-    e[:, 1] = (fy * yn + K[1, 2] - uv[:, 1]) * sqrt_w
-    J = None
+    e = np.empty(2 * m)
+    eu, ev = e[:m], e[m:]
+    np.multiply(fx * xn + (K[0, 2] - uv[:, 0]), sqrt_w, out=eu)
+    np.multiply(fy * yn + (K[1, 2] - uv[:, 1]), sqrt_w, out=ev)
+    Jt = None
     if want_jacobian:
         # Rows of the pinhole derivative a (whitened); J_omega = a x p_c, J_v = -a, written out per row.
         au_x = fx * inv_z * sqrt_w
         au_z = -au_x * xn
         av_y = fy * inv_z * sqrt_w
         av_z = -av_y * yn
-        Ju = np.empty((len(P), 6))
-        Jv = np.empty((len(P), 6))
-        Ju[:, 0] = -au_z * y
-        Ju[:, 1] = au_z * x - fx * sqrt_w  # au_x z = fx sqrt_w
-        Ju[:, 2] = au_x * y
-        Ju[:, 3] = -au_x
-        Ju[:, 4] = 0.0
-        Ju[:, 5] = -au_z
-        Jv[:, 0] = fy * sqrt_w - av_z * y  # av_y z = fy sqrt_w
-        Jv[:, 1] = av_z * x
-        Jv[:, 2] = -av_y * x
-        Jv[:, 3] = 0.0
-        Jv[:, 4] = -av_y
-        Jv[:, 5] = -av_z
-        J = (Ju, Jv)
+        Jt = np.empty((6, 2 * m))
+        Ju, Jv = Jt[:, :m], Jt[:, m:]
+        np.multiply(-au_z, y, out=Ju[0])
+        np.multiply(au_z, x, out=Ju[1])
+        Ju[1] -= fx * sqrt_w  # au_x z = fx sqrt_w
+        np.multiply(au_x, y, out=Ju[2])
+        np.negative(au_x, out=Ju[3])
+        Ju[4] = 0.0
+        np.negative(au_z, out=Ju[5])
+        np.multiply(-av_z, y, out=Jv[0])
+        Jv[0] += fy * sqrt_w  # av_y z = fy sqrt_w
+        np.multiply(av_z, x, out=Jv[1])
+        np.multiply(-av_y, x, out=Jv[2])
+        Jv[3] = 0.0
+        np.negative(av_y, out=Jv[4])
+        np.negative(av_z, out=Jv[5])
     if robust:
         # Huber changes only the rows beyond delta (outliers, a minority): transform those alone
-        n2 = e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1]
-        big = np.flatnonzero(n2 > HUBER_DELTA * HUBER_DELTA)
+        big = np.flatnonzero(eu * eu + ev * ev > HUBER_DELTA * HUBER_DELTA)
         if len(big):
-            eb, Jb = huber_residuals(e[big], None if J is None else (J[0][big], J[1][big]))
-            e[big] = eb
-            if J is not None:
-                J[0][big] = Jb[0]
-                J[1][big] = Jb[1]
-    if J is None:
-        return e.reshape(-1), None
-    out = np.empty((len(P), 2, 6))  # rows interleaved as the residual (u0, v0, u1, v1, ...)
-    out[:, 0] = J[0]
-    out[:, 1] = J[1]
-    return e.reshape(-1), out.reshape(-1, 6)
+            Jb = None if Jt is None else (Jt[:, big].T, Jt[:, m + big].T)
+            rb, Jb = huber_residuals(np.column_stack([eu[big], ev[big]]), Jb)
+            eu[big], ev[big] = rb[:, 0], rb[:, 1]
+            if Jt is not None:
+                Jt[:, big] = Jb[0].T
+                Jt[:, m + big] = Jb[1].T
+    return e, (None if Jt is None else Jt.T)
 
 
 def _vectorized_factor(P, uv, sqrt_w, K, robust):

@@ -45,8 +45,10 @@ class Map:
             self._table = PointTable()
 
     # ---- change tracking (mapper side) -------------------------------------------------------
-    def _reset_changes(self) -> None:
-        if self._table is not None and hasattr(self, "dirty_points"):
+    def _reset_changes(self, point_state_changed: bool = True) -> None:
+        """Forget the change marks. point_state_changed=False: the marked points changed only their
+        observations (the tracker adding its keyframe), so the point table need not re-read them."""
+        if self._table is not None and point_state_changed and hasattr(self, "dirty_points"):
             self._table.mark_stale(self.dirty_points)
             self._table.mark_stale(self.removed_points)
         self.dirty_kfs: set[int] = set()

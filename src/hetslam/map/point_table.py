@@ -9,9 +9,12 @@ points that changed since the last gather.
 
 from __future__ import annotations
 
+from operator import attrgetter
+
 import numpy as np
 
 FIELDS = ("pos", "desc", "normal", "min_dist", "max_dist")
+_FIELDS_OF = attrgetter("id", *FIELDS)
 
 
 class PointTable:
@@ -23,7 +26,6 @@ class PointTable:
         self.normal = np.zeros((0, 3))
         self.min_dist = np.zeros(0)
         self.max_dist = np.zeros(0)
-        self._row: dict[int, int] = {}
         self._stale: set[int] = set()
         self._sorted: tuple[np.ndarray, np.ndarray] | None = None  # (ids ascending, their rows)
 
@@ -37,9 +39,10 @@ class PointTable:
         ids = np.asarray(ids, np.int64).reshape(-1)
         if self._stale:
             stale, self._stale = self._stale, set()
-            gone = [i for i in stale if i not in points]
-            self._drop(gone)
-            self._write([points[i] for i in stale if i in points])
+            live = [points[i] for i in stale if i in points]
+            if len(live) < len(stale):
+                self._drop(np.fromiter((i for i in stale if i not in points), np.int64))
+            self._write(live)
         rows = self._lookup(ids)
         miss = rows < 0
         if miss.any():
@@ -58,33 +61,33 @@ class PointTable:
         at = np.minimum(np.searchsorted(sid, ids), len(sid) - 1)
         return np.where(sid[at] == ids, srow[at], -1)
 
-    def _drop(self, ids) -> None:
-        for i in ids:
-            r = self._row.pop(i, None)
-            if r is not None:
-                self.ids[r] = -1
-                self._sorted = None
+    def _drop(self, ids: np.ndarray) -> None:
+        rows = self._lookup(ids)
+        rows = rows[rows >= 0]
+        if len(rows):
+            self.ids[rows] = -1
+            self._sorted = None
 
     def _write(self, pts: list) -> None:
         if not pts:
             return
-        rows = np.empty(len(pts), np.int64)
-        for k, p in enumerate(pts):
-            r = self._row.get(p.id)
-            if r is None:
-                r = self._n
-                self._n += 1
-                self._row[p.id] = r
-                self._sorted = None
-            rows[k] = r
-        if self._n > len(self.ids):
-            self._grow(max(self._n, 2 * len(self.ids), 1024))
-        self.ids[rows] = [p.id for p in pts]
-        self.pos[rows] = np.concatenate([p.pos for p in pts]).reshape(-1, 3)
-        self.desc[rows] = np.concatenate([p.desc for p in pts]).reshape(-1, 32)
-        self.normal[rows] = np.concatenate([p.normal for p in pts]).reshape(-1, 3)
-        self.min_dist[rows] = [p.min_dist for p in pts]
-        self.max_dist[rows] = [p.max_dist for p in pts]
+        # one attribute fetch per point, then one array per field
+        ids, pos, desc, normal, min_dist, max_dist = zip(*map(_FIELDS_OF, pts))
+        ids = np.array(ids, np.int64)
+        rows = self._lookup(ids)
+        new = np.flatnonzero(rows < 0)
+        if len(new):
+            rows[new] = self._n + np.arange(len(new))
+            self._n += len(new)
+            if self._n > len(self.ids):
+                self._grow(max(self._n, 2 * len(self.ids), 1024))
+            self._sorted = None
+        self.ids[rows] = ids
+        self.pos[rows] = np.concatenate(pos).reshape(-1, 3)
+        self.desc[rows] = np.concatenate(desc).reshape(-1, 32)
+        self.normal[rows] = np.concatenate(normal).reshape(-1, 3)
+        self.min_dist[rows] = min_dist
+        self.max_dist[rows] = max_dist
 
     def _grow(self, cap: int) -> None:
         def grown(a, fill=0):

@@ -419,7 +419,7 @@ class Tracker:
     def _create_keyframe(self, frame: Frame) -> int:
         kf = keyframe_from_frame(frame, self.kf_ids.next())
         self.map.add_keyframe(kf)
-        self.map._reset_changes()
+        self.map._reset_changes(point_state_changed=False)  # add_keyframe only links observations
         state = self.map.keyframe_state(kf.id)
         self.emit(NewKeyFrame(self.run, state, _counts(self.visible_ids), _counts(self.found_ids)))
         self.visible_ids.clear()

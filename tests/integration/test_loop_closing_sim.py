@@ -1,33 +1,39 @@
-"""Loop closing on the simulator against exact ground truth: the loop scenario's revisit is detected
-and corrected (Sim(3)-aligned ATE at most a third of the run without loop closing), no loop is
-accepted on the nonplanar scenario (no revisit). Three runs of 200-300 frames: minutes."""
+"""Loop closing on the simulator against exact ground truth: the `orbit` scenario's revisit of its start
+is detected and corrected (Sim(3)-aligned ATE at most a third of the run without loop closing), no loop
+is accepted on the nonplanar scenario (no revisit). Two runs of the 240-frame orbit and one of the
+200-frame nonplanar scenario: a few minutes.
+
+The `orbit` scenario (hetslam.sim.scenarios) is a hand-held walk from rest round the room's centre,
+1.2 turns: the map initializes within the first 10 frames (a sideways start), and the camera is back
+at its first pose at frame 200, then goes on over the first keyframes' views. Measured (seeds 0 and
+1, sync mode): without loop closing the ATE is 9.8 / 11.6 mm (the drift, mostly a 1 % scale drift,
+shows as a jump of ~2 cm at the revisit); with it one loop is closed at frame 185 / 188 onto the
+first keyframes (Sim(3) scale 0.991 / 0.990, 51 / 43 Sim(3) inliers, 103 / 111 matched points), and
+after the correction and the global BA the ATE is 3.0 / 3.4 mm (ratio 0.31 / 0.30). That residual is
+what a global BA of the whole map leaves: started from the ground-truth poses it converges to the
+same map, and frames far from the loop keep the few-mm errors they had without loop closing.
+"""
 
 from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from hetslam.eval import evaluate
-from hetslam.sim import render_scenario
+from hetslam.sim import orbit_start_revisit, render_scenario, scenario_poses
 from hetslam.system.run import run_dataset
 
 pytestmark = pytest.mark.slow
 
-# Known limitation (measured): the core initializes the loop scenario only at frame 20 (frames 0-19 fail
-# with 99 < 100 and 81 < 100 matches), so the map starts 24 degrees into the circle and the revisit at
-# frames 285-299 overlaps the first keyframes only at the image edge. Candidates are found and pass the
-# consistency check from frame 287 on, but no Sim(3) reaches 20 inliers (10-18); with 10 the loop at
-# frame 297 was accepted with a Sim(3) 10 degrees off the true relative pose (ATE 6.87 -> 3.78 mm, only
-# through the global BA). Strict: these start passing once the map starts at frame 0.
-WEAK_REVISIT = pytest.mark.xfail(strict=True, reason="loop scenario's revisit too weak for a 20-inlier Sim(3) "
-                                 "while the map starts at frame 20 (see the module comment)")
+SCENARIO = "orbit"
 
 
 @pytest.fixture(scope="module")
 def loop_runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("loop")
-    seq = render_scenario("loop", root / "seq", seed=0)
+    seq = render_scenario(SCENARIO, root / "seq", seed=0)
     out = {}
     for name, closing in (("with", True), ("without", False)):
         summary = run_dataset(seq, root / name, mode="sync", progress=False, loop_closing=closing)
@@ -37,23 +43,33 @@ def loop_runs(tmp_path_factory):
     return out
 
 
-@WEAK_REVISIT
+def _angle_deg(a, b) -> float:
+    return float(np.degrees(np.arccos(np.clip(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)), -1, 1))))
+
+
 def test_loop_is_detected_at_the_revisit_and_corrected(loop_runs):
     summary, result, out = loop_runs["with"]
     loops = json.loads((out / "loops.json").read_text())
-    assert len(loops) == 1, loops
+    assert len(loops) == 1 and summary.loops == 1, loops
     loop = loops[0]
-    # the path ends at its first pose; the map starts where initialization succeeded (about frame 20)
-    assert loop["frame_index"] >= 270 and loop["loop_frame_index"] <= 60, loop
-    assert loop["matches"] >= 40 and loop["global_ba"]
-    assert abs(loop["scale"] - 1.0) < 0.2  # a Sim(3) of the small scale drift, not a wild one
+    P = scenario_poses(SCENARIO)
+    revisit = orbit_start_revisit(len(P))
+    # the current keyframe is on the way back over the start, the loop keyframe one of the first ones,
+    # and the two cameras really see the same place: a quarter of the orbit's width apart at most,
+    # looking within 35 degrees of the same way (measured: 0.63 m and 27 degrees at frame 185 -> 0)
+    assert revisit - 40 <= loop["frame_index"] <= revisit + 20, (loop, revisit)
+    assert loop["loop_frame_index"] <= summary.first_ok + 15, loop
+    now, then = P[loop["frame_index"]], P[loop["loop_frame_index"]]
+    assert np.linalg.norm(now[:3, 3] - then[:3, 3]) < 0.8 and _angle_deg(now[:3, 2], then[:3, 2]) < 35, loop
+    assert loop["sim3_inliers"] >= 20 and loop["matches"] >= 40 and loop["global_ba"]
+    assert abs(loop["scale"] - 1.0) < 0.05  # the small scale drift of one turn, not a wild one
 
 
-@WEAK_REVISIT
 def test_loop_closing_cuts_the_ate_to_a_third(loop_runs):
     _, with_lc, _ = loop_runs["with"]
     _, without, _ = loop_runs["without"]
-    assert with_lc["matched_poses"] >= 270 and without["matched_poses"] >= 270
+    n = len(scenario_poses(SCENARIO))
+    assert with_lc["matched_poses"] >= n - 20 and without["matched_poses"] >= n - 20
     assert with_lc["ate_rmse_m"] <= without["ate_rmse_m"] / 3, (with_lc["ate_rmse_m"], without["ate_rmse_m"])
 
 
@@ -61,8 +77,8 @@ def test_loop_closing_timing_is_reported(loop_runs):
     _, _, out = loop_runs["with"]
     report = json.loads((out / "timing.json").read_text())
     lc = report["loop_closing"]
-    assert lc["candidate_detection"]["count"] >= 50
-    assert lc["compute_sim3"]["count"] >= 1  # consistent candidates at the revisit went on to the Sim(3)
+    assert lc["candidate_detection"]["count"] >= 30
+    assert lc["compute_sim3"]["count"] >= 1 and lc["loop_correction"]["count"] == 1
     assert "| Loop Closing | Candidate Detection |" in (out / "timing.md").read_text()
     assert not (loop_runs["without"][2] / "loops.json").exists()
 

@@ -9,7 +9,8 @@ import pytest
 from hetslam.io.datasets import open_dataset
 from hetslam.io.settings import load_settings
 from hetslam.io.trajectory import read_trajectory
-from hetslam.sim import CAMERA, SCENARIOS, SimulatorError, build_scene, kidnap_frames, render_scenario, scenario_poses
+from hetslam.sim import (CAMERA, SCENARIOS, SimulatorError, build_scene, kidnap_frames, orbit_start_revisit,
+                         render_scenario, scenario_poses)
 
 
 def rotation_deg(R):
@@ -47,6 +48,29 @@ def test_loop_returns_to_start_and_kidnap_jumps_to_a_seen_pose():
     jump, back = kidnap_frames(len(K))
     np.testing.assert_allclose(K[jump], K[back], atol=1e-12)
     assert np.linalg.norm(K[jump, :3, 3] - K[jump - 1, :3, 3]) > 1.0
+
+
+def test_orbit_starts_from_rest_walks_round_looking_in_and_comes_back_over_its_start():
+    P = scenario_poses("orbit")
+    centres = P[:, :3, 3]
+    assert np.linalg.norm(centres[1] - centres[0]) < 0.002  # from rest
+    step = centres[20] - centres[0]
+    assert np.linalg.norm(step) > 0.4 and step @ P[0, :3, 0] > 0.95 * np.linalg.norm(step)  # sideways: a translation start
+    k = orbit_start_revisit(len(P))
+    assert 0.8 * len(P) < k < 0.9 * len(P)  # once round, then 72 degrees more over the start
+    assert np.linalg.norm(centres[k] - centres[0]) < 0.03 and rotation_deg(relative(P[0], P[k])[:3, :3]) < 1.5
+    # half-way round the camera is on the far side of the room, looking back the other way
+    half = k // 2
+    assert np.linalg.norm(centres[half] - centres[0]) > 2.2
+    a, b = P[half, [0, 2], 2], P[0, [0, 2], 2]  # optical axes seen from above
+    assert a @ b < -0.99 * np.linalg.norm(a) * np.linalg.norm(b)
+    # the path goes round the centre: the heading angle about the room's y axis only grows
+    heading = np.unwrap(np.arctan2(centres[:, 0], -centres[:, 2]))
+    assert np.all(np.diff(heading) >= 0) and heading[-1] > 2.1 * np.pi
+    # every camera looks at the middle of the room (the same point on its optical axis)
+    to_middle = np.array([0.0, 0.3, 0.0]) - centres
+    cos = np.einsum("ij,ij->i", to_middle / np.linalg.norm(to_middle, axis=1, keepdims=True), P[:, :3, 2])
+    assert cos.min() > 0.9999
 
 
 def test_bad_arguments():

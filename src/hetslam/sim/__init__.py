@@ -7,10 +7,11 @@ from hetslam.sim.scenarios import (
     build_scene,
     kidnap_frames,
     look_at,
+    orbit_start_revisit,
     render_scenario,
     scenario_poses,
     settings_text,
 )
 
 __all__ = ["CAMERA", "SCENARIOS", "SimulatorError", "build_scene", "kidnap_frames", "look_at",
-           "render_scenario", "scenario_poses", "settings_text"]
+           "orbit_start_revisit", "render_scenario", "scenario_poses", "settings_text"]

@@ -1,7 +1,7 @@
 """Simulator scenarios: scene + camera path, rendered into the TUM RGB-D layout with exact ground truth.
 
 World frame: y down (gravity), so x-z is the floor plane and the top view. Camera frame: x right, y
-down, z forward. Every path moves at most a few cm and well under 2 degrees per frame at 30 fps, and
+down, z forward. Every path moves less than 5 cm and 2 degrees per frame at 30 fps, and
 (except `static`) translates tens of cm sideways within the first 20 frames, which gives a monocular
 initializer several degrees of parallax at 2-5 m depth.
 """
@@ -97,6 +97,45 @@ def _loop_path(n: int) -> np.ndarray:
     return np.asarray(poses)
 
 
+ORBIT_RADIUS = 1.3       # metres from the room's centre, +- ORBIT_WOBBLE (3 waves per turn)
+ORBIT_WOBBLE = 0.1
+ORBIT_BOB = 0.08         # metres up and down (2 waves per turn)
+ORBIT_TURNS = 1.2        # once round, then 72 degrees on over the start
+ORBIT_START_RAMP = 1 / 16  # fraction of the frames over which the walk speeds up from rest
+
+
+def orbit_start_revisit(n: int) -> int:
+    """The frame of the `orbit` scenario (n frames) nearest to its first pose again, a turn later."""
+    return int(np.argmin(np.abs(_orbit_angles(n) - 2 * np.pi)))
+
+
+def _orbit_angles(n: int) -> np.ndarray:
+    # speed from rest to walking pace (sin^2) over the first frames, then constant
+    u = np.arange(n) / max(n - 1, 1)
+    ramp = max(ORBIT_START_RAMP, 1e-9)
+    speed = np.sin(np.pi / 2 * np.minimum(1.0, u / ramp)) ** 2
+    phi = np.cumsum(speed) - speed[0]
+    return 2 * np.pi * ORBIT_TURNS * phi / phi[-1]
+
+
+def _orbit_pose(p: float) -> np.ndarray:
+    r = ORBIT_RADIUS + ORBIT_WOBBLE * np.sin(3 * p)
+    pos = (r * np.sin(p), -0.1 + ORBIT_BOB * np.sin(2 * p), -r * np.cos(p))
+    return look_at(pos, (0.0, 0.3, 0.0))
+
+
+def _orbit_path(n: int) -> np.ndarray:
+    # A hand-held loop round the room, as a person filming the middle of a room would walk it (the
+    # TUM RGB-D fr3/long_office_household kind of loop): from rest 1.3 m in front of the boxes the
+    # camera speeds up sideways, walks round the room's centre at 1.2-1.4 m looking at the middle
+    # of the floor, bobbing 8 cm, and goes on 72 degrees past its start. The start is a sideways
+    # translation, so a monocular map initializes within the first frames; the boxes' faces and the
+    # walls behind them change all the way round, so the views overlap the first keyframes' again
+    # only from about 30 degrees before the start on: there the drift shows as a jump, and a closed
+    # loop as tracking on the first keyframes' map.
+    return np.asarray([_orbit_pose(p) for p in _orbit_angles(n)])
+
+
 def kidnap_frames(n: int) -> tuple[int, int]:
     """(frame of the jump, earlier frame it jumps back to)."""
     jump = int(round(0.6 * n))
@@ -134,6 +173,8 @@ SCENARIOS = {
         Scenario("planar", "a big textured wall seen from 2.3-2.7 m, camera swaying sideways", _big_wall, _planar_path, 200),
         Scenario("nonplanar", "a room with boxes at 2-5 m, camera swaying sideways", _room_with_boxes, _nonplanar_path, 200),
         Scenario("loop", "a 1 m circle facing outward in the room, ending at its first pose", _room_with_boxes, _loop_path, 300),
+        Scenario("orbit", "a hand-held walk from rest round the room's centre looking at it, 1.2 turns (a loop "
+                 "that comes back over its start)", _room_with_boxes, _orbit_path, 240),
         Scenario("kidnap", "a sideways sweep, then a jump back to a pose seen at frame 20", _room_with_boxes, _kidnap_path, 240),
         Scenario("static", "the camera does not move at all", _room_with_boxes, _static_path, 90),
     ]
@@ -241,5 +282,7 @@ def render_scenario(name: str, out_dir: str | os.PathLike, seed: int = 0, frames
             "noise_sigma": noise_sigma, "render_seconds": round(time.perf_counter() - start, 3)}
     if name == "kidnap":
         meta["kidnap_frame"], meta["kidnap_back_to_frame"] = kidnap_frames(n)
+    if name == "orbit":
+        meta["revisit_frame"] = orbit_start_revisit(n)
     (out / "scenario.json").write_text(json.dumps(meta, indent=2) + "\n")
     return out

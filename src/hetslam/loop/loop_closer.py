@@ -9,10 +9,12 @@ the mapper's next MapUpdate carries the corrected keyframes and points to the tr
 1. Candidate detection: the keyframe's bag of words against the keyframe database, leaving out its
    covisible keyframes, with ORB-SLAM2's minimum score (the worst score among its covisibles), then
    the covisibility-consistency check over consecutive keyframes (3 in a row).
-2. Compute Sim3: for each consistent candidate, SearchByBoW between the two keyframes' map points
-   (ratio 0.75), Horn's Sim(3) in RANSAC, refinement on both reprojection errors (>= 20 inliers),
-   then the candidate's and its neighbours' points projected with the loop Sim(3) into the keyframe
-   (window 10 px); the loop is accepted with >= 40 matched points.
+2. Compute Sim3: for each consistent candidate, matches between the two keyframes' map points
+   (ratio 0.75; see MIN_INITIAL_MATCHES for why not SearchByBoW), Horn's Sim(3) in RANSAC (>= 20
+   inliers), SearchBySim3 for the points the first matching missed (hetslam.loop.sim3_search), the
+   refinement on both reprojection errors over the RANSAC inliers and those (>= 20 inliers), then the
+   candidate's and its neighbours' points projected with the loop Sim(3) into the keyframe (window
+   10 px); the loop is accepted with >= 40 matched points.
 3. Loop correction: the keyframe and its covisible keyframes are moved by the loop Sim(3) with their
    points; duplicated points are fused (the loop side's point is kept: MapPoint::Replace); the new
    covisibility links are the loop connections of the essential graph, optimized with GTSAM

@@ -6,12 +6,13 @@ is accepted on the nonplanar scenario (no revisit). Two runs of the 240-frame or
 The `orbit` scenario (hetslam.sim.scenarios) is a hand-held walk from rest round the room's centre,
 1.2 turns: the map initializes within the first 10 frames (a sideways start), and the camera is back
 at its first pose at frame 200, then goes on over the first keyframes' views. Measured (seeds 0 and
-1, sync mode): without loop closing the ATE is 9.8 / 11.6 mm (the drift, mostly a 1 % scale drift,
+1, sync mode; seed 2 alike): without loop closing the ATE is 9.8 / 11.6 mm (the drift, mostly a 1 % scale drift,
 shows as a jump of ~2 cm at the revisit); with it one loop is closed at frame 185 / 188 onto the
 first keyframes (Sim(3) scale 0.991 / 0.990, 51 / 43 Sim(3) inliers, 103 / 111 matched points), and
 after the correction and the global BA the ATE is 3.0 / 3.4 mm (ratio 0.31 / 0.30). That residual is
 what a global BA of the whole map leaves: started from the ground-truth poses it converges to the
-same map, and frames far from the loop keep the few-mm errors they had without loop closing.
+same map, and frames far from the loop keep the few-mm errors they had without loop closing. The
+margin is small: a run that drifts less gains less (the default offline mode, seed 0: 7.4 -> 3.3 mm).
 """
 
 from __future__ import annotations

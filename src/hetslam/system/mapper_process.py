@@ -12,6 +12,7 @@ import signal
 from hetslam.map.messages import NewKeyFrame, ResetMap
 
 _FINISH = "finish"
+_PROCESSED = ("processed",)  # wakes a parent blocked in poll() as soon as a keyframe is done
 
 
 def _serve(mapper, inbox, outbox, processed) -> None:
@@ -32,6 +33,7 @@ def _serve(mapper, inbox, outbox, processed) -> None:
                     if isinstance(msg, ResetMap):  # queued keyframes are dropped: count them as done
                         with processed.get_lock():
                             processed.value += len(mapper.queue)
+                        outbox.put(_PROCESSED)
                     mapper.receive(msg)
                 try:
                     msg = inbox.get_nowait()
@@ -40,6 +42,7 @@ def _serve(mapper, inbox, outbox, processed) -> None:
             while mapper.step():
                 with processed.get_lock():
                     processed.value += 1
+                outbox.put(_PROCESSED)
                 if not finishing:
                     break
             if finishing and not mapper.queue:
@@ -81,6 +84,8 @@ class MapperProcess:
             except queue.Empty:
                 break
             timeout_s, n = 0.0, n + 1
+            if item == _PROCESSED:
+                continue
             if isinstance(item, tuple) and item and item[0] == "error":
                 self.error = item[1]
             elif isinstance(item, tuple) and item and item[0] == "mapper":

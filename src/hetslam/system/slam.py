@@ -120,11 +120,14 @@ class SlamSystem:
 
     def _wait_mapper_idle(self) -> None:
         while not self._mapper_idle() and self._error is None:
-            if self._proc is not None:
-                self._proc.poll()  # notices a child that failed or died instead of waiting forever
-                if self._proc.error is not None:
-                    break
-            time.sleep(0.001)
+            if self._proc is None:
+                time.sleep(0.001)
+                continue
+            # blocks until the child sends something (it does after every keyframe) instead of
+            # spinning on both shared cores; also notices a child that failed or died
+            self._proc.poll(timeout_s=0.05)
+            if self._proc.error is not None:
+                break
         self._check_mapper()
 
     def _run_mapper_now(self) -> None:

@@ -52,8 +52,8 @@ class TrackerConfig:
     localize_only: bool = False  # track against the map without inserting keyframes (ORB-SLAM2's localization mode)
     # OpenCV's thread pool for this process (cv2.setNumThreads; None leaves it alone). Tracking shares
     # two cores with the mapper: extraction's small parallel loops (pyramid, blur) lost more to the pool
-    # fighting the mapper for the cores than they gained (KITTI offline median tracking time 224 -> 170 ms
-    # on a loaded 2-core box, the same run back to back).
+    # fighting the mapper for the cores than they gained (KITTI, offline mode: ORB extraction median
+    # 112 -> 84 ms with both versions started together on a loaded 2-core box; no change in sync mode).
     opencv_threads: int | None = 1
 
 

@@ -27,7 +27,7 @@ def unavailable_reason() -> str | None:
     return None if all_devices() else "no OpenCL platform/device found (install pocl-binary-distribution for a CPU device)"
 
 
-def get_runner(device: str | None = None, score_real: str = "float") -> DeviceRunner:
+def get_runner(device: str | None = None, score_real: str = "double") -> DeviceRunner:
     named = _named()
     if not named:
         raise AccelJobError(f"opencl backend: {unavailable_reason()}")

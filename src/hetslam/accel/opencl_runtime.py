@@ -16,11 +16,9 @@ import numpy as np
 
 from hetslam.accel.capabilities import DeviceCapabilities
 from hetslam.accel.errors import AccelJobError
-from hetslam.accel.jobs import (
-    MAX_RANSAC_MATCHES, NormalizeJob, NormalizeResult, RansacJob, validate_normalize, validate_ransac,
-)  # fmt: skip
+from hetslam.accel.jobs import NormalizeJob, NormalizeResult, RansacJob, validate_normalize, validate_ransac
 from hetslam.accel.kernel_sources import NORMALIZE_WG, opencl_program_source
-from hetslam.accel.reference import TH_F, TH_H, canonical_sets, result_from_device
+from hetslam.accel.reference import canonical_sets, result_from_device
 
 try:  # pyopencl is a dependency, but an installation without an ICD must still import hetslam.accel
     import pyopencl as cl
@@ -28,8 +26,6 @@ except ImportError:  # pragma: no cover - exercised only where pyopencl is missi
     cl = None
 
 SELECT_WG = 256  # work-group size of select_best
-# select_best keeps each work-item's inlier flags as 32 bits of 8-match blocks (ransac.cl, RV)
-assert SELECT_WG * 8 * 32 >= MAX_RANSAC_MATCHES
 HYP_WG = 8  # work-items per work-group in hypotheses (one per iteration and model)
 SCORE_CHUNK_CPU = 256  # matches per score_hf work-item on CPUs (a few KB of private arrays, in L1)
 SCORE_ITEMS_PER_CHUNK = 8  # score_hf splits the iterations into this many blocks per chunk of matches
@@ -38,61 +34,6 @@ CONSTANT_PTS_FOR_NORMALIZE = 2 * 4096 * 16
 
 
 RANSAC_KERNELS = ("normalize", "hypotheses", "score_hf", "select_best")  # select_best also writes the masks
-
-UNIT_ROUNDOFF = {"float": 2.0**-24, "double": 2.0**-53}
-# Per-term error constants of score_hf's chi2 in SREAL, in units of u (U + 3): see score_bounds.
-CHI2_ERR_H = 1024.0
-CHI2_ERR_F = 2048.0
-
-
-@dataclass(frozen=True)
-class ScoreBounds:
-    """What score_hf and select_best need to bound SREAL scores: per-term chi2 error bounds
-    delta_h, delta_f and the relative accumulation error acc_rel (see score_bounds)."""
-
-    delta_h: float
-    delta_f: float
-    acc_rel: float
-
-
-def score_bounds(x1: np.ndarray, x2: np.ndarray, sigma: float, score_real: str, score_vector: int,
-                 score_vectors: int) -> ScoreBounds:  # fmt: skip
-    """Error bounds of score_hf's SREAL scores against the exact (double) ones, per job.
-
-    A hypothesis' score is a sum over matches of per-term scores s(chi2): H's s = max(5.991 - chi2, 0)
-    (continuous, 1-Lipschitz: a term at the threshold scores 0), F's s = 5.991 - chi2 for chi2 <=
-    3.841, else 0 (a jump of 2.15 at the threshold). So |S~ - S| <= sum over terms of |s(c~) - s(c)|:
-    - per term, |c~ - c| <= delta (below); a term whose c~ > th + delta has c > th (both score 0),
-      so only the "active" terms c~ <= th + delta count, delta each: H's bound is delta_h * A_h;
-    - F's jump: a term can cross 3.841 only when |c~ - 3.841| <= delta_f; score_hf recomputes those
-      few terms in double (~3 % of its vectors hold one), so F's bound is delta_f * A_f too;
-    - accumulation: score_hf sums each lane's 2 * SNV non-negative terms in SREAL, then log2(SVW)
-      levels across the lanes, rounds the partial to float (psc), and select_best adds the chunks
-      in double: at most acc_rel * S~, acc_rel = (2 SNV + log2 SVW + 3) u + 2^-24 + 8192 * 2^-53.
-    So B = delta * A + acc_rel * S~ (select_best), A counted by score_hf per hypothesis.
-    delta, the per-term error of chi2 in SREAL (unit roundoff u): the scoring frame is centred and
-    unit-norm (ransac.cl), so with U = max |x - mean| / sigma over both images, inputs and model
-    coefficients rounded to SREAL (u each) and an active term's transfer |t| <= U + 3:
-    - H: du = N / D - x_dst with N, D three-term dot products of a model row and (u, v, 1), each
-      within ~4 u kappa (|t| + 1) |D| (kappa: their conditioning, large where a match lies near
-      the hypothesis' horizon D = 0), so |e(du)| <~ 10 u kappa (U + 3) and
-      |e(chi2)| <= 2 sqrt(th + 1) (|e(du)| + |e(dv)|) <~ 106 kappa u (U + 3).
-    - F: chi2 = (x2' F x1)^2 / |l|^2; the numerator sums terms up to |F| U^2 that cancel to
-      d |l| (d the point-line distance): |e(chi2)| <~ 2 sqrt(th) * 6 u (U + 1)^2 |F_lin| / |l|,
-      large for a match near the epipole (|l| -> 0).
-    kappa is not bounded a priori, so the constants are measured with a margin: the largest
-    |c~ - c| / (u U) over every active term (chi2 <= th + 0.1) of every hypothesis of 24 generated
-    scenes (lateral motion, and forward motion with the epipole among the matches, KITTI-sized):
-    H 26, F 185; over ~600 device jobs the largest per-hypothesis |S~ - S| / B implied H 125 (one
-    term of a 0.2-score hypothesis). CHI2_ERR_H = 1024 (8x) and CHI2_ERR_F = 2048 (11x): a
-    measured model, not a worst case. The thresholds themselves are rounded to SREAL (<= 3e-7):
-    + 1e-6 on each delta. tests/unit/test_accel_float_scoring.py checks |S~ - S| <= B / 4 on every
-    hypothesis of generated scenes (forward motion included)."""
-    u = UNIT_ROUNDOFF[score_real]
-    c1, c2 = x1 - x1.mean(axis=0), x2 - x2.mean(axis=0)
-    U = max(float(np.abs(c1).max()), float(np.abs(c2).max())) / sigma
-    acc_rel = (2 * score_vectors + int(np.log2(score_vector)) + 3) * u + 2.0**-24 + 8192 * 2.0**-53
-    return ScoreBounds(CHI2_ERR_H * u * (U + 3) + 1e-6, CHI2_ERR_F * u * (U + 3) + 1e-6, acc_rel)
 
 
 def score_layout(dev, score_real: str) -> tuple[int, int]:
@@ -170,7 +111,7 @@ class DeviceRunner:
     caps: DeviceCapabilities
     fpga: bool = False
     binary: bytes | None = None  # an offline-compiled program (.aocx, or a PoCL binary in tests)
-    score_real: str = "float"  # precision of score_hf (models are solved, and the best re-scored, in double)
+    score_real: str = "double"  # precision of the per-match scoring (models are always solved in double)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def __post_init__(self):
@@ -208,15 +149,12 @@ class DeviceRunner:
             self.k_norm_d = cl.Kernel(self.program, "normalize_frames_d")
             self.k_norm_d.set_scalar_arg_dtypes([None, np.int32, np.int32, None, None, None, None])
             self.k_hyp = cl.Kernel(self.program, "hypotheses")
-            self.k_hyp.set_scalar_arg_dtypes([None, np.int32, None, None, np.int32, np.float64, None, None, None, None])
+            self.k_hyp.set_scalar_arg_dtypes([None, np.int32, None, None, np.int32, np.float64, None, None, None])
             self.k_score = cl.Kernel(self.program, "score_hf")
-            f8 = np.float64
-            self.k_score.set_scalar_arg_dtypes(
-                [None, np.int32, None, f8, None, None, np.int32, np.int32, f8, f8, f8, f8, f8, None, None]
-            )
+            self.k_score.set_scalar_arg_dtypes([None, np.int32, None, np.float64, None, np.int32, np.int32, None, None])
             self.k_select = cl.Kernel(self.program, "select_best")
             self.k_select.set_scalar_arg_dtypes(
-                [None, None, np.int32, None, np.int32, None, None, np.int32, None, f8, None, f8, f8, f8, None]
+                [None, None, np.int32, None, np.int32, None, None, np.int32, None, np.float64, None, None]
             )
             self.is_cpu = device_type_name(dev) == "cpu"
         self._buffers: dict[str, tuple[int, object]] = {}
@@ -311,9 +249,7 @@ class DeviceRunner:
         nblocks = -(-it // hyp_per_item)
         sreal = 4 if self.score_real == "float" else 8
         n_out = 4 * it + 29  # doubles (scores, counts, best iterations and models), then 2 n mask bytes
-        bnd_at = 8 * n_out + -(-2 * n // 8) * 8  # then the score bounds (2 it doubles)
-        result = np.empty(bnd_at + 16 * it, dtype=np.uint8)
-        sb = score_bounds(x1, x2, sigma, self.score_real, self.score_vector, self.score_vectors)
+        result = np.empty(8 * n_out + 2 * n, dtype=np.uint8)
         with self.lock:
             up = self._staging(sets_at + 32 * it)  # shared by the runner's jobs: written under the lock
             pts = up[: 32 * n].view(np.float64).reshape(2 * n, 2)
@@ -328,36 +264,27 @@ class DeviceRunner:
             b_par = self._buffer("r_par", 8 * 8)
             b_md = self._buffer("r_models_d", it * 27 * 8)
             b_ms = self._buffer("r_models_s", it * 27 * sreal)
-            b_mu = self._buffer("r_models_u", it * 27 * 8)
             b_valid = self._buffer("r_valid", it * 2 * 4)
             b_psc = self._buffer("r_psc", it * nchunks * 2 * 4)
-            b_pcnt = self._buffer("r_pcnt", it * nchunks * 4 * 4)
+            b_pcnt = self._buffer("r_pcnt", it * nchunks * 2 * 4)
             b_out = self._buffer("r_out", result.nbytes)
             cl.enqueue_copy(q, b_in, up, is_blocking=False)
             self.k_norm_d.set_args(b_pts, n, n, b_pn, b_par, cl.LocalMemory(n * 16), cl.LocalMemory(NORMALIZE_WG * 16))
             evs = [cl.enqueue_nd_range_kernel(q, self.k_norm_d, (2 * NORMALIZE_WG,), (NORMALIZE_WG,))]
-            self.k_hyp.set_args(b_pn, n, b_par, b_sets, it, sigma, b_md, b_ms, b_mu, b_valid)
+            self.k_hyp.set_args(b_pn, n, b_par, b_sets, it, sigma, b_md, b_ms, b_valid)
             evs.append(cl.enqueue_nd_range_kernel(q, self.k_hyp, (2 * -(-it // HYP_WG) * HYP_WG,), (HYP_WG,)))
             inv_sigma = 1.0 / sigma
-            th_h_act, th_f_act = TH_H + sb.delta_h, TH_F + sb.delta_f  # active terms (score_bounds)
-            self.k_score.set_args(
-                b_pts, n, b_par, inv_sigma, b_ms, b_mu, it, hyp_per_item, th_h_act, th_f_act, TH_F - sb.delta_f, sb.delta_h,
-                sb.delta_f, b_psc, b_pcnt,
-            )
+            self.k_score.set_args(b_pts, n, b_par, inv_sigma, b_ms, it, hyp_per_item, b_psc, b_pcnt)
             local = (1, 1) if self.is_cpu else None  # CPUs: one work-item per work-group, vectors inside
             evs.append(cl.enqueue_nd_range_kernel(q, self.k_score, (nchunks, nblocks), local))
-            self.k_select.set_args(
-                b_psc, b_pcnt, nchunks, b_valid, it, b_md, b_pts, n, b_par, inv_sigma, b_mu, sb.delta_h, sb.delta_f,
-                sb.acc_rel, b_out,
-            )  # fmt: skip
+            self.k_select.set_args(b_psc, b_pcnt, nchunks, b_valid, it, b_md, b_pts, n, b_par, inv_sigma, b_ms, b_out)
             evs.append(cl.enqueue_nd_range_kernel(q, self.k_select, (SELECT_WG,), (SELECT_WG,)))
             cl.enqueue_copy(q, result, b_out, is_blocking=True)
             per_kernel = [self._kernel_ms([e]) for e in evs]  # each event's profile read once (~3 us a read)
             kms = sum(per_kernel)
             self.last_kernel_ms = dict(zip(RANSAC_KERNELS, per_kernel))
         out = result[: 8 * n_out].view(np.float64)
-        self.last_score_bounds = result[bnd_at:].view(np.float64).reshape(2, it)  # (H, F) per iteration
-        return result_from_device(x1, sets, out, result[8 * n_out : 8 * n_out + 2 * n], self.caps.backend, kms)
+        return result_from_device(x1, sets, out, result[8 * n_out :], self.caps.backend, kms)
 
 
 _RUNNERS: dict[tuple, DeviceRunner] = {}

@@ -18,19 +18,16 @@ def _rot(axis_angle: np.ndarray) -> np.ndarray:
 
 
 def two_view_scene(n: int, planar: float = 0.0, outliers: float = 0.0, noise_px: float = 1.0, seed: int = 0,
-                   K: np.ndarray = K_TUM1, width: int = 640, height: int = 480,
-                   translation: tuple[float, float, float] = (0.3, 0.05, 0.05)):  # fmt: skip
+                   K: np.ndarray = K_TUM1, width: int = 640, height: int = 480):  # fmt: skip
     """-> x1, x2 (n,2) pixels, is_outlier (n,) bool.
 
     `planar` is the fraction of points on a plane (z = 3 m, tilted); the rest fill a 2-6 m depth
-    box. Camera 2 is rotated ~3 deg and translated by `translation` (m; default sideways ~0.3 m, so
-    the epipoles lie outside the image; (0, 0, -0.3) is forward motion, the epipole among the
-    matches, as on KITTI) plus 2 cm noise. A fraction `outliers` of x2 is replaced by
+    box. Camera 2 is rotated ~3 deg and translated ~0.3 m. A fraction `outliers` of x2 is replaced by
     uniform random pixels. Gaussian noise of noise_px is added to both images.
     """
     rng = np.random.default_rng(seed)
     R = _rot(rng.normal(0, 0.05, 3))
-    t = np.asarray(translation, dtype=float) + rng.normal(0, 0.02, 3)
+    t = np.array([0.3, 0.05, 0.05]) + rng.normal(0, 0.02, 3)
     Kinv = np.linalg.inv(K)
     uv = np.column_stack([rng.uniform(20, width - 20, n), rng.uniform(20, height - 20, n), np.ones(n)])
     rays = uv @ Kinv.T

@@ -35,3 +35,30 @@ def test_errors_name_the_field_and_the_source(tmp_path):
         config_from_args(build_parser().parse_args([]), {"HETSLAM_WORKER_THREADS": "2"})
     with pytest.raises(ServiceConfigError, match=r"concurrency: .* \(from CLI\)"):
         config_from_args(build_parser().parse_args(["--concurrency", "0"]), {})
+
+
+def _service_config(module, argv):
+    from hetslam.transport.config import load_config
+
+    args = module.build_parser().parse_args(argv)
+    model = module.MapperServiceConfig if hasattr(module, "MapperServiceConfig") else module.TrackerServiceConfig
+    return load_config(model, None, module.ENV_PREFIX, {k: v for k, v in vars(args).items() if k != "config"}, {})
+
+
+def test_topology_flags_reach_the_tracker_and_mapper_configs(tmp_path):
+    """`hetslam run-services / up --no-loop-closing --no-relocalization` end up in the services' configs."""
+    from hetslam.cli import build_parser as hetslam_parser
+    from hetslam.transport import cli as transport_cli
+    from hetslam.transport import mapper_service, tracker_service
+
+    args = hetslam_parser().parse_args(["run-services", "DATA", "--workdir", str(tmp_path), "--no-loop-closing",
+                                        "--no-relocalization", "--realtime"])
+    topo = transport_cli._topology(args)
+    assert topo.mapper_args == ("--no-loop-closing",)
+    assert topo.tracker_args == ("--realtime", "--no-relocalization")
+    assert _service_config(mapper_service, list(topo.mapper_args)).loop_closing is False
+    assert _service_config(tracker_service, list(topo.tracker_args)).relocalization is False
+    plain = transport_cli._topology(hetslam_parser().parse_args(["up", "--workdir", str(tmp_path)]))
+    assert plain.mapper_args == () and plain.tracker_args == ()
+    assert _service_config(mapper_service, []).loop_closing is True
+    assert _service_config(tracker_service, []).relocalization is True

@@ -78,6 +78,8 @@ def cmd_run(args) -> int:
             forwarded += ["--settings", args.settings]
         if args.max_frames:
             forwarded += ["--max-frames", str(args.max_frames)]
+        forwarded += ["--no-loop-closing"] if args.no_loop_closing else []
+        forwarded += ["--no-relocalization"] if args.no_relocalization else []
         return main(forwarded)
     s = run_dataset(args.dataset, args.out, settings=args.settings, mode=args.mode,
                     max_frames=args.max_frames, stop_on_bad_frame=args.stop_on_bad_frame,

@@ -49,6 +49,8 @@ def _topology_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--settings", default="KITTI04-12", help="ORB-SLAM2 settings of the runs (name or YAML)")
     p.add_argument("--backends", default="numpy", help="worker backends, comma-separated (default numpy)")
     p.add_argument("--realtime", action="store_true", help="the tracker never waits for the mapper")
+    p.add_argument("--no-relocalization", action="store_true", help="the tracker stays LOST instead of relocalizing")
+    p.add_argument("--no-loop-closing", action="store_true", help="the mapper does not detect and close loops")
 
 
 def _topology(args):
@@ -57,7 +59,9 @@ def _topology(args):
     workdir = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="hetslam-up-"))
     return Topology(workdir, workers=args.workers, router_port=args.router_port, api_port=args.api_port,
                     settings=args.settings, worker_backends=args.backends,
-                    tracker_args=("--realtime",) if args.realtime else ())  # fmt: skip
+                    tracker_args=(("--realtime",) if args.realtime else ())
+                    + (("--no-relocalization",) if args.no_relocalization else ()),
+                    mapper_args=("--no-loop-closing",) if args.no_loop_closing else ())  # fmt: skip
 
 
 def _progress(summary, index, state):

@@ -115,6 +115,11 @@ class _Candidate:
     scale: float
 
 
+def _in_camera(kf, X: np.ndarray) -> np.ndarray:
+    """(K,3) world points X in keyframe kf's camera coordinates."""
+    return X @ kf.T_cw[:3, :3].T + kf.T_cw[:3, 3]
+
+
 @dataclass
 class LoopCloser:
     camera: PinholeCamera
@@ -269,15 +274,13 @@ class LoopCloser:
     @staticmethod
     def _camera_points(the_map: Map, kf, kp: np.ndarray) -> np.ndarray:
         """(K,3) the map points at keypoints kp of keyframe kf, in its camera coordinates."""
-        X = np.array([the_map.points[int(p)].pos for p in kf.point_ids[kp]]).reshape(-1, 3)
-        return X @ kf.T_cw[:3, :3].T + kf.T_cw[:3, 3]
+        return _in_camera(kf, the_map.point_arrays(kf.point_ids[kp])["pos"])
 
     def _side(self, the_map: Map, kf, has: np.ndarray) -> Sim3SearchSide:
         """A keyframe's map points as SearchBySim3 takes them."""
         kp = np.flatnonzero(has)
-        arr = the_map.point_arrays([int(p) for p in kf.point_ids[kp]])
-        X = arr["pos"] @ kf.T_cw[:3, :3].T + kf.T_cw[:3, 3]
-        return Sim3SearchSide(kp, X, arr["desc"], arr["min_dist"], arr["max_dist"], KeypointsView(kf),
+        arr = the_map.point_arrays(kf.point_ids[kp])
+        return Sim3SearchSide(kp, _in_camera(kf, arr["pos"]), arr["desc"], arr["min_dist"], arr["max_dist"], KeypointsView(kf),
                               grid_of(kf, self.camera.image_bounds()))
 
     @staticmethod

@@ -234,9 +234,9 @@ class MapperService:
         self.settings = load_settings(path)
         self.vocabulary = None
         if config.loop_closing:  # once per process: every run's LoopCloser shares it (read-only)
-            from hetslam.vocab import load_default_vocabulary, load_vocabulary
+            from hetslam.vocab import default_vocabulary_path, load_vocabulary
 
-            self.vocabulary = load_vocabulary(config.vocabulary) if config.vocabulary else load_default_vocabulary()
+            self.vocabulary = load_vocabulary(config.vocabulary or default_vocabulary_path())
         self.store = SqliteStore(config.db)
         self.recorder = RunRecorder(session, self.store, streams=("poses", "status"))
         self.rejected: Counter = Counter()

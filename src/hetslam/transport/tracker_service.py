@@ -284,9 +284,9 @@ class TrackerService:
         self._put_lock = threading.Lock()
         self.vocabulary = None
         if config.relocalization:  # once per process: every run's Relocalizer shares it (read-only)
-            from hetslam.vocab import load_default_vocabulary, load_vocabulary
+            from hetslam.vocab import default_vocabulary_path, load_vocabulary
 
-            self.vocabulary = load_vocabulary(config.vocabulary) if config.vocabulary else load_default_vocabulary()
+            self.vocabulary = load_vocabulary(config.vocabulary or default_vocabulary_path())
         self.pool = WorkerPool(session, timeout_s=config.pool_timeout_s, device_type=config.device_type,
                                fallback=config.worker_fallback)  # fmt: skip
         self._subs: list = []

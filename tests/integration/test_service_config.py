@@ -37,11 +37,11 @@ def test_errors_name_the_field_and_the_source(tmp_path):
         config_from_args(build_parser().parse_args(["--concurrency", "0"]), {})
 
 
-def _service_config(module, argv):
+def _service_config(module, model, argv):
+    """A service's config from its own parser and flags alone (no YAML, no environment)."""
     from hetslam.transport.config import load_config
 
     args = module.build_parser().parse_args(argv)
-    model = module.MapperServiceConfig if hasattr(module, "MapperServiceConfig") else module.TrackerServiceConfig
     return load_config(model, None, module.ENV_PREFIX, {k: v for k, v in vars(args).items() if k != "config"}, {})
 
 
@@ -56,9 +56,9 @@ def test_topology_flags_reach_the_tracker_and_mapper_configs(tmp_path):
     topo = transport_cli._topology(args)
     assert topo.mapper_args == ("--no-loop-closing",)
     assert topo.tracker_args == ("--realtime", "--no-relocalization")
-    assert _service_config(mapper_service, list(topo.mapper_args)).loop_closing is False
-    assert _service_config(tracker_service, list(topo.tracker_args)).relocalization is False
+    assert _service_config(mapper_service, mapper_service.MapperServiceConfig, list(topo.mapper_args)).loop_closing is False
+    assert _service_config(tracker_service, tracker_service.TrackerServiceConfig, list(topo.tracker_args)).relocalization is False
     plain = transport_cli._topology(hetslam_parser().parse_args(["up", "--workdir", str(tmp_path)]))
     assert plain.mapper_args == () and plain.tracker_args == ()
-    assert _service_config(mapper_service, []).loop_closing is True
-    assert _service_config(tracker_service, []).relocalization is True
+    assert _service_config(mapper_service, mapper_service.MapperServiceConfig, []).loop_closing is True
+    assert _service_config(tracker_service, tracker_service.TrackerServiceConfig, []).relocalization is True

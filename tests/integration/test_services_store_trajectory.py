@@ -72,10 +72,17 @@ def test_bad_relative_pose_is_refused(tmp_path):
             s.apply_map_update("r", 1, culled={2: (1, np.zeros((3, 3)))})
 
 
-def test_a_version_1_store_is_migrated_by_its_writer(tmp_path):
-    path = tmp_path / "v1.db"
+def _legacy_store(path, schema_sql: str):
+    """A store file as an older hetslam wrote it (schema_sql: its tables and rows)."""
     conn = sqlite3.connect(path)
-    conn.executescript("""
+    conn.executescript(schema_sql)
+    conn.commit()
+    conn.close()
+    return path
+
+
+def test_a_version_1_store_is_migrated_by_its_writer(tmp_path):
+    path = _legacy_store(tmp_path / "v1.db", """
         CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
         INSERT INTO meta VALUES ('schema_version', '1');
         CREATE TABLE runs (run TEXT PRIMARY KEY, created_at REAL NOT NULL, updated_at REAL NOT NULL, map_seq INTEGER NOT NULL DEFAULT 0);
@@ -87,8 +94,6 @@ def test_a_version_1_store_is_migrated_by_its_writer(tmp_path):
         INSERT INTO runs VALUES ('old', 0, 0, 0);
         INSERT INTO poses VALUES ('old', 0, 0.0, NULL, 'LOST', 'why', -1);
     """)
-    conn.commit()
-    conn.close()
     with pytest.raises(StoreError, match="schema version 1"):
         SqliteStore(path, readonly=True)
     with SqliteStore(path) as s:
@@ -100,15 +105,11 @@ def test_a_version_1_store_is_migrated_by_its_writer(tmp_path):
 
 
 def test_closed_loops_are_stored_per_run_and_leave_with_a_reset_map(tmp_path):
-    path = tmp_path / "loops.db"
     # a version-2 store made before the loops table existed: a reader sees no loops, a writer adds it
-    conn = sqlite3.connect(path)
-    conn.executescript("""
+    path = _legacy_store(tmp_path / "loops.db", """
         CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
         INSERT INTO meta VALUES ('schema_version', '2');
     """)
-    conn.commit()
-    conn.close()
     with SqliteStore(path, readonly=True) as r:
         assert r.loops("a") == []
     loop = LoopRecord(40, 3, 290, 12, 85, 1.02, {"fused": 30, "timings_ms": {"compute_sim3": 41.0}})

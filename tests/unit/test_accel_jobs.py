@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from accel_helpers import DEVICE_BACKENDS
+from accel_helpers import DEVICE_BACKENDS, assert_same_ransac
 
 from hetslam.accel import AccelJobError, NormalizeJob, RansacJob, run_job
 from hetslam.accel.scenes import two_view_scene
@@ -78,3 +78,70 @@ def test_unknown_backend_device_and_job():
         run_job(RansacJob(X1, X2, seed=0), backend="opencl", device="no such device")
     with pytest.raises(AccelJobError, match="not an accel job"):
         run_job("ransac", backend="numpy")
+
+
+def _scene_faults():
+    """Jobs whose arrays are well formed but whose scene RANSAC cannot use (check_ransac_scene)."""
+    same_x = X1.copy()
+    same_x[:, 0] = 100.0
+    line = np.column_stack([X1[:, 0], 2 * X1[:, 0] + 3])
+    dup = np.tile(X1[:5], (10, 1)), np.tile(X2[:5], (10, 1))
+    return {
+        "zero deviation": ((same_x, X2), "ransac job x1: zero deviation in x"),
+        "collinear": ((X1, line), "ransac job x2: all points are collinear"),
+        "duplicated": (dup, "only 5 distinct matches"),
+    }
+
+
+@pytest.mark.parametrize("case", list(_scene_faults()))
+def test_validate_ransac_is_inputs_then_scene_then_sets(case):
+    """validate_ransac_inputs passes a well-formed job with a bad scene (a device may start on
+    it), check_ransac_scene names the fault, validate_ransac does both; on a good job the three
+    pieces give what validate_ransac gives."""
+    from hetslam.accel.jobs import check_ransac_scene, ransac_sets, validate_ransac, validate_ransac_inputs
+
+    (x1, x2), message = _scene_faults()[case]
+    job = RansacJob(x1, x2, iterations=30, seed=4)
+    inputs = validate_ransac_inputs(job)
+    assert inputs.iterations == 30 and inputs.sets is None and inputs.seed == 4
+    with pytest.raises(AccelJobError, match=message):
+        check_ransac_scene(inputs.x1, inputs.x2)
+    with pytest.raises(AccelJobError, match=message):
+        validate_ransac(job)
+    good = RansacJob(X1, X2, iterations=30, seed=4)
+    x1v, x2v, sets, sigma = validate_ransac(good)
+    inputs = validate_ransac_inputs(good)
+    check_ransac_scene(inputs.x1, inputs.x2)
+    np.testing.assert_array_equal(ransac_sets(inputs), sets)
+    np.testing.assert_array_equal(inputs.x1, x1v)
+    assert sigma == inputs.sigma == 1.0 and sets.shape == (30, 8)
+    explicit = validate_ransac_inputs(RansacJob(X1, X2, iterations=None, sample_sets=sets))
+    assert explicit.iterations == 30 and ransac_sets(explicit) is explicit.sets
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("case", list(_scene_faults()))
+def test_a_scene_fault_is_reported_before_a_parameter_fault(backend, case):
+    """The order of the checks survives the split: a job with a bad scene and a bad sigma, seed or
+    sample sets reports the scene, as one pass over the checks in order always did."""
+    (x1, x2), message = _scene_faults()[case]
+    bad_sets = np.tile(np.arange(8), (4, 1)) + 100
+    for job in (RansacJob(x1, x2, sigma=0.0, seed=0), RansacJob(x1, x2), RansacJob(x1, x2, iterations=4, sample_sets=bad_sets)):
+        with pytest.raises(AccelJobError, match=message):
+            run_job(job, backend=backend)
+
+
+@pytest.mark.parametrize("backend", DEVICE_BACKENDS)
+def test_device_runs_good_jobs_right_after_scene_faults(backend):
+    """A scene fault is found on the host while the kernels already run on it: the job raises once
+    the queue is drained, and the next job (same sizes, so the same buffers and arguments) gets
+    its own answer, not the faulty one's."""
+    x1, x2, _ = two_view_scene(300, planar=0.0, outliers=0.2, noise_px=1.0, seed=8)
+    ref = run_job(RansacJob(x1, x2, iterations=40, seed=2))
+    same_y = x2.copy()
+    same_y[:, 1] = 7.0
+    for bad, message in (((x1, same_y), "zero deviation in y"), ((np.tile(x1[:3], (100, 1)), np.tile(x2[:3], (100, 1))), "only 3 distinct")):
+        with pytest.raises(AccelJobError, match=message):
+            run_job(RansacJob(*bad, iterations=40, seed=2), backend=backend)
+        got = run_job(RansacJob(x1, x2, iterations=40, seed=2), backend=backend)
+        assert_same_ransac(ref, got, 300)

@@ -7,6 +7,7 @@ Every job carries everything a stateless worker needs; every backend validates i
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -229,21 +230,42 @@ def _as_sets(sets, n: int, iterations: int | None) -> np.ndarray:
     return arr.astype(np.int32)
 
 
-def validate_ransac(job: RansacJob) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """-> (x1, x2, sets (it,8) int32, sigma) or AccelJobError naming what is wrong."""
-    from hetslam.accel.sampling import sample_sets
+class RansacInputs(NamedTuple):
+    """A ransac job's fields as checked by validate_ransac_inputs: what a device needs before its
+    first command. sets holds explicit sample sets (checked); None means draw them from seed."""
 
+    x1: np.ndarray  # (N,2) float64, finite
+    x2: np.ndarray
+    sigma: float
+    iterations: int
+    sets: np.ndarray | None  # (iterations, 8) int32, indices in range and distinct per set
+    seed: int | None
+
+
+def validate_ransac_inputs(job: RansacJob) -> RansacInputs:
+    """The checks a device needs before it may run the job: types, shapes, finite coordinates,
+    sigma, iterations, seed, sample-set indices (so no kernel reads out of bounds). The scene
+    checks that only decide whether the answer would mean anything (check_ransac_scene) are left
+    out, so a device backend can run them while its kernels work; validate_ransac runs both.
+
+    A job that fails here and would also fail a scene check reports the scene error, as one pass
+    over all the checks in their documented order does."""
     if not isinstance(job, RansacJob):
         raise AccelJobError(f"expected a RansacJob, got {type(job).__name__}")
     x1 = _as_points("ransac job x1", job.x1, MAX_RANSAC_MATCHES, SAMPLE_SIZE)
     x2 = _as_points("ransac job x2", job.x2, MAX_RANSAC_MATCHES, SAMPLE_SIZE)
     if x1.shape != x2.shape:
         raise AccelJobError(f"ransac job: x1 has {x1.shape[0]} points but x2 has {x2.shape[0]}")
-    n = x1.shape[0]
-    distinct = _distinct_matches_if_few(x1, x2, SAMPLE_SIZE)
-    if distinct is not None:
-        raise AccelJobError(f"ransac job: only {distinct} distinct matches (duplicated points), at least 8 needed")
-    _check_spread(("ransac job x1", "ransac job x2"), (x1, x2))
+    try:
+        sigma, iterations, sets, seed = _ransac_parameters(job, x1.shape[0])
+    except AccelJobError:
+        check_ransac_scene(x1, x2)  # the scene's errors come first in the order of the checks
+        raise
+    return RansacInputs(x1, x2, sigma, iterations, sets, seed)
+
+
+def _ransac_parameters(job: RansacJob, n: int) -> tuple[float, int, np.ndarray | None, int | None]:
+    """-> (sigma, iterations, explicit sets or None, seed or None) of a job with n matches."""
     try:
         sigma = float(job.sigma)
     except (TypeError, ValueError):
@@ -255,13 +277,39 @@ def validate_ransac(job: RansacJob) -> tuple[np.ndarray, np.ndarray, np.ndarray,
         raise AccelJobError(f"ransac job iterations: {it!r} is not an integer")
     if job.sample_sets is not None:
         sets = _as_sets(job.sample_sets, n, None if it is None else int(it))
-    else:
-        if it is None or not 1 <= int(it) <= MAX_RANSAC_ITERATIONS:
-            raise AccelJobError(f"ransac job iterations: {it}, expected 1..{MAX_RANSAC_ITERATIONS}")
-        seed = job.seed
-        if seed is None:
-            raise AccelJobError("ransac job: give sample_sets or a seed (nothing random is implicit)")
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise AccelJobError(f"ransac job seed: {seed!r}, expected a non-negative integer")
-        sets = sample_sets(n, int(it), int(seed))
-    return x1, x2, sets, sigma
+        return sigma, sets.shape[0], sets, None
+    if it is None or not 1 <= int(it) <= MAX_RANSAC_ITERATIONS:
+        raise AccelJobError(f"ransac job iterations: {it}, expected 1..{MAX_RANSAC_ITERATIONS}")
+    seed = job.seed
+    if seed is None:
+        raise AccelJobError("ransac job: give sample_sets or a seed (nothing random is implicit)")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise AccelJobError(f"ransac job seed: {seed!r}, expected a non-negative integer")
+    return sigma, int(it), None, int(seed)
+
+
+def check_ransac_scene(x1: np.ndarray, x2: np.ndarray) -> None:
+    """The scene checks of a ransac job (x1, x2 as validate_ransac_inputs returns them): at least 8
+    distinct matches, nonzero deviation in x and y, points not all collinear, per frame. They
+    decide whether RANSAC can mean anything; no kernel depends on them to stay in bounds."""
+    distinct = _distinct_matches_if_few(x1, x2, SAMPLE_SIZE)
+    if distinct is not None:
+        raise AccelJobError(f"ransac job: only {distinct} distinct matches (duplicated points), at least 8 needed")
+    _check_spread(("ransac job x1", "ransac job x2"), (x1, x2))
+
+
+def ransac_sets(inputs: RansacInputs) -> np.ndarray:
+    """The job's sample sets: the explicit ones, else the specified generator's draw from the seed."""
+    from hetslam.accel.sampling import sample_sets
+
+    if inputs.sets is not None:
+        return inputs.sets
+    return sample_sets(inputs.x1.shape[0], inputs.iterations, inputs.seed)
+
+
+def validate_ransac(job: RansacJob) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """-> (x1, x2, sets (it,8) int32, sigma) or AccelJobError naming what is wrong: every check,
+    in one call (validate_ransac_inputs, then check_ransac_scene), then the sample sets."""
+    inputs = validate_ransac_inputs(job)
+    check_ransac_scene(inputs.x1, inputs.x2)
+    return inputs.x1, inputs.x2, ransac_sets(inputs), inputs.sigma

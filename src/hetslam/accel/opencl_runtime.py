@@ -16,7 +16,10 @@ import numpy as np
 
 from hetslam.accel.capabilities import DeviceCapabilities
 from hetslam.accel.errors import AccelJobError
-from hetslam.accel.jobs import NormalizeJob, NormalizeResult, RansacJob, validate_normalize, validate_ransac
+from hetslam.accel.jobs import (
+    NormalizeJob, NormalizeResult, RansacInputs, RansacJob, check_ransac_scene, ransac_sets, validate_normalize,
+    validate_ransac_inputs,
+)  # fmt: skip
 from hetslam.accel.kernel_sources import NORMALIZE_WG, opencl_program_source
 from hetslam.accel.reference import canonical_sets, result_from_device
 
@@ -33,6 +36,8 @@ MAX_POINTS_BYTES = 8192 * 2 * 16  # the largest ransac job's double2 keypoints, 
 CONSTANT_PTS_FOR_NORMALIZE = 2 * 4096 * 16
 
 
+_START = cl.profiling_info.START if cl is not None else None  # (a direct get_profiling_info is ~0.15 us,
+_END = cl.profiling_info.END if cl is not None else None  # event.profile.end ~2.4 us)
 RANSAC_KERNELS = ("normalize", "hypotheses", "score_hf", "select_best")  # select_best also writes the masks
 
 
@@ -160,6 +165,8 @@ class DeviceRunner:
         self._buffers: dict[str, tuple[int, object]] = {}
         self._subs: dict[tuple, tuple] = {}  # sub-buffers, each with the buffer it views (kept alive)
         self._up: np.ndarray | None = None
+        self._args: dict[int, tuple] = {}  # per kernel, the arguments last set (kept alive: see _set_args)
+        self._locals: dict[int, object] = {}
         self.align = max(int(dev.mem_base_addr_align) // 8, 16)  # bytes
 
     def program_binary(self) -> bytes:
@@ -176,8 +183,9 @@ class DeviceRunner:
         return have[1]
 
     def _staging(self, nbytes: int) -> np.ndarray:
-        """The reusable host array a ransac job's upload is assembled in (each job ends with a
-        blocking read, so no copy from it is pending when the next job writes it)."""
+        """The reusable host array a ransac job's upload is assembled in (each job ends waiting for
+        its read, or for the whole queue when it fails, so no copy from it is pending when the next
+        job writes it)."""
         if self._up is None or self._up.nbytes < nbytes:
             self._up = np.empty(max(nbytes, 64 * 1024), dtype=np.uint8)
         return self._up[:nbytes]
@@ -191,6 +199,26 @@ class DeviceRunner:
                 self._subs.clear()
             sub = self._subs[key] = (buf, buf.get_sub_region(origin, size))
         return sub[1]
+
+    def _set_args(self, kernel, *args) -> None:
+        """kernel.set_args(*args) unless they are the ones it holds: OpenCL kernels keep their
+        arguments between launches, and a job like the last one (same buffers, sizes, sigma)
+        re-set them for nothing (a __local argument ~6 us in PoCL). The tuple keeps the buffers
+        it names alive, so a buffer comparing equal is the very one still set, not a successor
+        that reuses a freed handle. Called under the runner's lock only."""
+        key = id(kernel)  # the runner's kernels live as long as it does (function_name costs a query)
+        if self._args.get(key) != args:
+            kernel.set_args(*args)
+            self._args[key] = args
+
+    def _local(self, nbytes: int):
+        """One cl.LocalMemory per size, so _set_args sees the same argument again."""
+        lm = self._locals.get(nbytes)
+        if lm is None:
+            if len(self._locals) > 64:
+                self._locals.clear()
+            lm = self._locals[nbytes] = cl.LocalMemory(nbytes)
+        return lm
 
     def _local_bytes(self, n: int, itemsize: int) -> int:
         need = (n + NORMALIZE_WG) * itemsize
@@ -235,56 +263,79 @@ class DeviceRunner:
         )  # fmt: skip
 
     def ransac(self, job: RansacJob):
+        """One ransac_hf job. Only the checks a kernel needs to stay in bounds run before the first
+        command (validate_ransac_inputs); the scene checks (check_ransac_scene: distinct matches,
+        deviation, collinearity) run on the host while the kernels do. A scene that fails them
+        raises the same AccelJobError as validate_ransac, once the queue has drained: the kernels
+        are safe on such scenes (every loop has a fixed bound, zero deviation only makes NaNs,
+        which score as outliers, select_best clamps a best index of -1), their output is dropped."""
         if not self.with_ransac:
             raise AccelJobError(f"{self.caps.name}: ransac_hf needs double precision (cl_khr_fp64), which this device lacks")
-        x1, x2, sets, sigma = validate_ransac(job)
-        n, it = x1.shape[0], sets.shape[0]
+        inputs = validate_ransac_inputs(job)
+        n, it = inputs.x1.shape[0], inputs.iterations
         self._local_bytes(n, 16)
+        n_out = 4 * it + 29  # doubles (scores, counts, best iterations and models), then 2 n mask bytes
+        result = np.empty(8 * n_out + 2 * n, dtype=np.uint8)
+        with self.lock:
+            try:
+                sets, evs, read = self._enqueue_ransac(inputs, result)
+                check_ransac_scene(inputs.x1, inputs.x2)  # on the host while the kernels run
+                read.wait()
+            except BaseException:
+                self.queue.finish()  # nothing of this job may still use the staging array or the buffers
+                raise
+            per_kernel = [(e.get_profiling_info(_END) - e.get_profiling_info(_START)) * 1e-6 for e in evs]
+            kms = sum(per_kernel)
+            self.last_kernel_ms = dict(zip(RANSAC_KERNELS, per_kernel))
+        out = result[: 8 * n_out].view(np.float64)
+        return result_from_device(inputs.x1, sets, out, result[8 * n_out :], self.caps.backend, kms)
+
+    def _enqueue_ransac(self, inputs: RansacInputs, result: np.ndarray):
+        """Queue a job's upload, its four kernels and the read into result (nothing waits);
+        -> (sample sets, kernel events, read event). Under the lock."""
+        x1, sigma, it = inputs.x1, inputs.sigma, inputs.iterations
+        n = x1.shape[0]
+        q = self.queue
         # one upload: both frames' points (float64, (x, y) interleaved) then, at the device's base
-        # address alignment, the canonical sets (int32); the sets reach the kernel as a sub-buffer
+        # address alignment, the canonical sets (int32); the sets reach the kernel as a sub-buffer.
+        # The sets are drawn before the first command: hypotheses needs them, and queueing the
+        # points and normalize before the draw left the device idle longer than normalize takes
+        # (the draw ran slower beside PoCL's waking workers; measured in docs/accelerators.md)
         sets_at = -(-32 * n // self.align) * self.align
-        csets = canonical_sets(sets)
+        up = self._staging(sets_at + 32 * it)  # shared by the runner's jobs: written under the lock
+        pts = up[: 32 * n].view(np.float64).reshape(2 * n, 2)
+        pts[:n] = x1
+        pts[n:] = inputs.x2
+        sets = ransac_sets(inputs)
+        up[sets_at : sets_at + 32 * it].view(np.int32).reshape(it, 8)[:] = canonical_sets(sets)
         nchunks = -(-n // self.score_chunk)
         hyp_per_item = -(-it // SCORE_ITEMS_PER_CHUNK)
         nblocks = -(-it // hyp_per_item)
         sreal = 4 if self.score_real == "float" else 8
-        n_out = 4 * it + 29  # doubles (scores, counts, best iterations and models), then 2 n mask bytes
-        result = np.empty(8 * n_out + 2 * n, dtype=np.uint8)
-        with self.lock:
-            up = self._staging(sets_at + 32 * it)  # shared by the runner's jobs: written under the lock
-            pts = up[: 32 * n].view(np.float64).reshape(2 * n, 2)
-            pts[:n] = x1
-            pts[n:] = x2
-            up[sets_at : sets_at + 32 * it].view(np.int32).reshape(it, 8)[:] = csets
-            q = self.queue
-            b_in = self._buffer("r_in", up.nbytes)
-            b_pts = self._sub_buffer(b_in, 0, 32 * n)  # only the points: a __constant argument where it fits
-            b_sets = self._sub_buffer(b_in, sets_at, 32 * it)
-            b_pn = self._buffer("r_pn", 32 * n)
-            b_par = self._buffer("r_par", 8 * 8)
-            b_md = self._buffer("r_models_d", it * 27 * 8)
-            b_ms = self._buffer("r_models_s", it * 27 * sreal)
-            b_valid = self._buffer("r_valid", it * 2 * 4)
-            b_psc = self._buffer("r_psc", it * nchunks * 2 * 4)
-            b_pcnt = self._buffer("r_pcnt", it * nchunks * 2 * 4)
-            b_out = self._buffer("r_out", result.nbytes)
-            cl.enqueue_copy(q, b_in, up, is_blocking=False)
-            self.k_norm_d.set_args(b_pts, n, n, b_pn, b_par, cl.LocalMemory(n * 16), cl.LocalMemory(NORMALIZE_WG * 16))
-            evs = [cl.enqueue_nd_range_kernel(q, self.k_norm_d, (2 * NORMALIZE_WG,), (NORMALIZE_WG,))]
-            self.k_hyp.set_args(b_pn, n, b_par, b_sets, it, sigma, b_md, b_ms, b_valid)
-            evs.append(cl.enqueue_nd_range_kernel(q, self.k_hyp, (2 * -(-it // HYP_WG) * HYP_WG,), (HYP_WG,)))
-            inv_sigma = 1.0 / sigma
-            self.k_score.set_args(b_pts, n, b_par, inv_sigma, b_ms, it, hyp_per_item, b_psc, b_pcnt)
-            local = (1, 1) if self.is_cpu else None  # CPUs: one work-item per work-group, vectors inside
-            evs.append(cl.enqueue_nd_range_kernel(q, self.k_score, (nchunks, nblocks), local))
-            self.k_select.set_args(b_psc, b_pcnt, nchunks, b_valid, it, b_md, b_pts, n, b_par, inv_sigma, b_ms, b_out)
-            evs.append(cl.enqueue_nd_range_kernel(q, self.k_select, (SELECT_WG,), (SELECT_WG,)))
-            cl.enqueue_copy(q, result, b_out, is_blocking=True)
-            per_kernel = [self._kernel_ms([e]) for e in evs]  # each event's profile read once (~3 us a read)
-            kms = sum(per_kernel)
-            self.last_kernel_ms = dict(zip(RANSAC_KERNELS, per_kernel))
-        out = result[: 8 * n_out].view(np.float64)
-        return result_from_device(x1, sets, out, result[8 * n_out :], self.caps.backend, kms)
+        b_in = self._buffer("r_in", up.nbytes)
+        b_pts = self._sub_buffer(b_in, 0, 32 * n)  # only the points: a __constant argument where it fits
+        b_sets = self._sub_buffer(b_in, sets_at, 32 * it)
+        b_pn = self._buffer("r_pn", 32 * n)
+        b_par = self._buffer("r_par", 8 * 8)
+        b_md = self._buffer("r_models_d", it * 27 * 8)
+        b_ms = self._buffer("r_models_s", it * 27 * sreal)
+        b_valid = self._buffer("r_valid", it * 2 * 4)
+        b_psc = self._buffer("r_psc", it * nchunks * 2 * 4)
+        b_pcnt = self._buffer("r_pcnt", it * nchunks * 2 * 4)
+        b_out = self._buffer("r_out", result.nbytes)
+        inv_sigma = 1.0 / sigma
+        cl.enqueue_copy(q, b_in, up, is_blocking=False)
+        self._set_args(self.k_norm_d, b_pts, n, n, b_pn, b_par, self._local(n * 16), self._local(NORMALIZE_WG * 16))
+        evs = [cl.enqueue_nd_range_kernel(q, self.k_norm_d, (2 * NORMALIZE_WG,), (NORMALIZE_WG,))]
+        self._set_args(self.k_hyp, b_pn, n, b_par, b_sets, it, sigma, b_md, b_ms, b_valid)
+        evs.append(cl.enqueue_nd_range_kernel(q, self.k_hyp, (2 * -(-it // HYP_WG) * HYP_WG,), (HYP_WG,)))
+        self._set_args(self.k_score, b_pts, n, b_par, inv_sigma, b_ms, it, hyp_per_item, b_psc, b_pcnt)
+        local = (1, 1) if self.is_cpu else None  # CPUs: one work-item per work-group, vectors inside
+        evs.append(cl.enqueue_nd_range_kernel(q, self.k_score, (nchunks, nblocks), local))
+        self._set_args(self.k_select, b_psc, b_pcnt, nchunks, b_valid, it, b_md, b_pts, n, b_par, inv_sigma, b_ms, b_out)
+        evs.append(cl.enqueue_nd_range_kernel(q, self.k_select, (SELECT_WG,), (SELECT_WG,)))
+        read = cl.enqueue_copy(q, result, b_out, is_blocking=False)
+        return sets, evs, read
 
 
 _RUNNERS: dict[tuple, DeviceRunner] = {}

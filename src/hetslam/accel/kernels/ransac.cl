@@ -132,27 +132,41 @@ __kernel void hypotheses(__global const double *restrict pn, const int n, __glob
     }
 }
 
-// chi2 in scoring coordinates (see the top). NaN/Inf compare false below, i.e. outside, as in
-// reference.py; NaN coordinates pad the last block of matches and so score nothing.
-#define H_CHI2(T, m, us, vs, ud, vd, out)                                   \
+// The four chi2 of one match in scoring coordinates (see the top): c1 = x2 transferred into image 1
+// by H12 (g), c2 = x1 into image 2 by H21 (h), e2 = x2 to the epipolar line l2 = F21 x1, e1 = x1 to
+// l1 = F21' x2 (the numerator x2' F21 x1 is common to both). The transfers need 1/w1, 1/w2 (the
+// projective depths), the point-line distances 1/d1, 1/d2 (squared line normals): one division
+// r = 1/(w1 w2 d1 d2) gives each as r times the other three (on this CPU a double division costs as
+// much as ~15 multiplications; score_hf -5 % in an A/B, same scores). NaN/Inf compare false below,
+// i.e. outside, as in reference.py; NaN coordinates pad the last block of matches and so score
+// nothing. Where the reference differs: a w or d of exactly 0 (x at the epipole, or mapped to
+// infinity) makes r Inf and all four chi2 of that match and hypothesis NaN (outside), where the
+// reference loses only the directions it divides by 0 in; and the product w1 w2 d1 d2 (~|x_s|^6
+// with unit-norm models) overflows for |x_s| > ~1e50 (float: ~1e6), where r = 0 would pass a
+// wrong value.
+#define HF_CHI2(T, g, h, f, u1, v1, u2, v2, c1, c2, e1, e2)                     \
     {                                                                           \
-        const T w_ = (SREAL)1 / ((m)[6] * (us) + (m)[7] * (vs) + (m)[8]);       \
-        const T du_ = ((m)[0] * (us) + (m)[1] * (vs) + (m)[2]) * w_ - (ud);     \
-        const T dv_ = ((m)[3] * (us) + (m)[4] * (vs) + (m)[5]) * w_ - (vd);     \
-        out = du_ * du_ + dv_ * dv_;                                            \
-    }
-// x2 to l2 = F x1 (e2) and x1 to l1 = F' x2 (e1): the numerator x2' F x1 is common to both
-#define F_CHI2(T, f, u1, v1, u2, v2, e1, e2)                                   \
-    {                                                                           \
-        const T a2_ = (f)[0] * (u1) + (f)[1] * (v1) + (f)[2];               \
-        const T b2_ = (f)[3] * (u1) + (f)[4] * (v1) + (f)[5];               \
-        const T c2_ = (f)[6] * (u1) + (f)[7] * (v1) + (f)[8];               \
-        const T num_ = a2_ * (u2) + b2_ * (v2) + c2_;                       \
-        const T a1_ = (f)[0] * (u2) + (f)[3] * (v2) + (f)[6];               \
-        const T b1_ = (f)[1] * (u2) + (f)[4] * (v2) + (f)[7];               \
-        const T nn_ = num_ * num_;                                          \
-        e2 = nn_ / (a2_ * a2_ + b2_ * b2_);                                     \
-        e1 = nn_ / (a1_ * a1_ + b1_ * b1_);                                     \
+        const T w1_ = (g)[6] * (u2) + (g)[7] * (v2) + (g)[8];                   \
+        const T w2_ = (h)[6] * (u1) + (h)[7] * (v1) + (h)[8];                   \
+        const T a2_ = (f)[0] * (u1) + (f)[1] * (v1) + (f)[2];                   \
+        const T b2_ = (f)[3] * (u1) + (f)[4] * (v1) + (f)[5];                   \
+        const T c2_ = (f)[6] * (u1) + (f)[7] * (v1) + (f)[8];                   \
+        const T a1_ = (f)[0] * (u2) + (f)[3] * (v2) + (f)[6];                   \
+        const T b1_ = (f)[1] * (u2) + (f)[4] * (v2) + (f)[7];                   \
+        const T num_ = a2_ * (u2) + b2_ * (v2) + c2_;                           \
+        const T d2_ = a2_ * a2_ + b2_ * b2_, d1_ = a1_ * a1_ + b1_ * b1_;       \
+        const T ww_ = w1_ * w2_, dd_ = d1_ * d2_;                               \
+        const T r_ = (SREAL)1 / (ww_ * dd_);                                    \
+        const T rw_ = r_ * dd_, rd_ = r_ * ww_ * (num_ * num_);                 \
+        const T i1_ = rw_ * w2_, i2_ = rw_ * w1_; /* 1/w1, 1/w2 */              \
+        const T du1_ = ((g)[0] * (u2) + (g)[1] * (v2) + (g)[2]) * i1_ - (u1);   \
+        const T dv1_ = ((g)[3] * (u2) + (g)[4] * (v2) + (g)[5]) * i1_ - (v1);   \
+        const T du2_ = ((h)[0] * (u1) + (h)[1] * (v1) + (h)[2]) * i2_ - (u2);   \
+        const T dv2_ = ((h)[3] * (u1) + (h)[4] * (v1) + (h)[5]) * i2_ - (v2);   \
+        c1 = du1_ * du1_ + dv1_ * dv1_;                                         \
+        c2 = du2_ * du2_ + dv2_ * dv2_;                                         \
+        e2 = rd_ * d1_; /* num^2 / d2 */                                        \
+        e1 = rd_ * d2_; /* num^2 / d1 */                                        \
     }
 
 inline SREAL scoring_coord(const double x, const double mean, const double inv_sigma)
@@ -196,12 +210,10 @@ __kernel void score_hf(__global const double *restrict pts, const int n, __globa
         for (int v = 0; v < SNV; v++) {
             const VREAL u1 = u1v[v], v1 = v1v[v], u2 = u2v[v], v2 = v2v[v];
             VREAL c1, c2, e1, e2;
-            H_CHI2(VREAL, g, u2, v2, u1, v1, c1)  // x2 into image 1
-            H_CHI2(VREAL, h, u1, v1, u2, v2, c2)  // x1 into image 2
+            HF_CHI2(VREAL, g, h, f, u1, v1, u2, v2, c1, c2, e1, e2)
             const VREAL th_h = (VREAL)TH_H;
             sh += (c1 <= th_h ? th_h - c1 : zero) + (c2 <= th_h ? th_h - c2 : zero);
             ch += TRUE_COUNT((c1 <= th_h) & (c2 <= th_h));
-            F_CHI2(VREAL, f, u1, v1, u2, v2, e1, e2)
             const VREAL th_f = (VREAL)TH_F, th_fs = (VREAL)TH_F_SCORE;
             sf += (e1 <= th_f ? th_fs - e1 : zero) + (e2 <= th_f ? th_fs - e2 : zero);
             cf += TRUE_COUNT((e1 <= th_f) & (e2 <= th_f));
@@ -288,9 +300,7 @@ void select_best(__global const float *restrict psc, __global const int *restric
         const SREAL u2 = scoring_coord(pts[2 * (n + j)], params[4], inv_sigma);
         const SREAL v2 = scoring_coord(pts[2 * (n + j) + 1], params[5], inv_sigma);
         SREAL c1, c2, e1, e2;
-        H_CHI2(SREAL, g, u2, v2, u1, v1, c1)
-        H_CHI2(SREAL, h, u1, v1, u2, v2, c2)
-        F_CHI2(SREAL, f, u1, v1, u2, v2, e1, e2)
+        HF_CHI2(SREAL, g, h, f, u1, v1, u2, v2, c1, c2, e1, e2)
         masks[j] = bh >= 0 && c1 <= (SREAL)TH_H && c2 <= (SREAL)TH_H;
         masks[n + j] = bf >= 0 && e1 <= (SREAL)TH_F && e2 <= (SREAL)TH_F;
     }

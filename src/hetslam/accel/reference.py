@@ -237,25 +237,25 @@ def ransac_hf(job: RansacJob) -> RansacResult:
 def result_from_device(x1, sets, out: np.ndarray, masks: np.ndarray, backend: str, kernel_ms=None) -> RansacResult:
     """RansacResult from a device backend's packed output, the layout ransac.cl / ransac_hf.cu write:
     out = [scores_h (it) | scores_f | counts_h | counts_f | best_h, best_f, H21 (9), H12 (9), F21 (9)],
-    masks = [inliers_h (N) | inliers_f (N)] as 0/1 bytes. The best iterations were picked on the device."""
-    from hetslam.accel.errors import AccelJobError
-
+    masks = [inliers_h (N) | inliers_f (N)] as 0/1 bytes. The best iterations were picked on the device.
+    out and masks must be the job's own (the result keeps views of them, not copies: they are on
+    every job's critical path)."""
     it, n = sets.shape[0], x1.shape[0]
-    scores_h, scores_f = out[:it].copy(), out[it : 2 * it].copy()
-    counts_h, counts_f = out[2 * it : 3 * it].astype(np.int32), out[3 * it : 4 * it].astype(np.int32)
     tail = out[4 * it :]
     bh, bf = int(tail[0]), int(tail[1])
-    nan33 = np.full((3, 3), np.nan)
-    H21 = tail[2:11].reshape(3, 3).copy() if bh >= 0 else nan33
-    F21 = tail[20:29].reshape(3, 3).copy() if bf >= 0 else nan33
-    sh = float(scores_h[bh]) if bh >= 0 else 0.0
-    sf = float(scores_f[bf]) if bf >= 0 else 0.0
+    sh = float(out[bh]) if bh >= 0 else 0.0
+    sf = float(out[it + bf]) if bf >= 0 else 0.0
     if sh + sf <= 0:
+        from hetslam.accel.errors import AccelJobError
+
         raise AccelJobError("ransac job: every H and F hypothesis is degenerate or has no inliers (all scores 0)")
     rh = sh / (sh + sf)
+    counts = out[2 * it : 4 * it].astype(np.int32)  # exact small integers, written as doubles
+    inliers = masks[: 2 * n].view(np.bool_)  # 0/1 bytes are numpy's bools
     return RansacResult(
-        H21=H21, score_h=sh, inliers_h=masks[:n].astype(bool), best_iter_h=bh, scores_h=scores_h, counts_h=counts_h,
-        F21=F21, score_f=sf, inliers_f=masks[n : 2 * n].astype(bool), best_iter_f=bf, scores_f=scores_f,
-        counts_f=counts_f, rh=rh, model="H" if rh > RH_THRESHOLD else "F", backend=backend, kernel_ms=kernel_ms,
-        sample_sets=sets,
+        H21=tail[2:11].reshape(3, 3) if bh >= 0 else np.full((3, 3), np.nan), score_h=sh, inliers_h=inliers[:n],
+        best_iter_h=bh, scores_h=out[:it], counts_h=counts[:it],
+        F21=tail[20:29].reshape(3, 3) if bf >= 0 else np.full((3, 3), np.nan), score_f=sf, inliers_f=inliers[n:],
+        best_iter_f=bf, scores_f=out[it : 2 * it], counts_f=counts[it:], rh=rh, model="H" if rh > RH_THRESHOLD else "F",
+        backend=backend, kernel_ms=kernel_ms, sample_sets=sets,
     )  # fmt: skip

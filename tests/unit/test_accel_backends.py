@@ -194,3 +194,22 @@ def test_sample_sets_in_any_memory_order_reach_the_device_as_given(backend):
     ref = run_job(RansacJob(x1, x2, iterations=40, sample_sets=sets), backend="numpy")
     got = run_job(RansacJob(x1, x2, iterations=40, sample_sets=np.asfortranarray(sets)), backend=backend)
     assert_same_ransac(ref, got, 300)
+
+
+@needs_device
+@pytest.mark.parametrize("backend", DEVICE_BACKENDS)
+def test_consecutive_jobs_differing_in_one_argument_get_their_own_answers(backend):
+    """The runner re-sets a kernel's arguments only when they change: jobs that differ only in
+    sigma, only in the sample sets, or only in the points (same sizes, same buffers) must each
+    get the reference's answer, and so must the first job again."""
+    x1, x2, _ = two_view_scene(400, planar=0.5, outliers=0.2, noise_px=1.0, seed=9)
+    y1, y2, _ = two_view_scene(400, planar=0.0, outliers=0.3, noise_px=1.0, seed=10)
+    jobs = [
+        RansacJob(x1, x2, iterations=40, sigma=1.0, seed=1),
+        RansacJob(x1, x2, iterations=40, sigma=2.0, seed=1),
+        RansacJob(x1, x2, iterations=40, sigma=2.0, seed=2),
+        RansacJob(y1, y2, iterations=40, sigma=2.0, seed=2),
+        RansacJob(x1, x2, iterations=40, sigma=1.0, seed=1),
+    ]
+    for job in jobs:
+        assert_same_ransac(run_job(job), run_job(job, backend=backend), 400)

@@ -244,7 +244,7 @@ class DeviceRunner:
             b_par = self._buffer("n_par", 8 * 4)
             cl.enqueue_copy(q, b_in, pts, is_blocking=False)
             self._local_bytes(max(n1, n2), 8)
-            self.k_norm.set_args(b_in, n1, n2, b_out, b_par, cl.LocalMemory(max(n1, n2, 1) * 8), cl.LocalMemory(NORMALIZE_WG * 8))
+            self._set_args(self.k_norm, b_in, n1, n2, b_out, b_par, self._local(max(n1, n2, 1) * 8), self._local(NORMALIZE_WG * 8))
             ev = cl.enqueue_nd_range_kernel(q, self.k_norm, (frames * NORMALIZE_WG,), (NORMALIZE_WG,))
             out = np.empty_like(pts)
             par = np.empty(8, dtype=np.float32)

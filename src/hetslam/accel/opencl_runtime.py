@@ -36,8 +36,8 @@ MAX_POINTS_BYTES = 8192 * 2 * 16  # the largest ransac job's double2 keypoints, 
 CONSTANT_PTS_FOR_NORMALIZE = 2 * 4096 * 16
 
 
-_START = cl.profiling_info.START if cl is not None else None  # (a direct get_profiling_info is ~0.15 us,
-_END = cl.profiling_info.END if cl is not None else None  # event.profile.end ~2.4 us)
+_START = cl.profiling_info.START if cl is not None else None
+_END = cl.profiling_info.END if cl is not None else None
 RANSAC_KERNELS = ("normalize", "hypotheses", "score_hf", "select_best")  # select_best also writes the masks
 
 
@@ -229,8 +229,10 @@ class DeviceRunner:
         return need
 
     @staticmethod
-    def _kernel_ms(events) -> float:
-        return sum((e.profile.end - e.profile.start) for e in events) * 1e-6
+    def _kernel_ms(event) -> float:
+        """A command's device time from its profiling info (read directly: ~0.15 us, where
+        event.profile.end took ~2.4 us)."""
+        return (event.get_profiling_info(_END) - event.get_profiling_info(_START)) * 1e-6
 
     def normalize(self, job: NormalizeJob) -> NormalizeResult:
         p1, p2 = validate_normalize(job)
@@ -250,7 +252,7 @@ class DeviceRunner:
             par = np.empty(8, dtype=np.float32)
             cl.enqueue_copy(q, out, b_out, is_blocking=False)
             cl.enqueue_copy(q, par, b_par, is_blocking=True)
-            kms = self._kernel_ms([ev])
+            kms = self._kernel_ms(ev)
         par = par.astype(np.float64)
 
         def tmat(p):
@@ -284,7 +286,7 @@ class DeviceRunner:
             except BaseException:
                 self.queue.finish()  # nothing of this job may still use the staging array or the buffers
                 raise
-            per_kernel = [(e.get_profiling_info(_END) - e.get_profiling_info(_START)) * 1e-6 for e in evs]
+            per_kernel = [self._kernel_ms(e) for e in evs]
             kms = sum(per_kernel)
             self.last_kernel_ms = dict(zip(RANSAC_KERNELS, per_kernel))
         out = result[: 8 * n_out].view(np.float64)

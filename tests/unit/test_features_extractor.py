@@ -5,7 +5,7 @@ import pytest
 from hetslam.features import FeatureError, ORBExtractor, hamming_pairs, match_by_descriptors
 from hetslam.features.fast_cells import EDGE_THRESHOLD
 from hetslam.features.orientation import circle_umax, ic_angles
-from hetslam.features.pyramid import features_per_level, level_scales, level_sizes
+from hetslam.features.pyramid import build_pyramid, features_per_level, level_scales, level_sizes, level_to_image
 
 from _features_synth import apply_h, similarity, texture, warp
 
@@ -20,6 +20,24 @@ def test_level_tables_follow_orbslam2():
     assert level_sizes(1226, 370, s)[1] == (1022, 308)
     with pytest.raises(FeatureError):
         level_scales(1.0, 8)
+
+
+def test_level_coordinates_map_back_to_where_the_level_0_pixel_is():
+    # a smooth blob at a known sub-pixel place (float image: no quantization); at every level its
+    # centroid mapped back lands on it, where ORB-SLAM2's x * scaleFactor**level misses by
+    # 0.3-1.6 px (the pixel-centre offset plus the rounding of the level sizes; measured)
+    h, w, x0, y0 = 480, 640, 301.3, 187.6
+    yy, xx = np.indices((h, w))
+    image = (40 + 200 * np.exp(-((xx - x0) ** 2 + (yy - y0) ** 2) / (2 * 10.0**2))).astype(np.float32)
+    scales, _, _ = level_scales(1.2, 8)
+    for level, img in enumerate(build_pyramid(image, scales)):
+        weight = img.astype(np.float64) - 40
+        ly, lx = np.indices(img.shape)
+        cx, cy = (weight * lx).sum() / weight.sum(), (weight * ly).sum() / weight.sum()
+        uv = level_to_image(np.array([cx]), np.array([cy]), img.shape, image.shape)[0]
+        assert np.hypot(uv[0] - x0, uv[1] - y0) < 0.02, (level, uv)
+        if level >= 1:
+            assert np.hypot(cx * scales[level] - x0, cy * scales[level] - y0) > 0.25
 
 
 def test_umax_is_a_symmetric_circle():

@@ -11,7 +11,7 @@ from hetslam.features.errors import FeatureError
 from hetslam.features.fast_cells import CellFast, detection_region
 from hetslam.features.keypoints import DESCRIPTOR_BYTES, Keypoints
 from hetslam.features.orientation import PATCH_SIZE, ic_angles
-from hetslam.features.pyramid import build_pyramid, features_per_level, level_scales
+from hetslam.features.pyramid import build_pyramid, features_per_level, level_scales, level_to_image
 from hetslam.features.quadtree import distribute_quadtree
 
 
@@ -53,8 +53,7 @@ class ORBExtractor:
             lx, ly = x[keep] + min_x, y[keep] + min_y
             angle = ic_angles(image, lx, ly)
             desc, ok = rbrief_descriptors(self._engine, image, lx, ly, angle)
-            s = self.scale_factors[level]
-            parts.append((np.stack([lx, ly], 1)[ok] * s, np.full(ok.sum(), level, np.int32), angle[ok],
+            parts.append((level_to_image(lx, ly, image.shape, gray.shape)[ok], np.full(ok.sum(), level, np.int32), angle[ok],
                           resp[keep][ok].astype(np.float64), desc[ok]))
         if not parts:
             return Keypoints(uv=np.zeros((0, 2)), octave=np.zeros(0, np.int32), angle=np.zeros(0), response=np.zeros(0),

@@ -48,3 +48,17 @@ def build_pyramid(gray: np.ndarray, scale_factors: np.ndarray) -> list[np.ndarra
     for size in sizes[1:]:
         levels.append(cv2.resize(levels[-1], size, interpolation=cv2.INTER_LINEAR))
     return levels
+
+
+def level_to_image(x: np.ndarray, y: np.ndarray, level_shape: tuple[int, ...], image_shape: tuple[int, ...]) -> np.ndarray:
+    """(N,2) level-0 pixel coordinates of pixels (x, y) of a pyramid level of shape level_shape.
+
+    cv2.resize (each level from the one before) aligns pixel centres: level pixel x covers level-0
+    [(x + 0.5) r - 0.5] with r = width_0 / width_level (the ratio of the rounded sizes, per axis,
+    telescoping over the levels). ORB-SLAM2 multiplies by scaleFactor**level instead, which puts a
+    level-l keypoint 0.5 (r - 1) px up and left of where it is seen (1.3 px at level 7 with 1.2**7)
+    plus a rounding-size error of up to 0.7 px at the image edge: a bias the same in every image,
+    which bundle adjustment cannot average out."""
+    rx = image_shape[1] / level_shape[1]
+    ry = image_shape[0] / level_shape[0]
+    return np.stack([(x + 0.5) * rx - 0.5, (y + 0.5) * ry - 0.5], 1).astype(np.float64)

@@ -9,8 +9,8 @@ import pytest
 from hetslam.io.datasets import open_dataset
 from hetslam.io.settings import load_settings
 from hetslam.io.trajectory import read_trajectory
-from hetslam.sim import (CAMERA, SCENARIOS, SimulatorError, build_scene, kidnap_frames, orbit_start_revisit,
-                         render_scenario, scenario_poses)
+from hetslam.sim import (CAMERA, SCENARIOS, SimulatorError, build_scene, corridor_start_revisit, kidnap_frames,
+                         orbit_start_revisit, render_scenario, scenario_poses)
 
 
 def rotation_deg(R):
@@ -24,19 +24,24 @@ def relative(Ta, Tb):
 @pytest.mark.parametrize("name", sorted(SCENARIOS))
 def test_paths_move_moderately_and_translate_early(name):
     P = scenario_poses(name)
-    assert 150 <= len(P) <= 300 or name == "static"
+    assert 150 <= len(P) <= (450 if name == "corridor" else 300) or name == "static"
     np.testing.assert_allclose(P[:, :3, :3] @ P[:, :3, :3].transpose(0, 2, 1), np.broadcast_to(np.eye(3), (len(P), 3, 3)), atol=1e-12)
     steps = [relative(P[i], P[i + 1]) for i in range(len(P) - 1)]
     jump = kidnap_frames(len(P))[0] - 1 if name == "kidnap" else -1
+    # the corridor is walked at 1.8 m/s and turns its corners at up to 3 degrees a frame
+    max_step, max_turn = (0.07, 3.0) if name == "corridor" else (0.05, 2.0)
     for i, D in enumerate(steps):
         if i != jump:
-            assert np.linalg.norm(D[:3, 3]) < 0.05 and rotation_deg(D[:3, :3]) < 2.0, f"frame {i}"
+            assert np.linalg.norm(D[:3, 3]) < max_step and rotation_deg(D[:3, :3]) < max_turn, f"frame {i}"
     baseline = np.linalg.norm(P[20, :3, 3] - P[0, :3, 3])
     if name == "static":
         assert baseline == 0 and all(np.array_equal(T, P[0]) for T in P)
     else:
         assert baseline > 0.15  # tens of cm at 2-5 m depth: several degrees of parallax for initialization
-    if name != "planar":  # inside the 6 x 3 x 6 m room, away from its walls
+    if name == "corridor":  # in the corridor between the 4 m block and the 9 m walls, away from both
+        ring = np.abs(P[:, [0, 2], 3]).max(axis=1)
+        assert ring.min() > 2.5 and ring.max() < 4.0 and np.abs(P[:, 1, 3]).max() < 1.0
+    elif name != "planar":  # inside the 6 x 3 x 6 m room, away from its walls
         assert np.abs(P[:, [0, 2], 3]).max() < 2.5 and np.abs(P[:, 1, 3]).max() < 1.0
 
 
@@ -71,6 +76,25 @@ def test_orbit_starts_from_rest_walks_round_looking_in_and_comes_back_over_its_s
     to_middle = np.array([0.0, 0.3, 0.0]) - centres
     cos = np.einsum("ij,ij->i", to_middle / np.linalg.norm(to_middle, axis=1, keepdims=True), P[:, :3, 2])
     assert cos.min() > 0.9999
+
+
+def test_corridor_walks_once_round_the_block_from_rest_and_comes_back_over_its_start():
+    P = scenario_poses("corridor")
+    centres = P[:, :3, 3]
+    assert np.linalg.norm(centres[1] - centres[0]) < 0.002  # from rest
+    k = corridor_start_revisit(len(P))
+    assert 0.85 * len(P) < k < 0.9 * len(P)  # a lap, then 15 % more over the start
+    assert np.linalg.norm(centres[k] - centres[0]) < 0.03 and rotation_deg(relative(P[0], P[k])[:3, :3]) < 1.5
+    # round the block anticlockwise seen from above (x then z): the bearing from the middle only grows
+    bearing = np.unwrap(np.arctan2(centres[:, 2], centres[:, 0]))
+    assert np.all(np.diff(bearing) >= 0) and bearing[-1] - bearing[0] > 2.1 * np.pi
+    # looking 40 degrees from the walking direction, to the outer wall's side
+    walk = np.diff(centres[:, [0, 2]], axis=0)
+    look = P[:-1][:, [0, 2], 2]
+    cos = np.einsum("ij,ij->i", walk, look) / (np.linalg.norm(walk, axis=1) * np.linalg.norm(look, axis=1))
+    assert np.allclose(np.degrees(np.arccos(cos[5:])), 40.0, atol=3.0)
+    outward = np.einsum("ij,ij->i", look, centres[:-1][:, [0, 2]])
+    assert np.all(outward[5:] > 0)
 
 
 def test_bad_arguments():

@@ -5,6 +5,7 @@ from hetslam.sim.scenarios import (
     SCENARIOS,
     SimulatorError,
     build_scene,
+    corridor_start_revisit,
     kidnap_frames,
     look_at,
     orbit_start_revisit,
@@ -13,5 +14,5 @@ from hetslam.sim.scenarios import (
     settings_text,
 )
 
-__all__ = ["CAMERA", "SCENARIOS", "SimulatorError", "build_scene", "kidnap_frames", "look_at",
+__all__ = ["CAMERA", "SCENARIOS", "SimulatorError", "build_scene", "corridor_start_revisit", "kidnap_frames", "look_at",
            "orbit_start_revisit", "render_scenario", "scenario_poses", "settings_text"]

@@ -60,6 +60,25 @@ def _room_with_boxes(rng: np.random.Generator) -> Scene:
     return Scene(quads)
 
 
+CORRIDOR_OUTER = 9.0   # the ring corridor: a 9 x 9 m floor round a 4 x 4 m block, 2.5 m wide, 3 m high
+CORRIDOR_INNER = 4.0
+
+
+def _ring_corridor(rng: np.random.Generator) -> Scene:
+    # a corridor all round a block (an office floor round its lifts and stairs), with cupboards and
+    # boxes against its walls; walking it, the views keep changing: what drifts, drifts
+    floor = ROOM_SIZE[1] / 2
+    quads: list[Quad] = room(CORRIDOR_OUTER, ROOM_SIZE[1], CORRIDOR_OUTER, rng)
+    quads += box((0.0, 0.0, 0.0), (CORRIDOR_INNER, ROOM_SIZE[1], CORRIDOR_INNER), rng, "block")
+    for k, (x, z, sx, sy, sz, yaw) in enumerate([
+        (1.5, -4.2, 0.8, 1.0, 0.5, 0), (4.2, -2.0, 0.5, 0.7, 0.9, 0), (4.2, 2.5, 0.5, 1.6, 1.0, 0),
+        (-1.0, 4.2, 1.2, 0.8, 0.5, 0), (-4.2, 1.0, 0.5, 0.6, 0.7, 0), (-4.2, -2.8, 0.5, 1.2, 0.6, 0),
+        (-2.2, -2.25, 0.4, 0.9, 0.4, 0),
+    ]):
+        quads += box((x, floor - sy / 2, z), (sx, sy, sz), rng, f"box{k}", yaw)
+    return Scene(quads)
+
+
 def _big_wall(rng: np.random.Generator) -> Scene:
     # 10 m x 7 m wall at z = 2.5, seen from z < 2.5 (edge_u x edge_v = +z points away from the camera)
     return Scene([textured_quad((-5.0, -3.5, 2.5), (10.0, 0, 0), (0, 7.0, 0), rng, "wall")])
@@ -110,12 +129,16 @@ def orbit_start_revisit(n: int) -> int:
 
 
 def _orbit_angles(n: int) -> np.ndarray:
+    return _walk_angles(n, ORBIT_TURNS)
+
+
+def _walk_angles(n: int, turns: float) -> np.ndarray:
     # speed from rest to walking pace (sin^2) over the first frames, then constant
     u = np.arange(n) / max(n - 1, 1)
     ramp = max(ORBIT_START_RAMP, 1e-9)
     speed = np.sin(np.pi / 2 * np.minimum(1.0, u / ramp)) ** 2
     phi = np.cumsum(speed) - speed[0]
-    return 2 * np.pi * ORBIT_TURNS * phi / phi[-1]
+    return 2 * np.pi * turns * phi / phi[-1]
 
 
 def _orbit_pose(p: float) -> np.ndarray:
@@ -134,6 +157,53 @@ def _orbit_path(n: int) -> np.ndarray:
     # only from about 30 degrees before the start on: there the drift shows as a jump, and a closed
     # loop as tracking on the first keyframes' map.
     return np.asarray([_orbit_pose(p) for p in _orbit_angles(n)])
+
+
+CORRIDOR_CORNER = 1.25  # radius of the walk round each corner (the corridor's half width)
+CORRIDOR_LAPS = 1.15    # once round, then on over the start
+CORRIDOR_LOOK_OUT = 40.0  # degrees from the walking direction towards the outer wall
+
+
+def _corridor_centreline(laps: float, step: float = 0.002) -> tuple[np.ndarray, np.ndarray, float]:
+    """(x-z positions (M,2), headings (M,) radians, lap length) of `laps` laps along the corridor's
+    middle, every `step` metres: from the middle of its -z side heading +x, round the block
+    anticlockwise seen from above (+x then +z), turning on arcs of CORRIDOR_CORNER."""
+    half = (CORRIDOR_OUTER + CORRIDOR_INNER) / 4  # the centreline's half side
+    straight = 2 * (half - CORRIDOR_CORNER)
+    arc = np.pi / 2 * CORRIDOR_CORNER
+    length = 4 * (straight + arc)
+    s = np.arange(0.0, laps * length + 2 * step, step)
+    # curvature 1/r on the four arcs, 0 on the straights; the walk starts half-way along a straight
+    u = np.mod(s + straight / 2, straight + arc)
+    turn = np.where(u >= straight, step / CORRIDOR_CORNER, 0.0)
+    heading = np.cumsum(turn) - turn  # at s, before the step from s on: the table starts exactly at the start
+    mid = heading + turn / 2  # each step along its mid-point heading
+    moves = np.column_stack([np.cos(mid), np.sin(mid)]) * step
+    xz = np.cumsum(moves, axis=0) - moves + (0.0, -half)
+    return xz, heading, length
+
+
+def corridor_start_revisit(n: int) -> int:
+    """The frame of the `corridor` scenario (n frames) nearest to its first pose again, a lap later."""
+    return int(np.argmin(np.abs(_walk_angles(n, CORRIDOR_LAPS) - 2 * np.pi)))
+
+
+def _corridor_path(n: int) -> np.ndarray:
+    # A lap of the ring corridor as a robot or a person walking an office floor sees it, then on over
+    # the start: from rest, at ~6 cm a frame (1.8 m/s), bobbing 3 cm, looking a little down and
+    # CORRIDOR_LOOK_OUT to the outer wall's side of straight ahead. Looking straight ahead, a
+    # monocular map does not start (forward motion: the H and F reconstructions stay ambiguous
+    # for ~90 frames, measured); at 40 degrees the motion is 0.64 sideways.
+    xz, heading, length = _corridor_centreline(CORRIDOR_LAPS)
+    s = _walk_angles(n, CORRIDOR_LAPS) / (2 * np.pi) * length  # arc length walked at each frame
+    k = np.minimum(np.round(s / 0.002).astype(int), len(heading) - 1)
+    look = np.deg2rad(CORRIDOR_LOOK_OUT)
+    poses = []
+    for i, j in enumerate(k):
+        ahead = np.array([np.cos(heading[j] - look), 0.15, np.sin(heading[j] - look)])  # -: to the outside
+        pos = np.array([xz[j, 0], -0.1 + 0.03 * np.sin(2 * np.pi * s[i] / 1.4), xz[j, 1]])
+        poses.append(look_at(pos, pos + ahead))
+    return np.asarray(poses)
 
 
 def kidnap_frames(n: int) -> tuple[int, int]:
@@ -175,6 +245,8 @@ SCENARIOS = {
         Scenario("loop", "a 1 m circle facing outward in the room, ending at its first pose", _room_with_boxes, _loop_path, 300),
         Scenario("orbit", "a hand-held walk from rest round the room's centre looking at it, 1.2 turns (a loop "
                  "that comes back over its start)", _room_with_boxes, _orbit_path, 240),
+        Scenario("corridor", "a walk from rest along a corridor round a block, 1.15 laps (a loop of 24 m that "
+                 "comes back over its start)", _ring_corridor, _corridor_path, 450),
         Scenario("kidnap", "a sideways sweep, then a jump back to a pose seen at frame 20", _room_with_boxes, _kidnap_path, 240),
         Scenario("static", "the camera does not move at all", _room_with_boxes, _static_path, 90),
     ]
@@ -284,5 +356,7 @@ def render_scenario(name: str, out_dir: str | os.PathLike, seed: int = 0, frames
         meta["kidnap_frame"], meta["kidnap_back_to_frame"] = kidnap_frames(n)
     if name == "orbit":
         meta["revisit_frame"] = orbit_start_revisit(n)
+    if name == "corridor":
+        meta["revisit_frame"] = corridor_start_revisit(n)
     (out / "scenario.json").write_text(json.dumps(meta, indent=2) + "\n")
     return out

@@ -66,7 +66,7 @@ CORRIDOR_INNER = 4.0
 
 def _ring_corridor(rng: np.random.Generator) -> Scene:
     # a corridor all round a block (an office floor round its lifts and stairs), with cupboards and
-    # boxes against its walls; walking it, the views keep changing: what drifts, drifts
+    # boxes against its walls; walking it, little stays in view for long, so scale drifts as on a road
     floor = ROOM_SIZE[1] / 2
     quads: list[Quad] = room(CORRIDOR_OUTER, ROOM_SIZE[1], CORRIDOR_OUTER, rng)
     quads += box((0.0, 0.0, 0.0), (CORRIDOR_INNER, ROOM_SIZE[1], CORRIDOR_INNER), rng, "block")

@@ -89,12 +89,12 @@ def test_corridor_walks_once_round_the_block_from_rest_and_comes_back_over_its_s
     bearing = np.unwrap(np.arctan2(centres[:, 2], centres[:, 0]))
     assert np.all(np.diff(bearing) >= 0) and bearing[-1] - bearing[0] > 2.1 * np.pi
     # looking 40 degrees from the walking direction, to the outer wall's side
-    walk = np.diff(centres[:, [0, 2]], axis=0)
-    look = P[:-1][:, [0, 2], 2]
+    walk = np.diff(centres[:, [0, 2]], axis=0)[5:]  # from frame 5 on: at rest the walk has no direction
+    look = P[5:-1][:, [0, 2], 2]
     cos = np.einsum("ij,ij->i", walk, look) / (np.linalg.norm(walk, axis=1) * np.linalg.norm(look, axis=1))
-    assert np.allclose(np.degrees(np.arccos(cos[5:])), 40.0, atol=3.0)
-    outward = np.einsum("ij,ij->i", look, centres[:-1][:, [0, 2]])
-    assert np.all(outward[5:] > 0)
+    assert np.allclose(np.degrees(np.arccos(cos)), 40.0, atol=3.0)
+    outward = np.einsum("ij,ij->i", look, centres[5:-1][:, [0, 2]])
+    assert np.all(outward > 0)
 
 
 def test_bad_arguments():

@@ -120,22 +120,23 @@ ORBIT_RADIUS = 1.3       # metres from the room's centre, +- ORBIT_WOBBLE (3 wav
 ORBIT_WOBBLE = 0.1
 ORBIT_BOB = 0.08         # metres up and down (2 waves per turn)
 ORBIT_TURNS = 1.2        # once round, then 72 degrees on over the start
-ORBIT_START_RAMP = 1 / 16  # fraction of the frames over which the walk speeds up from rest
+WALK_START_RAMP = 1 / 16  # fraction of the frames over which the orbit's and corridor's walks speed up from rest
 
 
 def orbit_start_revisit(n: int) -> int:
     """The frame of the `orbit` scenario (n frames) nearest to its first pose again, a turn later."""
-    return int(np.argmin(np.abs(_orbit_angles(n) - 2 * np.pi)))
+    return _start_revisit(n, ORBIT_TURNS)
 
 
-def _orbit_angles(n: int) -> np.ndarray:
-    return _walk_angles(n, ORBIT_TURNS)
+def _start_revisit(n: int, turns: float) -> int:
+    """The frame of a walk of `turns` laps (n frames) where it has gone once round."""
+    return int(np.argmin(np.abs(_walk_angles(n, turns) - 2 * np.pi)))
 
 
 def _walk_angles(n: int, turns: float) -> np.ndarray:
     # speed from rest to walking pace (sin^2) over the first frames, then constant
     u = np.arange(n) / max(n - 1, 1)
-    ramp = max(ORBIT_START_RAMP, 1e-9)
+    ramp = max(WALK_START_RAMP, 1e-9)
     speed = np.sin(np.pi / 2 * np.minimum(1.0, u / ramp)) ** 2
     phi = np.cumsum(speed) - speed[0]
     return 2 * np.pi * turns * phi / phi[-1]
@@ -156,15 +157,16 @@ def _orbit_path(n: int) -> np.ndarray:
     # walls behind them change all the way round, so the views overlap the first keyframes' again
     # only from about 30 degrees before the start on: there the drift shows as a jump, and a closed
     # loop as tracking on the first keyframes' map.
-    return np.asarray([_orbit_pose(p) for p in _orbit_angles(n)])
+    return np.asarray([_orbit_pose(p) for p in _walk_angles(n, ORBIT_TURNS)])
 
 
 CORRIDOR_CORNER = 1.25  # radius of the walk round each corner (the corridor's half width)
 CORRIDOR_LAPS = 1.15    # once round, then on over the start
 CORRIDOR_LOOK_OUT = 40.0  # degrees from the walking direction towards the outer wall
+CORRIDOR_TABLE_STEP = 0.002  # metres between the centreline's tabulated points
 
 
-def _corridor_centreline(laps: float, step: float = 0.002) -> tuple[np.ndarray, np.ndarray, float]:
+def _corridor_centreline(laps: float, step: float = CORRIDOR_TABLE_STEP) -> tuple[np.ndarray, np.ndarray, float]:
     """(x-z positions (M,2), headings (M,) radians, lap length) of `laps` laps along the corridor's
     middle, every `step` metres: from the middle of its -z side heading +x, round the block
     anticlockwise seen from above (+x then +z), turning on arcs of CORRIDOR_CORNER."""
@@ -185,7 +187,10 @@ def _corridor_centreline(laps: float, step: float = 0.002) -> tuple[np.ndarray, 
 
 def corridor_start_revisit(n: int) -> int:
     """The frame of the `corridor` scenario (n frames) nearest to its first pose again, a lap later."""
-    return int(np.argmin(np.abs(_walk_angles(n, CORRIDOR_LAPS) - 2 * np.pi)))
+    return _start_revisit(n, CORRIDOR_LAPS)
+
+
+REVISITS = {"orbit": orbit_start_revisit, "corridor": corridor_start_revisit}  # scenario -> its revisit frame
 
 
 def _corridor_path(n: int) -> np.ndarray:
@@ -196,7 +201,7 @@ def _corridor_path(n: int) -> np.ndarray:
     # for ~90 frames, measured); at 40 degrees the motion is 0.64 sideways.
     xz, heading, length = _corridor_centreline(CORRIDOR_LAPS)
     s = _walk_angles(n, CORRIDOR_LAPS) / (2 * np.pi) * length  # arc length walked at each frame
-    k = np.minimum(np.round(s / 0.002).astype(int), len(heading) - 1)
+    k = np.minimum(np.round(s / CORRIDOR_TABLE_STEP).astype(int), len(heading) - 1)
     look = np.deg2rad(CORRIDOR_LOOK_OUT)
     poses = []
     for i, j in enumerate(k):
@@ -354,9 +359,7 @@ def render_scenario(name: str, out_dir: str | os.PathLike, seed: int = 0, frames
             "noise_sigma": noise_sigma, "render_seconds": round(time.perf_counter() - start, 3)}
     if name == "kidnap":
         meta["kidnap_frame"], meta["kidnap_back_to_frame"] = kidnap_frames(n)
-    if name == "orbit":
-        meta["revisit_frame"] = orbit_start_revisit(n)
-    if name == "corridor":
-        meta["revisit_frame"] = corridor_start_revisit(n)
+    if name in REVISITS:
+        meta["revisit_frame"] = REVISITS[name](n)
     (out / "scenario.json").write_text(json.dumps(meta, indent=2) + "\n")
     return out

@@ -24,7 +24,7 @@ def relative(Ta, Tb):
 @pytest.mark.parametrize("name", sorted(SCENARIOS))
 def test_paths_move_moderately_and_translate_early(name):
     P = scenario_poses(name)
-    assert 150 <= len(P) <= (450 if name == "corridor" else 300) or name == "static"
+    assert 150 <= len(P) <= (548 if name == "corridor" else 300) or name == "static"
     np.testing.assert_allclose(P[:, :3, :3] @ P[:, :3, :3].transpose(0, 2, 1), np.broadcast_to(np.eye(3), (len(P), 3, 3)), atol=1e-12)
     steps = [relative(P[i], P[i + 1]) for i in range(len(P) - 1)]
     jump = kidnap_frames(len(P))[0] - 1 if name == "kidnap" else -1
@@ -83,11 +83,11 @@ def test_corridor_walks_once_round_the_block_from_rest_and_comes_back_over_its_s
     centres = P[:, :3, 3]
     assert np.linalg.norm(centres[1] - centres[0]) < 0.002  # from rest
     k = corridor_start_revisit(len(P))
-    assert 0.85 * len(P) < k < 0.9 * len(P)  # a lap, then 15 % more over the start
+    assert 0.7 * len(P) < k < 0.75 * len(P)  # a lap, then 40 % more over the start and on
     assert np.linalg.norm(centres[k] - centres[0]) < 0.03 and rotation_deg(relative(P[0], P[k])[:3, :3]) < 1.5
     # round the block anticlockwise seen from above (x then z): the bearing from the middle only grows
     bearing = np.unwrap(np.arctan2(centres[:, 2], centres[:, 0]))
-    assert np.all(np.diff(bearing) >= 0) and bearing[-1] - bearing[0] > 2.1 * np.pi
+    assert np.all(np.diff(bearing) >= 0) and bearing[-1] - bearing[0] > 2.7 * np.pi
     # looking 40 degrees from the walking direction, to the outer wall's side
     walk = np.diff(centres[:, [0, 2]], axis=0)[5:]  # from frame 5 on: at rest the walk has no direction
     look = P[5:-1][:, [0, 2], 2]

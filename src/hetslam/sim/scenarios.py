@@ -161,7 +161,7 @@ def _orbit_path(n: int) -> np.ndarray:
 
 
 CORRIDOR_CORNER = 1.25  # radius of the walk round each corner (the corridor's half width)
-CORRIDOR_LAPS = 1.15    # once round, then on over the start
+CORRIDOR_LAPS = 1.4     # once round, then a quarter lap on over the start
 CORRIDOR_LOOK_OUT = 40.0  # degrees from the walking direction towards the outer wall
 CORRIDOR_TABLE_STEP = 0.002  # metres between the centreline's tabulated points
 
@@ -250,8 +250,8 @@ SCENARIOS = {
         Scenario("loop", "a 1 m circle facing outward in the room, ending at its first pose", _room_with_boxes, _loop_path, 300),
         Scenario("orbit", "a hand-held walk from rest round the room's centre looking at it, 1.2 turns (a loop "
                  "that comes back over its start)", _room_with_boxes, _orbit_path, 240),
-        Scenario("corridor", "a walk from rest along a corridor round a block, 1.15 laps (a loop of 24 m that "
-                 "comes back over its start)", _ring_corridor, _corridor_path, 450),
+        Scenario("corridor", "a walk from rest along a corridor round a block, 1.4 laps (a loop of 24 m that "
+                 "comes back over its start and goes on along it)", _ring_corridor, _corridor_path, 548),
         Scenario("kidnap", "a sideways sweep, then a jump back to a pose seen at frame 20", _room_with_boxes, _kidnap_path, 240),
         Scenario("static", "the camera does not move at all", _room_with_boxes, _static_path, 90),
     ]

@@ -1,17 +1,16 @@
-"""Loop closing on the simulator against exact ground truth: the `orbit` scenario's revisit of its start
-is detected and corrected (from the revisit on the camera tracks the first keyframes' map again), no
-loop is accepted on the nonplanar scenario (no revisit). Two runs of the 240-frame orbit and one of
-the 200-frame nonplanar scenario: a few minutes.
+"""Loop closing on the simulator against exact ground truth: the `corridor` scenario's revisit of its
+start is detected and corrected (from the revisit on the camera tracks the first keyframes' map again),
+and issue #6's criterion holds: with loop closing the Sim(3)-aligned ATE is at most a third of the
+same run's without it. No loop is accepted on the nonplanar scenario (no revisit). Two sync runs of
+the 548-frame corridor and one of the 200-frame nonplanar scenario: ~6-10 minutes on 2 cores.
 
-The `orbit` scenario (hetslam.sim.scenarios) is a hand-held walk from rest round the room's centre,
-1.2 turns: the map initializes within the first 10 frames (a sideways start), and the camera is back
-at its first pose at frame 200, then goes on over the first keyframes' views. Measured (seed 0, sync
-mode): one loop at frame 187 onto the first keyframe (Sim(3) scale 0.994, 49 inliers); ATE 3.4 mm
-with loop closing, 3.8 mm without; from the revisit on 2.1 vs 5.3 mm. Issue #6's criterion (ATE at
-most a third) is not met any more: since keypoints are placed where the pyramid sees them
-(features/pyramid.level_to_image; before, 9.8 -> 3.0 mm) the run drifts little more than the ~3 mm a
-global BA of its map leaves (started from the ground-truth poses it converges to the same map), so
-that test is a strict xfail until it is.
+The `corridor` scenario (hetslam.sim.scenarios) walks from rest along a corridor round a block,
+1.4 laps of a 23.9 m loop: the map initializes at frame ~36, the camera is back at its first pose
+at frame 395, then goes on along the first keyframes' part of the corridor for a quarter lap.
+Measured (seed 0, sync mode): one loop at frame 395 onto the first keyframe (frame 32; Sim(3)
+scale 0.998, 36 of 56 inliers); ATE 11.6 mm with loop closing, 41.2 mm without (ratio 0.28); from
+the revisit on 12.4 vs 52.5 mm. On the shorter `orbit` loop the run drifts too little for a third
+(3.8 mm without, 3.4 mm with: near the ~3 mm a global BA of its map leaves; docs/evaluation.md).
 """
 
 from __future__ import annotations
@@ -22,13 +21,13 @@ import numpy as np
 import pytest
 
 from hetslam.eval import evaluate
-from hetslam.sim import orbit_start_revisit, render_scenario, scenario_poses
+from hetslam.sim import corridor_start_revisit, render_scenario, scenario_poses
 from hetslam.sim.scenarios import FPS
 from hetslam.system.run import run_dataset
 
 pytestmark = pytest.mark.slow
 
-SCENARIO = "orbit"
+SCENARIO = "corridor"
 
 
 @pytest.fixture(scope="module")
@@ -54,14 +53,14 @@ def test_loop_is_detected_at_the_revisit_and_corrected(loop_runs):
     assert len(loops) == 1 and summary.loops == 1, loops
     loop = loops[0]
     P = scenario_poses(SCENARIO)
-    revisit = orbit_start_revisit(len(P))
+    revisit = corridor_start_revisit(len(P))
     # the current keyframe is on the way back over the start, the loop keyframe one of the first ones,
-    # and the two cameras really see the same place: a quarter of the orbit's width apart at most,
-    # looking within 35 degrees of the same way (measured: 0.63 m and 27 degrees at frame 185 -> 0)
+    # and the two cameras really see the same place: within 1.5 m along the corridor, looking within
+    # 20 degrees of the same way (measured: frame 395 -> 32, 1.0 m behind it, the same direction)
     assert revisit - 40 <= loop["frame_index"] <= revisit + 20, (loop, revisit)
     assert loop["loop_frame_index"] <= summary.first_ok + 15, loop
     now, then = P[loop["frame_index"]], P[loop["loop_frame_index"]]
-    assert np.linalg.norm(now[:3, 3] - then[:3, 3]) < 0.8 and _angle_deg(now[:3, 2], then[:3, 2]) < 35, loop
+    assert np.linalg.norm(now[:3, 3] - then[:3, 3]) < 1.5 and _angle_deg(now[:3, 2], then[:3, 2]) < 20, loop
     assert loop["sim3_inliers"] >= 20 and loop["matches"] >= 40 and loop["global_ba"]
     assert abs(loop["scale"] - 1.0) < 0.05  # the small scale drift of one turn, not a wild one
 
@@ -78,19 +77,17 @@ def test_after_the_loop_the_camera_is_back_on_its_first_map(loop_runs):
     _, with_lc, _ = loop_runs["with"]
     _, without, _ = loop_runs["without"]
     n = len(scenario_poses(SCENARIO))
-    assert with_lc["matched_poses"] >= n - 20 and without["matched_poses"] >= n - 20
+    for summary, result, _ in (loop_runs["with"], loop_runs["without"]):
+        # initialized early, and no frame lost from there on (the map's first frame has a pose too)
+        assert summary.first_ok <= 60 and result["matched_poses"] >= n - summary.first_ok, (summary, result)
     # from the revisit on, without loop closing the camera tracks a second, drifted copy of the start;
-    # with it, the first keyframes' map (measured: 2.1 vs 5.3 mm)
-    revisit = orbit_start_revisit(n)
+    # with it, the first keyframes' map (measured: 12.4 vs 52.5 mm)
+    revisit = corridor_start_revisit(n)
     assert _rmse_from(with_lc, revisit) <= 0.5 * _rmse_from(without, revisit)
-    # and the correction leaves the whole map no worse (measured: 3.4 vs 3.8 mm)
-    assert with_lc["ate_rmse_m"] <= without["ate_rmse_m"], (with_lc["ate_rmse_m"], without["ate_rmse_m"])
 
 
-@pytest.mark.xfail(strict=True, reason="issue #6's criterion, not met: since keypoints are placed where the pyramid "
-                   "sees them (features/pyramid.level_to_image) the orbit drifts 3.8 mm, near the ~3 mm a global "
-                   "BA of its map leaves (measured 3.4 mm with loop closing, ratio 0.89)")
 def test_loop_closing_cuts_the_ate_to_a_third(loop_runs):
+    # issue #6's criterion, over every frame (measured: 11.6 vs 41.2 mm, ratio 0.28)
     _, with_lc, _ = loop_runs["with"]
     _, without, _ = loop_runs["without"]
     assert with_lc["ate_rmse_m"] <= without["ate_rmse_m"] / 3, (with_lc["ate_rmse_m"], without["ate_rmse_m"])

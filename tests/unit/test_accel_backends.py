@@ -213,3 +213,26 @@ def test_consecutive_jobs_differing_in_one_argument_get_their_own_answers(backen
     ]
     for job in jobs:
         assert_same_ransac(run_job(job), run_job(job, backend=backend), 400)
+
+
+@pytest.mark.skipif(backend_unavailable_reason("opencl") is not None, reason="no OpenCL device")
+def test_zero_copy_and_upload_paths_give_the_same_answers():
+    """On a CPU device that computes in host memory (PoCL) a job's input is written straight into a
+    USE_HOST_PTR buffer; elsewhere it is uploaded. Both paths, on the same device, give bitwise the
+    same results, for jobs that grow the input array and shrink again (new points every job)."""
+    from hetslam.accel import opencl_backend
+    from hetslam.accel.opencl_runtime import DeviceRunner
+
+    fast = opencl_backend.get_runner()
+    if not fast.zero_copy:
+        pytest.skip(f"{fast.caps.name} does not read host memory in place: only the upload path runs here")
+    upload = DeviceRunner(fast.device, fast.caps)
+    upload.zero_copy = False
+    for k, n in enumerate((300, 5000, 300, 2000)):
+        x1, x2, _ = two_view_scene(n, planar=0.3 * k, outliers=0.2, noise_px=1.0, seed=20 + k)
+        job = RansacJob(x1, x2, iterations=60, sigma=1.0, seed=k)
+        a, b = upload.ransac(job), fast.ransac(job)
+        assert (a.model, a.best_iter_h, a.best_iter_f) == (b.model, b.best_iter_h, b.best_iter_f)
+        for name in ("scores_h", "scores_f", "counts_h", "counts_f", "inliers_h", "inliers_f", "H21", "F21"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=f"{name}, job {k}")
+        assert_same_ransac(run_job(job), b, n)

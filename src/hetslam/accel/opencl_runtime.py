@@ -164,7 +164,13 @@ class DeviceRunner:
             self.is_cpu = device_type_name(dev) == "cpu"
         self._buffers: dict[str, tuple[int, object]] = {}
         self._subs: dict[tuple, tuple] = {}  # sub-buffers, each with the buffer it views (kept alive)
-        self._up: np.ndarray | None = None
+        self._up: tuple[np.ndarray, object] | None = None  # the ransac staging array and its buffer
+        # CPU devices that compute in host memory read a USE_HOST_PTR buffer where it lies: a job's
+        # points and sets are then written straight into device-visible memory, no upload command
+        # (-0.17 ms a job on PoCL, docs/accelerators.md); checked once by behaviour (_host_ptr_is_read)
+        self.zero_copy = (
+            self.with_ransac and device_type_name(dev) == "cpu" and bool(dev.host_unified_memory) and self._host_ptr_is_read()
+        )  # fmt: skip
         self._args: dict[int, tuple] = {}  # per kernel, the arguments last set (kept alive: see _set_args)
         self._locals: dict[int, object] = {}
         self.align = max(int(dev.mem_base_addr_align) // 8, 16)  # bytes
@@ -182,13 +188,37 @@ class DeviceRunner:
             self._buffers[key] = have
         return have[1]
 
-    def _staging(self, nbytes: int) -> np.ndarray:
-        """The reusable host array a ransac job's upload is assembled in (each job ends waiting for
-        its read, or for the whole queue when it fails, so no copy from it is pending when the next
-        job writes it)."""
-        if self._up is None or self._up.nbytes < nbytes:
-            self._up = np.empty(max(nbytes, 64 * 1024), dtype=np.uint8)
-        return self._up[:nbytes]
+    def _staging(self, nbytes: int) -> tuple[np.ndarray, object]:
+        """(the reusable host array a ransac job's input is assembled in, the device buffer it goes
+        to). With zero_copy the buffer is the array itself (USE_HOST_PTR, page-aligned so that the
+        driver does not fall back to a copy), else a device buffer the job uploads to. Each job ends
+        waiting for its read, or for the whole queue when it fails, so no command that reads the
+        array is pending when the next job writes it."""
+        if self._up is None or self._up[0].nbytes < nbytes:
+            size = max(nbytes, 64 * 1024)
+            if self.zero_copy:
+                arr = _page_aligned(size)
+                buf = cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.USE_HOST_PTR, hostbuf=arr)
+            else:
+                arr, buf = np.empty(size, dtype=np.uint8), cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY, size)
+            self._up = (arr, buf)
+        return self._up[0][:nbytes], self._up[1]
+
+    def _host_ptr_is_read(self) -> bool:
+        """Whether kernels see host writes to a USE_HOST_PTR buffer made before them without a map
+        (true where the device computes in that very memory, as PoCL's CPU devices do; the OpenCL
+        spec lets a driver keep a copy instead). Two writes, each copied on the device and read back."""
+        arr = _page_aligned(4096)
+        src = cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.USE_HOST_PTR, hostbuf=arr)
+        dst = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, arr.nbytes)
+        back = np.empty_like(arr)
+        for value in (0x5A, 0xA5):
+            arr[:] = value
+            cl.enqueue_copy(self.queue, dst, src)
+            cl.enqueue_copy(self.queue, back, dst, is_blocking=True)
+            if not np.all(back == value):
+                return False
+        return True
 
     def _sub_buffer(self, buf, origin: int, size: int):
         """size bytes of buf from byte origin (a multiple of the base address alignment), cached."""
@@ -298,13 +328,14 @@ class DeviceRunner:
         x1, sigma, it = inputs.x1, inputs.sigma, inputs.iterations
         n = x1.shape[0]
         q = self.queue
-        # one upload: both frames' points (float64, (x, y) interleaved) then, at the device's base
-        # address alignment, the canonical sets (int32); the sets reach the kernel as a sub-buffer.
+        # one input array (one upload, or none with zero_copy): both frames' points (float64, (x, y)
+        # interleaved) then, at the device's base address alignment, the canonical sets (int32);
+        # the sets reach the kernel as a sub-buffer.
         # The sets are drawn before the first command: hypotheses needs them, and queueing the
         # points and normalize before the draw left the device idle longer than normalize takes
         # (the draw ran slower beside PoCL's waking workers; measured in docs/accelerators.md)
         sets_at = -(-32 * n // self.align) * self.align
-        up = self._staging(sets_at + 32 * it)  # shared by the runner's jobs: written under the lock
+        up, b_in = self._staging(sets_at + 32 * it)  # shared by the runner's jobs: written under the lock
         pts = up[: 32 * n].view(np.float64).reshape(2 * n, 2)
         pts[:n] = x1
         pts[n:] = inputs.x2
@@ -314,7 +345,6 @@ class DeviceRunner:
         hyp_per_item = -(-it // SCORE_ITEMS_PER_CHUNK)
         nblocks = -(-it // hyp_per_item)
         sreal = 4 if self.score_real == "float" else 8
-        b_in = self._buffer("r_in", up.nbytes)
         b_pts = self._sub_buffer(b_in, 0, 32 * n)  # only the points: a __constant argument where it fits
         b_sets = self._sub_buffer(b_in, sets_at, 32 * it)
         b_pn = self._buffer("r_pn", 32 * n)
@@ -326,7 +356,8 @@ class DeviceRunner:
         b_pcnt = self._buffer("r_pcnt", it * nchunks * 2 * 4)
         b_out = self._buffer("r_out", result.nbytes)
         inv_sigma = 1.0 / sigma
-        cl.enqueue_copy(q, b_in, up, is_blocking=False)
+        if not self.zero_copy:
+            cl.enqueue_copy(q, b_in, up, is_blocking=False)
         self._set_args(self.k_norm_d, b_pts, n, n, b_pn, b_par, self._local(n * 16), self._local(NORMALIZE_WG * 16))
         evs = [cl.enqueue_nd_range_kernel(q, self.k_norm_d, (2 * NORMALIZE_WG,), (NORMALIZE_WG,))]
         self._set_args(self.k_hyp, b_pn, n, b_par, b_sets, it, sigma, b_md, b_ms, b_valid)
@@ -338,6 +369,13 @@ class DeviceRunner:
         evs.append(cl.enqueue_nd_range_kernel(q, self.k_select, (SELECT_WG,), (SELECT_WG,)))
         read = cl.enqueue_copy(q, result, b_out, is_blocking=False)
         return sets, evs, read
+
+
+def _page_aligned(nbytes: int, page: int = 4096) -> np.ndarray:
+    """nbytes of uint8 starting at a page boundary (a view into a slightly larger array)."""
+    raw = np.empty(nbytes + page, dtype=np.uint8)
+    start = -raw.ctypes.data % page
+    return raw[start : start + nbytes]
 
 
 _RUNNERS: dict[tuple, DeviceRunner] = {}

@@ -127,7 +127,7 @@ def test_null_vector_8x9_equals_svd_and_flags_degenerate_systems(prog):
     A[350:, 7] = A[350:, 6] * (1 + 1e-9)  # below the 1e-6 singular-value ratio too
     vec, ok = _run(prog, "null8x9", [A], [((400, 9), np.float64), ((400,), np.int32)])
     _, s, vt = np.linalg.svd(A, full_matrices=True)
-    degenerate = s[:, 7] <= R.DEGENERATE_SV_RATIO * s[:, 0]
+    degenerate = s[:, 7] <= R.DEGENERATE_SV_RATIO * np.sqrt((s**2).sum(axis=1))
     assert np.array_equal(ok == 0, degenerate) and degenerate[300:].all() and not degenerate[:300].any()
     err = _sign_free_error(vec[:300], vt[:300, 8])
     assert err.max() < 1e-10 * (s[:300, 0] / s[:300, 7]).max()

@@ -15,9 +15,11 @@ TH_H = 5.991  # chi-square 95 %, 2 dof: CheckHomography's test and score
 TH_F = 3.841  # chi-square 95 %, 1 dof: CheckFundamental's inlier test
 TH_F_SCORE = 5.991  # CheckFundamental scores with the 2-dof threshold (as ORB-SLAM2 does)
 RH_THRESHOLD = 0.40  # Initializer::Initialize: H if SH / (SH + SF) > 0.40
-# A sample is degenerate when its design matrix has a null space of dimension > 1, i.e. the
+# A sample is degenerate when its design matrix A has a null space of dimension > 1, i.e. the
 # second-smallest singular value (of 9 for H's 16x9, of 8 for F's 8x9) is tiny relative to the
-# largest: collinear or repeated points. Such a hypothesis scores 0 instead of being a random guess.
+# matrix's size, ||A||_F = sqrt(sum s_i^2) (within sqrt(9) of the largest singular value; the
+# devices get it exactly as a trace): collinear or repeated points. Such a hypothesis scores 0
+# instead of being a random guess.
 DEGENERATE_SV_RATIO = 1e-6
 # |det(Hn)| below this (Hn has unit Frobenius norm) is a singular homography: it scores 0.
 SINGULAR_DET = 1e-12
@@ -64,7 +66,7 @@ def compute_h_batch(p1: np.ndarray, p2: np.ndarray) -> tuple[np.ndarray, np.ndar
     A = np.stack([row_a, row_b], axis=2).reshape(p1.shape[0], 16, 9)  # rows 2i, 2i+1 as ORB-SLAM2
     _, s, vt = np.linalg.svd(A, full_matrices=False)
     Hn = vt[:, 8, :].reshape(-1, 3, 3)
-    degenerate = s[:, 7] <= DEGENERATE_SV_RATIO * s[:, 0]
+    degenerate = s[:, 7] <= DEGENERATE_SV_RATIO * np.sqrt((s**2).sum(axis=1))
     return Hn, degenerate
 
 
@@ -75,7 +77,7 @@ def compute_f_batch(p1: np.ndarray, p2: np.ndarray) -> tuple[np.ndarray, np.ndar
     A = np.stack([u2 * u1, u2 * v1, u2, v2 * u1, v2 * v1, v2, u1, v1, np.ones_like(u1)], axis=-1)  # (B,8,9)
     _, s, vt = np.linalg.svd(A, full_matrices=True)
     Fpre = vt[:, 8, :].reshape(-1, 3, 3)
-    degenerate = s[:, 7] <= DEGENERATE_SV_RATIO * s[:, 0]
+    degenerate = s[:, 7] <= DEGENERATE_SV_RATIO * np.sqrt((s**2).sum(axis=1))
     u, w, vt3 = np.linalg.svd(Fpre)
     w[:, 2] = 0.0
     Fn = u @ (w[:, :, None] * vt3)

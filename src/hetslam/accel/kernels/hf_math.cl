@@ -5,13 +5,14 @@
 // The null vector of the DLT (16x9) and 8-point (8x9) systems is the eigenvector of M = A^T A with
 // the smallest eigenvalue: the last right singular vector ORB-SLAM2 takes from cv::SVDecomp. It is
 // found from the tridiagonal form (Golub & Van Loan, ch. 8.3-8.4): Householder tridiagonalization,
-// the smallest and largest eigenvalues by Laguerre's method on the characteristic polynomial, the
-// degeneracy rule by a Sturm count, then the one eigenvector needed by inverse iteration on the
+// the smallest eigenvalue by Laguerre's method on the characteristic polynomial, the degeneracy
+// rule by a Sturm count, then the one eigenvector needed by inverse iteration on the
 // tridiagonal matrix, mapped back through the Householder reflectors. About 2.5 kflop per 9x9
 // solve (implicit QR for all eigenvalues took 5 kflop, cyclic Jacobi with fixed sweeps 40 kflop).
 // Everything here is double precision.
-// ORB-SLAM2 would return an arbitrary vector of a >1-dimensional null space; we score it 0 instead.
-// sqrt(lambda_second_smallest / lambda_max) <= DEGENERATE_SV_RATIO, the same rule as reference.py.
+// ORB-SLAM2 would return an arbitrary vector of a >1-dimensional null space; we score it 0 instead:
+// second-smallest singular value <= DEGENERATE_SV_RATIO * ||A||_F, the same rule as reference.py
+// (||A||_F^2 is the trace of A^T A and of A A^T: exact and free, where s0 needed an eigen-solve).
 #define DEGENERATE_SV_RATIO 1e-6
 #define SINGULAR_DET 1e-12
 #define EIG_EPS 2.220446049250313e-16
@@ -83,7 +84,7 @@ HF_FN void householder_apply(const double *A, const int n, const double *bet, do
 // ch. 7). Stops when a step is below rtol |x| + atol, or changes direction (rounding noise at the
 // root), or p(x) = 0. About 100 flop a step, no rotations: the implicit QR sweeps that found all n
 // eigenvalues (a sqrt and a division per rotation) were over half of a 9x9 solve's time, and
-// only the extreme eigenvalues are needed.
+// only the smallest one is needed (called from below the spectrum; from above it finds the largest).
 HF_FN double tridiagonal_extreme_eigenvalue(const double *d, const double *e, const int n, double x,
                                             const double rtol, const double atol)
 {
@@ -174,29 +175,28 @@ HF_FN void tridiagonal_eigvec(const double *d, const double *e, const int n, con
 }
 
 // The unit eigenvector of the symmetric n x n M (destroyed) with the smallest eigenvalue, into out.
-// With check: returns 1 if the null space is one-dimensional (a usable hypothesis), 0 if
-// degenerate: the second-smallest eigenvalue <= DEGENERATE_SV_RATIO^2 * the largest (singular
-// values squared). Without check (F's rank-2 step, which has no such rule) it returns 1 and skips
-// the largest eigenvalue and the count.
+// With check (M = A^T A): returns 1 if the null space is one-dimensional (a usable hypothesis), 0
+// if degenerate: the second-smallest eigenvalue <= DEGENERATE_SV_RATIO^2 * trace(M) (singular
+// values squared; trace(M) = ||A||_F^2, the sum of T's diagonal). Without check (F's rank-2 step,
+// which has no such rule) it returns 1 and skips the count.
 HF_FN int smallest_eigvec_checked(double *M, const int n, double *out, const int check)
 {
     double d[EIG_MAXN], e[EIG_MAXN], bet[EIG_MAXN];
     householder_tridiagonal(M, n, d, e, bet);
-    double lo = d[0], hi = d[0], tnorm = 0.0;  // Gershgorin: every eigenvalue is in [lo, hi]
+    double lo = d[0], tnorm = 0.0;  // Gershgorin: every eigenvalue is >= lo
     for (int i = 0; i < n; i++) {
         const double r = (i > 0 ? HF_ABS(e[i - 1]) : 0.0) + (i < n - 1 ? HF_ABS(e[i]) : 0.0);
         lo = d[i] - r < lo ? d[i] - r : lo;
-        hi = d[i] + r > hi ? d[i] + r : hi;
         tnorm = HF_MAX(tnorm, HF_ABS(d[i]) + r);
     }
     const double lmin = tridiagonal_extreme_eigenvalue(d, e, n, lo, 4.0 * EIG_EPS, EIG_EPS * EIG_EPS * tnorm);
     int ok = 1;
     if (check) {
-        // lambda_max only sets the degeneracy threshold: 1e-3 relative moves it by 0.05 % in singular values
-        const double lmax = tridiagonal_extreme_eigenvalue(d, e, n, hi, 1e-3, 0.0);
-        // degenerate iff the second-smallest eigenvalue is <= ratio^2 lambda_max: two eigenvalues below it
-        const double tau = DEGENERATE_SV_RATIO * DEGENERATE_SV_RATIO * lmax;
-        ok = tridiagonal_count_below(d, e, n, tau, EIG_EPS * EIG_EPS * (tnorm > 0.0 ? tnorm : 1.0)) < 2 && lmax > 0.0;
+        double trace = 0.0;  // Q^T M Q = T keeps the trace
+        for (int i = 0; i < n; i++) trace += d[i];
+        // degenerate iff the second-smallest eigenvalue is <= ratio^2 trace: two eigenvalues below it
+        const double tau = DEGENERATE_SV_RATIO * DEGENERATE_SV_RATIO * trace;
+        ok = tridiagonal_count_below(d, e, n, tau, EIG_EPS * EIG_EPS * (tnorm > 0.0 ? tnorm : 1.0)) < 2 && trace > 0.0;
     }
     tridiagonal_eigvec(d, e, n, lmin, out);
     householder_apply(M, n, bet, out);
@@ -288,16 +288,13 @@ HF_FN void null_vector_8x9(double *A, double *out)
     for (int j = 0; j < 9; j++) out[col[j]] = y[j] * nrm;
 }
 
-// The degeneracy rule of reference.py for an 8x9 A: usable iff s7 > DEGENERATE_SV_RATIO * s0.
-// The s_i^2 are the eigenvalues of the 8x8 Gram matrix G = A A^T, so s7^2 > tau = ratio^2 s0^2
-// iff G - tau I is positive definite (Sylvester's law of inertia): an LDL^T with all pivots > 0.
-// s0^2 = lambda_max(G) from 8 power-iteration steps (the Rayleigh quotient, never above it).
-// Measured on 6000 8-point systems of generated scenes: within 11 % for 99 % of them, 37 % at worst
-// (close top eigenvalues converge slowly), so the 1e-6 singular-value threshold moves by up to ~20 %
-// for those; degenerate samples (repeated or collinear points) sit orders of magnitude below it.
+// The degeneracy rule of reference.py for an 8x9 A: usable iff s7 > DEGENERATE_SV_RATIO * ||A||_F.
+// The s_i^2 are the eigenvalues of the 8x8 Gram matrix G = A A^T (trace ||A||_F^2), so s7^2 > tau =
+// ratio^2 trace(G) iff G - tau I is positive definite (Sylvester's law of inertia): an LDL^T with
+// all pivots > 0.
 HF_FN int null_space_is_1d_8x9(const double *A)
 {
-    double G[64], x[8], y[8];
+    double G[64];
     for (int i = 0; i < 8; i++)
         for (int j = i; j < 8; j++) {
             double s = 0.0;
@@ -305,29 +302,10 @@ HF_FN int null_space_is_1d_8x9(const double *A)
             G[8 * i + j] = s;
             G[8 * j + i] = s;
         }
-    // start from the row of G with the largest diagonal (one power step of that unit vector, never
-    // orthogonal to the dominant eigenvector unless G is 0)
-    int kmax = 0;
-    for (int i = 1; i < 8; i++) kmax = G[9 * i] > G[9 * kmax] ? i : kmax;
-    for (int i = 0; i < 8; i++) x[i] = G[8 * kmax + i];
-    double rho = 0.0;
-    for (int step = 0; step < 8; step++) {
-        double xx = 0.0, xy = 0.0;
-        for (int i = 0; i < 8; i++) {
-            double s = 0.0;
-            for (int j = 0; j < 8; j++) s += G[8 * i + j] * x[j];
-            y[i] = s;
-            xx += x[i] * x[i];
-            xy += x[i] * s;
-        }
-        rho = xy / xx;
-        double m = 0.0;
-        for (int i = 0; i < 8; i++) m = HF_MAX(m, HF_ABS(y[i]));
-        if (!(m > 0.0)) return 0;  // A = 0
-        const double im = 1.0 / m;
-        for (int i = 0; i < 8; i++) x[i] = y[i] * im;
-    }
-    const double tau = DEGENERATE_SV_RATIO * DEGENERATE_SV_RATIO * rho;
+    double trace = 0.0;
+    for (int i = 0; i < 8; i++) trace += G[9 * i];
+    if (!(trace > 0.0)) return 0;  // A = 0
+    const double tau = DEGENERATE_SV_RATIO * DEGENERATE_SV_RATIO * trace;
     for (int i = 0; i < 8; i++) G[9 * i] -= tau;
     for (int k = 0; k < 8; k++) {  // in-place LDL^T (no pivoting: fine for a definite matrix; fails otherwise)
         const double dk = G[9 * k];

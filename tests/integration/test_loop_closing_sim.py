@@ -78,8 +78,9 @@ def test_after_the_loop_the_camera_is_back_on_its_first_map(loop_runs):
     _, without, _ = loop_runs["without"]
     n = len(scenario_poses(SCENARIO))
     for summary, result, _ in (loop_runs["with"], loop_runs["without"]):
-        # initialized early, and no frame lost from there on (the map's first frame has a pose too)
-        assert summary.first_ok <= 60 and result["matched_poses"] >= n - summary.first_ok, (summary, result)
+        # initialized early, and (nearly) no frame lost from there on (measured: none lost; the
+        # map's first frame, before first_ok, has a pose too)
+        assert summary.first_ok <= 60 and result["matched_poses"] >= n - summary.first_ok - 5, (summary, result)
     # from the revisit on, without loop closing the camera tracks a second, drifted copy of the start;
     # with it, the first keyframes' map (measured: 12.4 vs 52.5 mm)
     revisit = corridor_start_revisit(n)

@@ -236,3 +236,30 @@ def test_zero_copy_and_upload_paths_give_the_same_answers():
         for name in ("scores_h", "scores_f", "counts_h", "counts_f", "inliers_h", "inliers_f", "H21", "F21"):
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=f"{name}, job {k}")
         assert_same_ransac(run_job(job), b, n)
+
+
+@pytest.mark.skipif(backend_unavailable_reason("opencl") is not None, reason="no OpenCL device")
+def test_lane_and_scalar_hypotheses_kernels_choose_alike():
+    """On CPUs the hypotheses run hyp_lanes iterations per work-item (ransac_lanes.cl); the scalar
+    kernel (GPUs, FPGA) on the same device gives the same choices and scores, iteration counts
+    that are and are not multiples of the lanes, seeded and explicit (repeated) sets."""
+    from hetslam.accel import opencl_backend
+    from hetslam.accel.opencl_runtime import DeviceRunner
+
+    lanes = opencl_backend.get_runner()
+    if lanes.hyp_lanes == 1:
+        pytest.skip(f"{lanes.caps.name} has no double SIMD lanes: only the scalar kernel runs here")
+    scalar = DeviceRunner(lanes.device, lanes.caps, hyp_lanes=1)
+    x1, x2, _ = two_view_scene(800, planar=0.6, outliers=0.3, noise_px=1.0, seed=31)
+    sets = sample_sets(800, 21, seed=3)
+    sets[5] = sets[2]
+    jobs = [RansacJob(x1, x2, iterations=it, sigma=1.0, seed=it) for it in (1, 8, 13, 200)]
+    jobs.append(RansacJob(x1, x2, iterations=21, sample_sets=sets))
+    for job in jobs:
+        a, b = scalar.ransac(job), lanes.ransac(job)
+        assert (a.model, a.best_iter_h, a.best_iter_f) == (b.model, b.best_iter_h, b.best_iter_f)
+        for name in ("scores_h", "scores_f"):
+            np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=1e-9, atol=1e-9)
+        for name in ("counts_h", "counts_f", "inliers_h", "inliers_f"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        assert_same_ransac(run_job(job), b, 800)

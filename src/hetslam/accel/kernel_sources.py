@@ -20,7 +20,7 @@ def _defines(d: dict) -> str:
 
 
 def opencl_program_source(*, fpga: bool, with_ransac: bool, constant_points: bool, score_real: str,
-                          score_vector: int, score_vectors: int, select_wg: int) -> str:  # fmt: skip
+                          score_vector: int, score_vectors: int, select_wg: int, hyp_lanes: int = 1) -> str:  # fmt: skip
     """One OpenCL program for one device: the float normalize job kernel (the paper's), and where the
     device has fp64 the double normalize used inside ransac_hf plus the ransac kernels.
 
@@ -28,7 +28,8 @@ def opencl_program_source(*, fpga: bool, with_ransac: bool, constant_points: boo
     an offline .aocx compile of this source would be built with). score_real is the precision of the
     per-match scoring ("float" or "double"), score_vector the matches per explicit vector in
     score_hf (1 on SIMT GPUs, the native SIMD width on CPUs), score_vectors the vectors per
-    work-item."""
+    work-item; hyp_lanes > 1 adds ransac_lanes.cl's hypotheses_lanes kernel (that many iterations
+    per work-item in double vector lanes: CPUs)."""
     space = "__constant" if constant_points else "__global"
     common = {"NWG": NORMALIZE_WG, "PTS_SPACE": space}
     if fpga:
@@ -50,6 +51,11 @@ def opencl_program_source(*, fpga: bool, with_ransac: bool, constant_points: boo
                                "SNV": score_vectors, "BWG": select_wg}))  # fmt: skip
         parts.append(kernel_text("hf_math.cl"))
         parts.append(kernel_text("ransac.cl"))
+        if hyp_lanes > 1:
+            if hyp_lanes not in (2, 4, 8, 16):
+                raise ValueError(f"hyp_lanes must be 1, 2, 4, 8 or 16, not {hyp_lanes}")
+            parts.append(_defines({"HVW": hyp_lanes, "HV": f"double{hyp_lanes}", "HM": f"long{hyp_lanes}"}))
+            parts.append(kernel_text("ransac_lanes.cl"))
     return "\n".join(parts)
 
 

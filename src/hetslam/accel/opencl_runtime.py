@@ -52,6 +52,16 @@ def score_layout(dev, score_real: str) -> tuple[int, int]:
     return width, max(1, SCORE_CHUNK_CPU // width)
 
 
+def hypothesis_lanes(dev) -> int:
+    """Iterations per work-item of the hypotheses kernel: on a CPU with double SIMD its native
+    double vector width (ransac_lanes.cl; 8 with AVX-512, 4 with AVX2), elsewhere 1 (the scalar
+    kernel: SIMT GPUs run work-items in lanes themselves, an FPGA build keeps the paper's kernels)."""
+    if device_type_name(dev) != "cpu":
+        return 1
+    width = int(dev.native_vector_width_double)
+    return max([w for w in (1, 2, 4, 8, 16) if w <= max(1, width)])
+
+
 def opencl_import_error() -> str | None:
     return None if cl is not None else "pyopencl is not installed"
 
@@ -117,6 +127,7 @@ class DeviceRunner:
     fpga: bool = False
     binary: bytes | None = None  # an offline-compiled program (.aocx, or a PoCL binary in tests)
     score_real: str = "double"  # precision of the per-match scoring (models are always solved in double)
+    hyp_lanes: int | None = None  # iterations per hypotheses work-item (None: hypothesis_lanes(device))
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def __post_init__(self):
@@ -129,13 +140,15 @@ class DeviceRunner:
         self.constant_ransac = int(dev.max_constant_buffer_size) >= MAX_POINTS_BYTES
         self.constant_normalize = int(dev.max_constant_buffer_size) >= CONSTANT_PTS_FOR_NORMALIZE
         self.score_vector, self.score_vectors = score_layout(dev, self.score_real)
+        if self.hyp_lanes is None:
+            self.hyp_lanes = 1 if self.fpga or self.binary is not None else hypothesis_lanes(dev)
         self.score_chunk = self.score_vector * self.score_vectors
         # one program; the ransac part reads points through __constant only where even the largest job fits
         self.source = opencl_program_source(
             fpga=self.fpga, with_ransac=self.with_ransac,
             constant_points=self.constant_ransac if self.with_ransac else self.constant_normalize,
             score_real=self.score_real, score_vector=self.score_vector, score_vectors=self.score_vectors,
-            select_wg=SELECT_WG,
+            select_wg=SELECT_WG, hyp_lanes=self.hyp_lanes if self.with_ransac else 1,
         )  # fmt: skip
         if self.binary is not None:
             prg = cl.Program(self.ctx, [dev], [self.binary])
@@ -153,7 +166,7 @@ class DeviceRunner:
         if self.with_ransac:
             self.k_norm_d = cl.Kernel(self.program, "normalize_frames_d")
             self.k_norm_d.set_scalar_arg_dtypes([None, np.int32, np.int32, None, None, None, None])
-            self.k_hyp = cl.Kernel(self.program, "hypotheses")
+            self.k_hyp = cl.Kernel(self.program, "hypotheses" if self.hyp_lanes == 1 else "hypotheses_lanes")
             self.k_hyp.set_scalar_arg_dtypes([None, np.int32, None, None, np.int32, np.float64, None, None, None])
             self.k_score = cl.Kernel(self.program, "score_hf")
             self.k_score.set_scalar_arg_dtypes([None, np.int32, None, np.float64, None, np.int32, np.int32, None, None])
@@ -361,7 +374,10 @@ class DeviceRunner:
         self._set_args(self.k_norm_d, b_pts, n, n, b_pn, b_par, self._local(n * 16), self._local(NORMALIZE_WG * 16))
         evs = [cl.enqueue_nd_range_kernel(q, self.k_norm_d, (2 * NORMALIZE_WG,), (NORMALIZE_WG,))]
         self._set_args(self.k_hyp, b_pn, n, b_par, b_sets, it, sigma, b_md, b_ms, b_valid)
-        evs.append(cl.enqueue_nd_range_kernel(q, self.k_hyp, (2 * -(-it // HYP_WG) * HYP_WG,), (HYP_WG,)))
+        if self.hyp_lanes == 1:  # one work-item per iteration and model
+            evs.append(cl.enqueue_nd_range_kernel(q, self.k_hyp, (2 * -(-it // HYP_WG) * HYP_WG,), (HYP_WG,)))
+        else:  # one work-item per hyp_lanes iterations, both models
+            evs.append(cl.enqueue_nd_range_kernel(q, self.k_hyp, (-(-it // self.hyp_lanes),), (1,)))
         self._set_args(self.k_score, b_pts, n, b_par, inv_sigma, b_ms, it, hyp_per_item, b_psc, b_pcnt)
         local = (1, 1) if self.is_cpu else None  # CPUs: one work-item per work-group, vectors inside
         evs.append(cl.enqueue_nd_range_kernel(q, self.k_score, (nchunks, nblocks), local))

@@ -318,6 +318,32 @@ HF_FN int null_space_is_1d_8x9(const double *A)
     return 1;
 }
 
+// Hn (the DLT's unit null vector, usable if ok) -> H21 = inv(T2) Hn T1, H12 = inv(H21); returns
+// the validity (ok and Hn not singular). Also the last step of the CPU lane kernel (ransac_lanes.cl).
+HF_FN int homography_from_null_vector(const double *h, int ok, const double *par1, const double *par2,
+                                      double *H21, double *H12)
+{
+    double T[9], tmp[9];
+    ok = ok && HF_ABS(det3(h)) > SINGULAR_DET;
+    t_matrix(par1, T);
+    matmul3(h, T, tmp);
+    t_inverse(par2, T);
+    matmul3(T, tmp, H21);
+    const double d = det3(H21);
+    const double id = ok ? 1.0 / d : 0.0;
+    const double *m = H21;
+    H12[0] = (m[4] * m[8] - m[5] * m[7]) * id;
+    H12[1] = (m[2] * m[7] - m[1] * m[8]) * id;
+    H12[2] = (m[1] * m[5] - m[2] * m[4]) * id;
+    H12[3] = (m[5] * m[6] - m[3] * m[8]) * id;
+    H12[4] = (m[0] * m[8] - m[2] * m[6]) * id;
+    H12[5] = (m[2] * m[3] - m[0] * m[5]) * id;
+    H12[6] = (m[3] * m[7] - m[4] * m[6]) * id;
+    H12[7] = (m[1] * m[6] - m[0] * m[7]) * id;
+    H12[8] = (m[0] * m[4] - m[1] * m[3]) * id;
+    return ok;
+}
+
 // ComputeH21 (DLT, rows 2i and 2i+1 as in ORB-SLAM2) then H21 = inv(T2) Hn T1, H12 = inv(H21).
 // a = 8 normalized points of frame 1 (u,v interleaved), b = of frame 2. Returns validity.
 HF_FN int homography_hypothesis(const double *a, const double *b, const double *par1, const double *par2,
@@ -327,7 +353,7 @@ HF_FN int homography_hypothesis(const double *a, const double *b, const double *
     // p = (u1, v1, 1) the DLT rows are (0, -p, v2 p) and (p, 0, -u2 p), so
     // M = [B 0 -Cu; 0 B -Cv; -Cu -Cv D] with B = sum p p^T, Cu = sum u2 p p^T, Cv = sum v2 p p^T,
     // D = sum (u2^2 + v2^2) p p^T: 4 symmetric 3x3 sums (~30 flop per point).
-    double M[81], h[9], T[9], tmp[9], B[6], Cu[6], Cv[6], D[6];
+    double M[81], h[9], B[6], Cu[6], Cv[6], D[6];
     for (int k = 0; k < 6; k++) { B[k] = 0.0; Cu[k] = 0.0; Cv[k] = 0.0; D[k] = 0.0; }
     for (int i = 0; i < 8; i++) {
         const double u1 = a[2 * i], v1 = a[2 * i + 1], u2 = b[2 * i], v2 = b[2 * i + 1];
@@ -352,25 +378,18 @@ HF_FN int homography_hypothesis(const double *a, const double *b, const double *
             M[9 * (3 + i) + 6 + j] = -Cv[k];
             M[9 * (6 + i) + 3 + j] = -Cv[k];
         }
-    int ok = smallest_eigvec(M, 9, h);
-    ok = ok && HF_ABS(det3(h)) > SINGULAR_DET;
+    const int ok = smallest_eigvec(M, 9, h);
+    return homography_from_null_vector(h, ok, par1, par2, H21, H12);
+}
+
+// Fn (rank 2, normalized coordinates) -> F21 = T2^T Fn T1. Also used by ransac_lanes.cl.
+HF_FN void fundamental_from_rank2(const double *f, const double *par1, const double *par2, double *F21)
+{
+    double T[9], tmp[9];
     t_matrix(par1, T);
-    matmul3(h, T, tmp);
-    t_inverse(par2, T);
-    matmul3(T, tmp, H21);
-    const double d = det3(H21);
-    const double id = ok ? 1.0 / d : 0.0;
-    const double *m = H21;
-    H12[0] = (m[4] * m[8] - m[5] * m[7]) * id;
-    H12[1] = (m[2] * m[7] - m[1] * m[8]) * id;
-    H12[2] = (m[1] * m[5] - m[2] * m[4]) * id;
-    H12[3] = (m[5] * m[6] - m[3] * m[8]) * id;
-    H12[4] = (m[0] * m[8] - m[2] * m[6]) * id;
-    H12[5] = (m[2] * m[3] - m[0] * m[5]) * id;
-    H12[6] = (m[3] * m[7] - m[4] * m[6]) * id;
-    H12[7] = (m[1] * m[6] - m[0] * m[7]) * id;
-    H12[8] = (m[0] * m[4] - m[1] * m[3]) * id;
-    return ok;
+    matmul3(f, T, tmp);
+    t_transpose(par2, T);
+    matmul3(T, tmp, F21);
 }
 
 // ComputeF21 (normalized 8-point), rank 2 by zeroing the smallest singular value:
@@ -379,7 +398,7 @@ HF_FN int homography_hypothesis(const double *a, const double *b, const double *
 HF_FN int fundamental_hypothesis(const double *a, const double *b, const double *par1, const double *par2,
                                  double *F21)
 {
-    double A[72], f[9], T[9], tmp[9], N[9], v3[3], fv[3];
+    double A[72], f[9], N[9], v3[3], fv[3];
     for (int i = 0; i < 8; i++) {
         const double u1 = a[2 * i], v1 = a[2 * i + 1], u2 = b[2 * i], v2 = b[2 * i + 1];
         double *r = A + 9 * i;
@@ -394,9 +413,6 @@ HF_FN int fundamental_hypothesis(const double *a, const double *b, const double 
     for (int i = 0; i < 3; i++) fv[i] = f[i * 3] * v3[0] + f[i * 3 + 1] * v3[1] + f[i * 3 + 2] * v3[2];
     for (int i = 0; i < 3; i++)
         for (int j = 0; j < 3; j++) f[i * 3 + j] -= fv[i] * v3[j];
-    t_matrix(par1, T);
-    matmul3(f, T, tmp);
-    t_transpose(par2, T);
-    matmul3(T, tmp, F21);
+    fundamental_from_rank2(f, par1, par2, F21);
     return ok;
 }

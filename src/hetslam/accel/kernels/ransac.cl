@@ -1,7 +1,9 @@
 // ransac_hf on OpenCL: ORB-SLAM2's FindHomography + FindFundamental over the same sample sets.
 // Needs hf_math.cl before it (the host concatenates) and the double normalize kernel.
 //   1. hypotheses:   one work-item per (iteration, model): DLT H21/H12 or 8-point F21 (double);
-//                    global size 2 * ceil(iterations / local size) * local size.
+//                    global size 2 * ceil(iterations / local size) * local size. On CPUs the
+//                    runner uses ransac_lanes.cl's hypotheses_lanes instead (the same outputs,
+//                    several iterations per work-item in vector lanes).
 //   2. score_hf:     one work-item per (block of matches, block of iterations): CheckHomography and
 //                    CheckFundamental fused, SVW matches at a time in explicit vectors (PoCL does
 //                    not vectorize a work-item loop that holds loops, so the kernel does it itself);

@@ -318,6 +318,41 @@ HF_FN int null_space_is_1d_8x9(const double *A)
     return 1;
 }
 
+// The DLT's normal matrix M = A^T A (9x9, row-major) of 8 normalized point pairs a, b (u,v
+// interleaved), for T = double or, in ransac_lanes.cl, a double vector (one hypothesis per lane).
+// From its block structure instead of 16 rank-one updates (81 flop each): with p = (u1, v1, 1) the
+// DLT rows are (0, -p, v2 p) and (p, 0, -u2 p), so M = [B 0 -Cu; 0 B -Cv; -Cu -Cv D] with
+// B = sum p p^T, Cu = sum u2 p p^T, Cv = sum v2 p p^T, D = sum (u2^2 + v2^2) p p^T: 4 symmetric 3x3
+// sums (~30 flop per point), packed (00, 01, 02, 11, 12, 22).
+#define DLT_NORMAL_MATRIX(T, a, b, M)                                                                  \
+    {                                                                                                  \
+        T B_[6], Cu_[6], Cv_[6], D_[6];                                                                \
+        for (int k = 0; k < 6; k++) { B_[k] = (T)0.0; Cu_[k] = (T)0.0; Cv_[k] = (T)0.0; D_[k] = (T)0.0; } \
+        for (int i = 0; i < 8; i++) {                                                                  \
+            const T u1 = (a)[2 * i], v1 = (a)[2 * i + 1], u2 = (b)[2 * i], v2 = (b)[2 * i + 1];        \
+            const T w = u2 * u2 + v2 * v2;                                                             \
+            const T pp[6] = {u1 * u1, u1 * v1, u1, v1 * v1, v1, (T)1.0};                               \
+            for (int k = 0; k < 6; k++) {                                                              \
+                B_[k] += pp[k];                                                                        \
+                Cu_[k] += u2 * pp[k];                                                                  \
+                Cv_[k] += v2 * pp[k];                                                                  \
+                D_[k] += w * pp[k];                                                                    \
+            }                                                                                          \
+        }                                                                                              \
+        for (int i = 0; i < 81; i++) (M)[i] = (T)0.0;                                                  \
+        for (int i = 0; i < 3; i++)                                                                    \
+            for (int j = 0; j < 3; j++) {                                                              \
+                const int k = i <= j ? (i == 0 ? j : i + j + 1) : (j == 0 ? i : i + j + 1);            \
+                (M)[9 * i + j] = B_[k];                                                                \
+                (M)[9 * (3 + i) + 3 + j] = B_[k];                                                      \
+                (M)[9 * (6 + i) + 6 + j] = D_[k];                                                      \
+                (M)[9 * i + 6 + j] = -Cu_[k];                                                          \
+                (M)[9 * (6 + i) + j] = -Cu_[k];                                                        \
+                (M)[9 * (3 + i) + 6 + j] = -Cv_[k];                                                    \
+                (M)[9 * (6 + i) + 3 + j] = -Cv_[k];                                                    \
+            }                                                                                          \
+    }
+
 // Hn (the DLT's unit null vector, usable if ok) -> H21 = inv(T2) Hn T1, H12 = inv(H21); returns
 // the validity (ok and Hn not singular). Also the last step of the CPU lane kernel (ransac_lanes.cl).
 HF_FN int homography_from_null_vector(const double *h, int ok, const double *par1, const double *par2,
@@ -349,35 +384,8 @@ HF_FN int homography_from_null_vector(const double *h, int ok, const double *par
 HF_FN int homography_hypothesis(const double *a, const double *b, const double *par1, const double *par2,
                                 double *H21, double *H12)
 {
-    // M = A^T A from its block structure instead of 16 rank-one updates (81 flop each): with
-    // p = (u1, v1, 1) the DLT rows are (0, -p, v2 p) and (p, 0, -u2 p), so
-    // M = [B 0 -Cu; 0 B -Cv; -Cu -Cv D] with B = sum p p^T, Cu = sum u2 p p^T, Cv = sum v2 p p^T,
-    // D = sum (u2^2 + v2^2) p p^T: 4 symmetric 3x3 sums (~30 flop per point).
-    double M[81], h[9], B[6], Cu[6], Cv[6], D[6];
-    for (int k = 0; k < 6; k++) { B[k] = 0.0; Cu[k] = 0.0; Cv[k] = 0.0; D[k] = 0.0; }
-    for (int i = 0; i < 8; i++) {
-        const double u1 = a[2 * i], v1 = a[2 * i + 1], u2 = b[2 * i], v2 = b[2 * i + 1];
-        const double w = u2 * u2 + v2 * v2;
-        const double pp[6] = {u1 * u1, u1 * v1, u1, v1 * v1, v1, 1.0};  // (00, 01, 02, 11, 12, 22)
-        for (int k = 0; k < 6; k++) {
-            B[k] += pp[k];
-            Cu[k] += u2 * pp[k];
-            Cv[k] += v2 * pp[k];
-            D[k] += w * pp[k];
-        }
-    }
-    for (int i = 0; i < 81; i++) M[i] = 0.0;
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) {
-            const int k = i <= j ? (i == 0 ? j : i + j + 1) : (j == 0 ? i : i + j + 1);  // packed (i, j)
-            M[9 * i + j] = B[k];
-            M[9 * (3 + i) + 3 + j] = B[k];
-            M[9 * (6 + i) + 6 + j] = D[k];
-            M[9 * i + 6 + j] = -Cu[k];
-            M[9 * (6 + i) + j] = -Cu[k];
-            M[9 * (3 + i) + 6 + j] = -Cv[k];
-            M[9 * (6 + i) + 3 + j] = -Cv[k];
-        }
+    double M[81], h[9];
+    DLT_NORMAL_MATRIX(double, a, b, M)
     const int ok = smallest_eigvec(M, 9, h);
     return homography_from_null_vector(h, ok, par1, par2, H21, H12);
 }

@@ -93,6 +93,28 @@ inline void fundamental_to_scoring(const double *F, const double *p1, const doub
     }
 }
 
+// One iteration's models into models_d (md: H21, H12, F21 in pixels) and models_s (ms: the same in
+// scoring coordinates at unit norm); the hypotheses kernels' common last step.
+inline void store_homographies(const double *H21, const double *H12, const double *p1, const double *p2,
+                               const double sigma, __global double *md, __global SREAL *ms)
+{
+    double S[9];
+    for (int k = 0; k < 9; k++) { md[k] = H21[k]; md[9 + k] = H12[k]; }
+    homography_to_scoring(H21, p1, p2, sigma, S);
+    store_unit(S, ms);
+    homography_to_scoring(H12, p2, p1, sigma, S);
+    store_unit(S, ms + 9);
+}
+
+inline void store_fundamental(const double *F21, const double *p1, const double *p2, const double sigma,
+                              __global double *md, __global SREAL *ms)
+{
+    double S[9];
+    for (int k = 0; k < 9; k++) md[18 + k] = F21[k];
+    fundamental_to_scoring(F21, p1, p2, sigma, S);
+    store_unit(S, ms + 18);
+}
+
 // models_d: per iteration H21, H12, F21 in pixels (27 doubles, what the job returns);
 // models_s: the same three in scoring coordinates at unit norm, as SREAL; valid: (H, F) flags.
 __kernel void hypotheses(__global const double *restrict pn, const int n, __global const double *restrict params,
@@ -106,7 +128,7 @@ __kernel void hypotheses(__global const double *restrict pn, const int n, __glob
     const int model = wg & 1;
     const int it = (wg >> 1) * lsz + get_local_id(0);
     if (it >= iterations) return;
-    double a[16], b[16], p1[4], p2[4], M1[9], M2[9], S[9];
+    double a[16], b[16], p1[4], p2[4], M1[9], M2[9];
     for (int j = 0; j < 8; j++) {
         const int idx = sets[it * 8 + j];
         a[2 * j] = pn[2 * idx];
@@ -118,19 +140,11 @@ __kernel void hypotheses(__global const double *restrict pn, const int n, __glob
     __global double *md = models_d + 27 * it;
     __global SREAL *ms = models_s + 27 * it;
     if (model == 0) {
-        const int vh = homography_hypothesis(a, b, p1, p2, M1, M2);
-        for (int k = 0; k < 9; k++) { md[k] = M1[k]; md[9 + k] = M2[k]; }
-        homography_to_scoring(M1, p1, p2, sigma, S);
-        store_unit(S, ms);
-        homography_to_scoring(M2, p2, p1, sigma, S);
-        store_unit(S, ms + 9);
-        valid[2 * it] = vh;
+        valid[2 * it] = homography_hypothesis(a, b, p1, p2, M1, M2);
+        store_homographies(M1, M2, p1, p2, sigma, md, ms);
     } else {
-        const int vf = fundamental_hypothesis(a, b, p1, p2, M1);
-        for (int k = 0; k < 9; k++) md[18 + k] = M1[k];
-        fundamental_to_scoring(M1, p1, p2, sigma, S);
-        store_unit(S, ms + 18);
-        valid[2 * it + 1] = vf;
+        valid[2 * it + 1] = fundamental_hypothesis(a, b, p1, p2, M1);
+        store_fundamental(M1, p1, p2, sigma, md, ms);
     }
 }
 

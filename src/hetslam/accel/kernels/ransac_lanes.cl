@@ -3,7 +3,7 @@
 // work-item loop that holds loops), so here the same algorithm runs on HV = double<HVW> lanes:
 // every branch of hf_math.cl's solver is a select, every loop that stops early runs until all
 // lanes have stopped, each lane keeping the value it stopped at. Needs hf_math.cl (for the scalar
-// steps after the solve, per lane) and ransac.cl (homography_to_scoring, store_unit) before it.
+// steps after the solve, per lane) and ransac.cl (store_homographies, store_fundamental) before it.
 // Host-defined: HVW (2, 4, 8 or 16 lanes), HV (double<HVW>), HM (long<HVW>: what comparing two
 // HV gives, -1 for true in each lane).
 //
@@ -183,36 +183,6 @@ inline HM smallest_eigvec_checked_v(HV *M, const int n, HV *out, const int check
     return ok;
 }
 
-// The DLT normal matrix of homography_hypothesis (its 3x3 blocks), lane-wise.
-inline void homography_normal_matrix_v(const HV *a, const HV *b, HV *M)
-{
-    HV B[6], Cu[6], Cv[6], D[6];
-    for (int k = 0; k < 6; k++) { B[k] = (HV)0.0; Cu[k] = (HV)0.0; Cv[k] = (HV)0.0; D[k] = (HV)0.0; }
-    for (int i = 0; i < 8; i++) {
-        const HV u1 = a[2 * i], v1 = a[2 * i + 1], u2 = b[2 * i], v2 = b[2 * i + 1];
-        const HV w = u2 * u2 + v2 * v2;
-        const HV pp[6] = {u1 * u1, u1 * v1, u1, v1 * v1, v1, (HV)1.0};
-        for (int k = 0; k < 6; k++) {
-            B[k] += pp[k];
-            Cu[k] += u2 * pp[k];
-            Cv[k] += v2 * pp[k];
-            D[k] += w * pp[k];
-        }
-    }
-    for (int i = 0; i < 81; i++) M[i] = (HV)0.0;
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) {
-            const int k = i <= j ? (i == 0 ? j : i + j + 1) : (j == 0 ? i : i + j + 1);
-            M[9 * i + j] = B[k];
-            M[9 * (3 + i) + 3 + j] = B[k];
-            M[9 * (6 + i) + 6 + j] = D[k];
-            M[9 * i + 6 + j] = -Cu[k];
-            M[9 * (6 + i) + j] = -Cu[k];
-            M[9 * (3 + i) + 6 + j] = -Cv[k];
-            M[9 * (6 + i) + 3 + j] = -Cv[k];
-        }
-}
-
 // A^T A of the 8-point system (rows (u2 u1, u2 v1, u2, v2 u1, v2 v1, v2, u1, v1, 1)), lane-wise.
 inline void fundamental_normal_matrix_v(const HV *a, const HV *b, HV *M)
 {
@@ -248,7 +218,7 @@ __kernel void hypotheses_lanes(__global const double *restrict pn, const int n, 
             V_LANE(b[2 * j + 1], l) = pn[2 * (n + idx) + 1];
         }
     }
-    homography_normal_matrix_v(a, b, M);
+    DLT_NORMAL_MATRIX(HV, a, b, M)
     const HM ok_h = smallest_eigvec_checked_v(M, 9, h, 1);
     fundamental_normal_matrix_v(a, b, M);
     const HM ok_f = smallest_eigvec_checked_v(M, 9, f, 1);
@@ -264,20 +234,12 @@ __kernel void hypotheses_lanes(__global const double *restrict pn, const int n, 
     for (int k = 0; k < 4; k++) { p1[k] = params[k]; p2[k] = params[4 + k]; }
     for (int l = 0; l < HVW && first + l < iterations; l++) {
         const int it = first + l;
-        double hs[9], fs[9], H21[9], H12[9], F21[9], S[9];
+        double hs[9], fs[9], H21[9], H12[9], F21[9];
         for (int k = 0; k < 9; k++) { hs[k] = V_LANE(h[k], l); fs[k] = V_LANE(f[k], l); }
-        const int vh = homography_from_null_vector(hs, M_LANE(ok_h, l) != 0, p1, p2, H21, H12);
-        fundamental_from_rank2(fs, p1, p2, F21);
-        __global double *md = models_d + 27 * it;
-        __global SREAL *ms = models_s + 27 * it;
-        for (int k = 0; k < 9; k++) { md[k] = H21[k]; md[9 + k] = H12[k]; md[18 + k] = F21[k]; }
-        homography_to_scoring(H21, p1, p2, sigma, S);
-        store_unit(S, ms);
-        homography_to_scoring(H12, p2, p1, sigma, S);
-        store_unit(S, ms + 9);
-        fundamental_to_scoring(F21, p1, p2, sigma, S);
-        store_unit(S, ms + 18);
-        valid[2 * it] = vh;
+        valid[2 * it] = homography_from_null_vector(hs, M_LANE(ok_h, l) != 0, p1, p2, H21, H12);
         valid[2 * it + 1] = M_LANE(ok_f, l) != 0;
+        fundamental_from_rank2(fs, p1, p2, F21);
+        store_homographies(H21, H12, p1, p2, sigma, models_d + 27 * it, models_s + 27 * it);
+        store_fundamental(F21, p1, p2, sigma, models_d + 27 * it, models_s + 27 * it);
     }
 }

@@ -45,3 +45,6 @@ def test_ate_within_one_percent_of_distance(kitti_run):
     assert (out / "trajectory.png").stat().st_size > 0
     for name in ("trajectory.tum", "keyframes.tum", "map.ply", "timing.md", "timing.json"):
         assert (out / name).stat().st_size > 0
+    t = json.loads((out / "timing.json").read_text())["throughput"]
+    assert t["frames"] == 160 and t["video_s"] > 15.0  # 160 frames of KITTI at ~10 frames/s
+    assert t["wall_s"] > 0 and t["realtime_factor"] == t["video_s"] / t["wall_s"]

@@ -53,8 +53,19 @@ def summarize(samples: list[dict[str, float]], keys: list[str]) -> dict[str, dic
     return out
 
 
+def throughput(timestamps: np.ndarray, wall_s: float | None) -> dict:
+    """frames, wall_s, fps and realtime_factor (the video's duration / wall time; >= 1 keeps up with
+    the camera). The video lasts from its first frame to one median frame interval past its last."""
+    stamps = np.asarray(timestamps, np.float64)
+    n = len(stamps)
+    duration = float(stamps[-1] - stamps[0] + np.median(np.diff(stamps))) if n > 1 else None
+    ok = wall_s is not None and wall_s > 0
+    return {"frames": n, "wall_s": wall_s, "video_s": duration, "fps": n / wall_s if ok else None,
+            "realtime_factor": duration / wall_s if ok and duration is not None else None}
+
+
 def timing_report(tracking: list[dict[str, float]], mapping: list[dict[str, float]],
-                  loop_closing: list[dict[str, float]] | None = None) -> dict:
+                  loop_closing: list[dict[str, float]] | None = None, run_throughput: dict | None = None) -> dict:
     report = {
         "tracking": summarize(tracking, [k for k, _ in TRACKING_BLOCKS]),
         "local_mapping": summarize(mapping, [k for k, _ in MAPPING_BLOCKS]),
@@ -63,6 +74,8 @@ def timing_report(tracking: list[dict[str, float]], mapping: list[dict[str, floa
     }
     if loop_closing is not None:
         report["loop_closing"] = summarize(loop_closing, [k for k, _ in LOOP_BLOCKS])
+    if run_throughput is not None:
+        report["throughput"] = run_throughput
     return report
 
 
@@ -84,6 +97,11 @@ def timing_markdown(report: dict) -> str:
     if w and w["count"]:
         lines += ["", f"Frames also waited for a busy mapper before inserting a keyframe (offline mode, not counted "
                       f"above): mean {w['mean_ms']:.2f} ms, median {w['median_ms']:.2f} ms per frame."]
+    t = report.get("throughput")
+    if t and t["fps"] is not None:
+        rt = "" if t["realtime_factor"] is None else (f", {t['video_s']:.1f} s of video: realtime factor "
+                                                       f"{t['realtime_factor']:.2f} (>= 1 keeps up with the camera)")
+        lines += ["", f"Throughput: {t['frames']} frames in {t['wall_s']:.1f} s, {t['fps']:.2f} frames/s{rt}."]
     return "\n".join(lines) + "\n"
 
 
@@ -122,7 +140,8 @@ def write_outputs(out: Path, system) -> dict[str, Path]:
     files["states"] = out / "states.csv"
     lc = getattr(system.mapper, "loop_closer", None)
     report = timing_report([r.timings_ms for r in system.records], system.mapper.timings,
-                           lc.timings if lc is not None else None)
+                           lc.timings if lc is not None else None,
+                           throughput([r.timestamp for r in system.records], system.wall_s))
     (out / "timing.json").write_text(json.dumps(report, indent=2))
     if lc is not None:
         (out / "loops.json").write_text(json.dumps([dataclasses.asdict(r) for r in lc.loops], indent=2, default=_plain))

@@ -89,6 +89,9 @@ class SlamSystem:
         if load_map is not None:
             self._adopt_loaded_map(load_map)
         self.records: list[FrameRecord] = []
+        # wall time from the first frame handed in to the end of finish(): the run's throughput
+        self._started: float | None = None
+        self._finished: float | None = None
         self._error: BaseException | None = None
         if self.concurrent:
             from hetslam.system.mapper_process import MapperProcess
@@ -144,6 +147,8 @@ class SlamSystem:
 
     # ---- tracker side ------------------------------------------------------------------------
     def process(self, index: int, timestamp: float, image: np.ndarray) -> TrackResult:
+        if self._started is None:
+            self._started = time.perf_counter()
         self._check_mapper()
         updates = self._proc.drain() if self._proc is not None else self.to_tracker.drain()
         for msg in updates:
@@ -172,7 +177,15 @@ class SlamSystem:
                 self.mapper = result
         else:
             self._run_mapper_now()
+        self._finished = time.perf_counter()
         self._check_mapper()
+
+    @property
+    def wall_s(self) -> float | None:
+        """Seconds from the first frame to the end of finish() (None before a frame was processed)."""
+        if self._started is None:
+            return None
+        return (self._finished if self._finished is not None else time.perf_counter()) - self._started
 
     def close(self) -> None:
         """Stop the mapper; after an interruption first take back what it mapped, so outputs keep it."""

@@ -10,6 +10,7 @@ from pathlib import Path
 from hetslam.errors import DatasetError
 from hetslam.system.run import RunSummary, run_dataset
 from hetslam.system.slam import MODES
+from hetslam.tracking.extraction import ORB_BACKENDS
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -22,6 +23,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mode", choices=MODES, default="offline",
                    help="offline (default): mapper concurrent, a needed keyframe waits for it; realtime: never wait "
                         "(live input); sync: map each keyframe before the next frame (repeatable runs)")
+    p.add_argument("--accel", choices=ORB_BACKENDS, default="auto",
+                   help="where ORB extraction runs, in this process: auto (default: the fastest backend found, "
+                        "measured at start-up), numpy (the reference), opencl, cuda")
     p.add_argument("--stop-on-bad-frame", action="store_true", help="stop at an unreadable frame instead of skipping it")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--eval", action="store_true", help="evaluate against the dataset's ground truth afterwards")
@@ -85,7 +89,7 @@ def cmd_run(args) -> int:
                     max_frames=args.max_frames, stop_on_bad_frame=args.stop_on_bad_frame,
                     progress=not args.no_progress, loop_closing=not args.no_loop_closing,
                     relocalization=not args.no_relocalization, vocabulary=args.vocabulary, save_map=args.save_map,
-                    load_map=args.load_map, localize_only=args.localize_only)
+                    load_map=args.load_map, localize_only=args.localize_only, accel=args.accel)
     _print_summary(s)
     if args.eval:
         if s.groundtruth is None:

@@ -97,6 +97,11 @@ def timing_markdown(report: dict) -> str:
     if w and w["count"]:
         lines += ["", f"Frames also waited for a busy mapper before inserting a keyframe (offline mode, not counted "
                       f"above): mean {w['mean_ms']:.2f} ms, median {w['median_ms']:.2f} ms per frame."]
+    orb = report.get("accel", {}).get("orb_extract")
+    if orb:
+        dev = f" ({orb['device']})" if orb["device"] else ""
+        lines += ["", f"ORB extraction ran on {orb['backend']}{dev} (--accel {orb['requested']}: {orb['why']})."
+                      + (f" Fell back to the reference: {orb['fallback']}." if orb.get("fallback") else "")]
     t = report.get("throughput")
     if t and t["fps"] is not None:
         rt = "" if t["realtime_factor"] is None else (f", {t['video_s']:.1f} s of video: realtime factor "
@@ -142,6 +147,8 @@ def write_outputs(out: Path, system) -> dict[str, Path]:
     report = timing_report([r.timings_ms for r in system.records], system.mapper.timings,
                            lc.timings if lc is not None else None,
                            throughput([r.timestamp for r in system.records], system.wall_s))
+    report["accel"] = {"orb_extract": dict(system.tracker.orb_choice.as_dict(),
+                                           fallback=system.tracker.extractor.fallback or system.tracker.init_extractor.fallback)}
     (out / "timing.json").write_text(json.dumps(report, indent=2))
     if lc is not None:
         (out / "loops.json").write_text(json.dumps([dataclasses.asdict(r) for r in lc.loops], indent=2, default=_plain))

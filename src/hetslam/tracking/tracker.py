@@ -6,6 +6,7 @@ mapper's changes, and new keyframes / the initial map leave through the `emit` c
 
 from __future__ import annotations
 
+import logging
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -16,15 +17,18 @@ import numpy as np
 
 from hetslam.camera import PinholeCamera
 from hetslam.errors import HetslamError
-from hetslam.features import ORBExtractor, match_by_descriptors, search_by_projection, search_for_initialization
+from hetslam.features import match_by_descriptors, search_by_projection, search_for_initialization
 from hetslam.initializer import initialize
 from hetslam.map import TRACKER, IdAllocator, InitialMap, Map, MapUpdate, NewKeyFrame, ResetMap, ScalePyramid
 from hetslam.map.entities import KeypointsView, grid_of
 from hetslam.optimize import optimize_pose
+from hetslam.tracking.extraction import JobExtractor, choose_orb_backend
 from hetslam.tracking.frame import Frame
 from hetslam.tracking.initial_map import InitialMapError, build_initial_map, keyframe_from_frame
 from hetslam.map.projection import project_points
 from hetslam.tracking.state import TrackingState, TrackResult
+
+log = logging.getLogger("hetslam.tracking")
 
 TH_HIGH = 100
 TH_LOW = 50
@@ -55,6 +59,8 @@ class TrackerConfig:
     # fighting the mapper for the cores than they gained (KITTI, offline mode: ORB extraction median
     # 112 -> 84 ms with both versions started together on a loaded 2-core box; no change in sync mode).
     opencv_threads: int | None = 1
+    # where ORB extraction runs (tracking/extraction.py): auto | numpy | opencl | cuda
+    accel: str = "auto"
 
 
 class Tracker:
@@ -81,11 +87,13 @@ class Tracker:
         # Offline runs pass a wait: a needed keyframe waits for a busy mapper instead of being skipped
         self.wait_for_mapper = wait_for_mapper
         self.pyramid = ScalePyramid(config.scale_factor, config.n_levels)
-        self.extractor = ORBExtractor(config.n_features, config.scale_factor, config.n_levels,
-                                      config.ini_th_fast, config.min_th_fast)
+        orb = (config.n_features, config.scale_factor, config.n_levels, config.ini_th_fast, config.min_th_fast)
+        self.orb_choice = choose_orb_backend(config.accel, orb, camera.width, camera.height)
+        self.extractor = JobExtractor(self.orb_choice, orb)
         # ORB-SLAM2 initializes with twice the features for a denser first map
-        self.init_extractor = ORBExtractor(2 * config.n_features, config.scale_factor, config.n_levels,
-                                           config.ini_th_fast, config.min_th_fast)
+        self.init_extractor = JobExtractor(self.orb_choice, (2 * config.n_features, *orb[1:]))
+        log.info("orb_extract on %s%s: %s", self.orb_choice.backend,
+                 f" ({self.orb_choice.device})" if self.orb_choice.device else "", self.orb_choice.why)
         self.kf_ids = IdAllocator(TRACKER)
         self.point_ids = IdAllocator(TRACKER)
         self.reset()
@@ -169,7 +177,7 @@ class Tracker:
              "waiting_for_mapper": self._waited * 1e3},
         )
 
-    def _make_frame(self, index: int, timestamp: float, image: np.ndarray, extractor: ORBExtractor) -> Frame:
+    def _make_frame(self, index: int, timestamp: float, image: np.ndarray, extractor: JobExtractor) -> Frame:
         kp = extractor.extract(image)
         uvu = self.camera.undistort(kp.uv)
         return Frame(index, timestamp, kp.uv, uvu, kp.octave.astype(np.int64), kp.angle, kp.desc)

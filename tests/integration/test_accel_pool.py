@@ -11,8 +11,9 @@ import time
 
 import numpy as np
 import pytest
+from needs import import_or_skip
 
-zenoh = pytest.importorskip("zenoh", reason="eclipse-zenoh (the 'services' extra) is not installed")
+zenoh = import_or_skip("zenoh", "zenoh", "eclipse-zenoh (the 'services' extra) is not installed")
 
 from zenoh_procs import client_session, start_router, start_worker  # noqa: E402
 

@@ -9,8 +9,9 @@ import time
 
 import numpy as np
 import pytest
+from needs import import_or_skip
 
-zenoh = pytest.importorskip("zenoh", reason="eclipse-zenoh (the 'services' extra) is not installed")
+zenoh = import_or_skip("zenoh", "zenoh", "eclipse-zenoh (the 'services' extra) is not installed")
 
 from hetslam.store import PoseRecord, SqliteStore  # noqa: E402
 from hetslam.transport import codec, keys  # noqa: E402

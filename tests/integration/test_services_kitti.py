@@ -19,8 +19,9 @@ import time
 from pathlib import Path
 
 import pytest
+from needs import import_or_skip
 
-pytest.importorskip("zenoh", reason="eclipse-zenoh (the 'services' extra) is not installed")
+import_or_skip("zenoh", "zenoh", "eclipse-zenoh (the 'services' extra) is not installed")
 httpx = pytest.importorskip("httpx", reason="httpx is not installed")
 
 from hetslam.eval import evaluate  # noqa: E402

@@ -6,8 +6,9 @@ import time
 
 import numpy as np
 import pytest
+from needs import import_or_skip
 
-zenoh = pytest.importorskip("zenoh", reason="eclipse-zenoh (the 'services' extra) is not installed")
+zenoh = import_or_skip("zenoh", "zenoh", "eclipse-zenoh (the 'services' extra) is not installed")
 pytest.importorskip("fastapi", reason="fastapi (the 'services' extra) is not installed")
 import httpx  # noqa: E402
 from fastapi.testclient import TestClient  # noqa: E402

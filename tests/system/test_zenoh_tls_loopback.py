@@ -12,8 +12,9 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from needs import import_or_skip
 
-zenoh = pytest.importorskip("zenoh")
+zenoh = import_or_skip("zenoh", "zenoh", "eclipse-zenoh (the 'services' extra) is not installed")
 REPO = Path(__file__).resolve().parents[2]
 TLS = REPO / "docker" / "tls"
 

@@ -1,12 +1,16 @@
 """Shared helpers of the accel tests: which backends run here, and how results are compared."""
 
 import numpy as np
+import pytest
 
-from hetslam.accel import backend_unavailable_reason, fpga_backend
+from hetslam.accel import fpga_backend
 
 fpga_backend.configure(emulate=True)  # no FPGA here: the FPGA variant runs on PoCL, its emulator
 
-DEVICE_BACKENDS = [b for b in ("opencl", "fpga", "cuda") if backend_unavailable_reason(b) is None]
+# Every device backend is a parameter, whether or not it has a device here: one that has none
+# skips with the reason at set-up (conftest's needs_backend marker), or fails under HETSLAM_REQUIRE,
+# instead of vanishing from the parameter list.
+DEVICE_BACKENDS = [pytest.param(b, marks=pytest.mark.needs_backend(b), id=b) for b in ("opencl", "fpga", "cuda")]
 
 
 def assert_same_ransac(ref, got, n):

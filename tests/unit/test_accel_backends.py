@@ -16,7 +16,7 @@ from hetslam.accel import (
 )  # fmt: skip
 from hetslam.accel.scenes import two_view_scene
 
-needs_device = pytest.mark.skipif(not DEVICE_BACKENDS, reason="no OpenCL/CUDA device on this machine")
+needs_opencl = pytest.mark.needs_backend("opencl")
 warnings.filterwarnings("ignore", message="Non-empty compiler output")
 
 
@@ -30,7 +30,6 @@ def _both_or_error(job, backend):
     return ref, run_job(job, backend=backend), None
 
 
-@needs_device
 @pytest.mark.parametrize("backend", DEVICE_BACKENDS)
 @pytest.mark.parametrize("planar,outliers,noise", [(0.0, 0.0, 1.0), (1.0, 0.2, 0.5), (0.95, 0.5, 1.0), (0.0, 0.3, 1.0)])
 def test_backend_matches_reference_on_scenes(backend, planar, outliers, noise):
@@ -41,7 +40,6 @@ def test_backend_matches_reference_on_scenes(backend, planar, outliers, noise):
     assert got.backend == backend and got.kernel_ms is not None and got.kernel_ms > 0
 
 
-@needs_device
 @pytest.mark.parametrize("backend", DEVICE_BACKENDS)
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
@@ -60,7 +58,6 @@ def test_property_backend_matches_reference(backend, n, planar, outliers, sigma,
         assert_same_ransac(ref, got, n)
 
 
-@needs_device
 @pytest.mark.parametrize("backend", DEVICE_BACKENDS)
 @pytest.mark.parametrize("n1,n2", [(2048, 2048), (1024, None), (2, 4096), (4096, 3)])
 def test_normalize_matches_reference(backend, n1, n2):
@@ -89,14 +86,14 @@ def test_list_devices_and_capabilities_round_trip():
         assert (b in backends) == (backend_unavailable_reason(b) is None)
 
 
-@needs_device
+@needs_opencl
 def test_device_setup_is_cached_once_per_process():
     from hetslam.accel import opencl_backend
 
     assert opencl_backend.get_runner() is opencl_backend.get_runner()
 
 
-@pytest.mark.skipif(backend_unavailable_reason("opencl") is not None, reason="no OpenCL CPU device to build with")
+@pytest.mark.needs_backend("fpga")  # emulated: the FPGA variant built on a CPU OpenCL device
 def test_fpga_backend_loads_an_offline_program_binary(tmp_path):
     binary = fpga_backend.build_emulator_binary(tmp_path / "hetslam_accel.aocx")
     assert binary.stat().st_size > 0
@@ -136,7 +133,7 @@ CUDA_WHY = backend_unavailable_reason("cuda")
 
 
 @pytest.mark.gpu
-@pytest.mark.skipif(CUDA_WHY is not None, reason=f"cuda backend unavailable: {CUDA_WHY}")
+@pytest.mark.needs_backend("cuda")
 def test_cuda_matches_reference():
     x1, x2, _ = two_view_scene(2000, planar=0.3, outliers=0.2, seed=1)
     job = RansacJob(x1, x2, iterations=200, seed=0)
@@ -186,7 +183,6 @@ def test_cli_ransac_normalize_devices(tmp_path, capsys):
         _cli(["accel", "ransac", str(p1)], capsys)
 
 
-@needs_device
 @pytest.mark.parametrize("backend", DEVICE_BACKENDS)
 def test_sample_sets_in_any_memory_order_reach_the_device_as_given(backend):
     x1, x2, _ = two_view_scene(300, planar=0.0, outliers=0.2, noise_px=1.0, seed=4)
@@ -196,7 +192,6 @@ def test_sample_sets_in_any_memory_order_reach_the_device_as_given(backend):
     assert_same_ransac(ref, got, 300)
 
 
-@needs_device
 @pytest.mark.parametrize("backend", DEVICE_BACKENDS)
 def test_consecutive_jobs_differing_in_one_argument_get_their_own_answers(backend):
     """The runner re-sets a kernel's arguments only when they change: jobs that differ only in
@@ -215,7 +210,7 @@ def test_consecutive_jobs_differing_in_one_argument_get_their_own_answers(backen
         assert_same_ransac(run_job(job), run_job(job, backend=backend), 400)
 
 
-@pytest.mark.skipif(backend_unavailable_reason("opencl") is not None, reason="no OpenCL device")
+@needs_opencl
 def test_zero_copy_and_upload_paths_give_the_same_answers():
     """On a CPU device that computes in host memory (PoCL) a job's input is written straight into a
     USE_HOST_PTR buffer; elsewhere it is uploaded. Both paths, on the same device, give bitwise the
@@ -238,7 +233,7 @@ def test_zero_copy_and_upload_paths_give_the_same_answers():
         assert_same_ransac(run_job(job), b, n)
 
 
-@pytest.mark.skipif(backend_unavailable_reason("opencl") is not None, reason="no OpenCL device")
+@needs_opencl
 def test_lane_and_scalar_hypotheses_kernels_choose_alike():
     """On CPUs the hypotheses run hyp_lanes iterations per work-item (ransac_lanes.cl); the scalar
     kernel (GPUs, FPGA) on the same device gives the same choices and scores, iteration counts

@@ -7,6 +7,7 @@ import warnings
 
 import numpy as np
 import pytest
+from needs import backend_missing, skip_or_fail
 
 from hetslam.accel import reference as R
 from hetslam.accel.kernel_sources import kernel_text
@@ -48,7 +49,15 @@ def _device():
 
 
 DEV = _device()
-pytestmark = pytest.mark.skipif(DEV is None, reason="no OpenCL device with double precision on this machine")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _double_precision_device():
+    """Every test here runs .cl code on DEV: without a working OpenCL device with double precision
+    they skip with the reason, or fail under HETSLAM_REQUIRE=opencl."""
+    if DEV is None:
+        why = backend_missing("opencl") or "the working OpenCL devices have no double precision (cl_khr_fp64)"
+        skip_or_fail("opencl", f"no OpenCL device with double precision: {why}")
 
 
 @pytest.fixture(scope="module")

@@ -74,10 +74,16 @@ def test_bad_normalize_jobs(backend):
 def test_unknown_backend_device_and_job():
     with pytest.raises(AccelJobError, match="unknown accel backend"):
         run_job(RansacJob(X1, X2, seed=0), backend="tpu")
-    with pytest.raises(AccelJobError, match="no device named"):
-        run_job(RansacJob(X1, X2, seed=0), backend="opencl", device="no such device")
+    with pytest.raises(AccelJobError, match="numpy backend has one device"):
+        run_job(RansacJob(X1, X2, seed=0), backend="numpy", device="no such device")
     with pytest.raises(AccelJobError, match="not an accel job"):
         run_job("ransac", backend="numpy")
+
+
+@pytest.mark.needs_backend("opencl")
+def test_unknown_device_names_the_devices_found():
+    with pytest.raises(AccelJobError, match="no device named 'no such device'; found"):
+        run_job(RansacJob(X1, X2, seed=0), backend="opencl", device="no such device")
 
 
 def _scene_faults():

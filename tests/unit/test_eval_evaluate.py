@@ -2,7 +2,6 @@
 
 import argparse
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,8 +12,6 @@ from hetslam.eval.cli import add_commands
 from hetslam.io.trajectory import read_trajectory, write_trajectory
 from hetslam.sim import scenario_poses
 
-SHARED = Path(__file__).resolve().parents[2] / ".." / "shared"
-KITTI07 = SHARED / "datasets" / "kitti07-000-159"
 
 
 def perturbed(T_gt, offset, scale=0.37, seed=1):
@@ -52,13 +49,12 @@ def test_known_ate_after_sim3_alignment(tmp_path):
     assert exact["ate_rmse_m"] < 1e-6
 
 
-@pytest.mark.skipif(not KITTI07.is_dir(), reason=f"shared KITTI subset not found at {KITTI07}")
 @pytest.mark.parametrize("fmt", ["tum", "kitti"])
-def test_perturbed_kitti_groundtruth(tmp_path, fmt):
-    stamps, T_gt = read_trajectory(KITTI07 / "groundtruth.txt")
+def test_perturbed_kitti_groundtruth(kitti07, tmp_path, fmt):
+    stamps, T_gt = read_trajectory(kitti07 / "groundtruth.txt")
     est = write_trajectory(tmp_path / f"est.{fmt}", stamps, perturbed(T_gt, 0.5, scale=2.0), fmt)
     for gt_file in ("groundtruth.txt", "groundtruth_kitti_format.txt"):
-        r = evaluate(est, KITTI07 / gt_file)
+        r = evaluate(est, kitti07 / gt_file)
         assert r["matched_poses"] == 160
         assert r["association"] == ("timestamps" if fmt == "tum" and gt_file == "groundtruth.txt" else "index")
         assert r["ate_rmse_m"] == pytest.approx(0.5, rel=0.03)

@@ -1,21 +1,16 @@
 """ORB extraction and initialization matching on two real KITTI frames (seq 07, frames 0 and 1)."""
 
-from pathlib import Path
-
 import cv2
 import numpy as np
 import pytest
 
 from hetslam.features import ORBExtractor, search_by_projection, search_for_initialization
 
-RGB = Path(__file__).resolve().parents[2] / ".." / "shared" / "datasets" / "kitti07-000-159" / "rgb"
-pytestmark = pytest.mark.skipif(not (RGB / "000001.png").exists(), reason=f"KITTI frames not found under {RGB}")
-
 
 @pytest.fixture(scope="module")
-def frames():
+def frames(kitti07):
     ex = ORBExtractor(2000, 1.2, 8, 20, 7)  # ORB-SLAM2's KITTI settings
-    imgs = [cv2.imread(str(RGB / f"{i:06d}.png"), cv2.IMREAD_GRAYSCALE) for i in (0, 1)]
+    imgs = [cv2.imread(str(kitti07 / "rgb" / f"{i:06d}.png"), cv2.IMREAD_GRAYSCALE) for i in (0, 1)]
     return ex, imgs, [ex.extract(im) for im in imgs]
 
 

@@ -10,9 +10,6 @@ from hetslam.errors import DatasetError, FrameError
 from hetslam.io.datasets import open_dataset
 from hetslam.io.trajectory import read_trajectory, write_trajectory
 
-SHARED = Path(__file__).resolve().parents[2] / ".." / "shared"
-KITTI07 = SHARED / "datasets" / "kitti07-000-159"
-
 
 def image(i, w=64, h=48):
     rng = np.random.default_rng(i)
@@ -152,9 +149,8 @@ def test_unreadable_video_and_missing_path(tmp_path):
         open_dataset(tmp_path / "missing")
 
 
-@pytest.mark.skipif(not KITTI07.is_dir(), reason=f"shared KITTI subset not found at {KITTI07}")
-def test_shared_kitti_subset_opens_as_tum_with_groundtruth():
-    ds = open_dataset(KITTI07)
+def test_shared_kitti_subset_opens_as_tum_with_groundtruth(kitti07):
+    ds = open_dataset(kitti07)
     assert ds.layout == "tum" and len(ds) == 160 and ds.image_size == (1226, 370)
     assert ds.groundtruth_format == "tum"
     stamps, T = read_trajectory(ds.groundtruth_path)

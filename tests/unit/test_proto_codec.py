@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from needs import import_or_skip
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -26,7 +27,7 @@ def test_encode_carries_schema_version_and_round_trips():
 
 
 def test_encoding_string_matches_zenohs_own():
-    zenoh = pytest.importorskip("zenoh")
+    zenoh = import_or_skip("zenoh", "zenoh", "eclipse-zenoh (the 'services' extra) is not installed")
     enc = codec.zenoh_encoding(slam_pb2.Pose)
     assert str(enc) == codec.encoding_of(slam_pb2.Pose)
     assert str(zenoh.Encoding(codec.encoding_of(slam_pb2.Pose))) == str(enc)

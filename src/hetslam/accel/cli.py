@@ -68,16 +68,28 @@ def cmd_normalize(args) -> int:
 
 
 def cmd_devices(args) -> int:
+    import logging
+    import os
+
+    from hetslam.accel import opencl_backend
+
+    if args.reprobe:
+        os.environ["HETSLAM_OPENCL_PROBE"] = "fresh"  # read before the first probe of this process
+    logging.getLogger("hetslam.accel.opencl_probe").setLevel(logging.ERROR)  # listed below instead
     devs = list_devices()
+    bad = opencl_backend.unusable()
     if args.json:
         why = {b: backend_unavailable_reason(b) for b in BACKENDS}
-        json.dump({"devices": [d.to_dict() for d in devs], "unavailable": {b: w for b, w in why.items() if w}}, sys.stdout)
+        json.dump({"devices": [d.to_dict() for d in devs], "unavailable": {b: w for b, w in why.items() if w},
+                   "unusable": [dict(u, backend="opencl") for u in bad]}, sys.stdout)  # fmt: skip
         sys.stdout.write("\n")
         return 0
     for d in devs:
         mem = f"{d.global_mem_bytes / 2**30:.1f} GiB global, {d.local_mem_bytes // 1024} KiB local"
         print(f"{d.backend:7s} {d.type:4s} {d.name}  [{d.vendor}; {d.compute_units} CU; {mem}; "
               f"wg {d.max_work_group_size}; jobs {','.join(d.jobs)}; variant {d.kernel_variant}]")  # fmt: skip
+    for u in bad:
+        print(f"{'opencl':7s} {u['type']:4s} {u['name']}  UNUSABLE (driver {u['driver']}): {u['advice']}  [{u['error']}]")
     for b in BACKENDS:
         w = backend_unavailable_reason(b)
         if w:
@@ -116,8 +128,9 @@ def add_commands(subparsers) -> None:
     common(n)
     n.set_defaults(func=cmd_normalize)
 
-    d = asub.add_parser("devices", help="list every backend's devices with capabilities")
+    d = asub.add_parser("devices", help="list every backend's devices with capabilities, and the unusable ones with why")
     d.add_argument("--json", action="store_true")
+    d.add_argument("--reprobe", action="store_true", help="probe every OpenCL device again (ignore the cached verdicts)")
     d.set_defaults(func=cmd_devices)
 
     b = subparsers.add_parser("bench", help="benchmarks that print tables")

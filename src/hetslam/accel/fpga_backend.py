@@ -5,8 +5,8 @@ attributes (reqd_work_group_size, num_simd_work_items).
 Configuration (the accel-worker config passes these; environment variables are the defaults):
   binary    HETSLAM_FPGA_BINARY   path of the program binary to load (required on a real FPGA:
                                   an FPGA cannot compile OpenCL C at run time)
-  emulate   HETSLAM_FPGA_EMULATE  "1": with no ACCELERATOR device, offer the first CPU OpenCL
-                                  device (PoCL) as the FPGA's emulator, running the FPGA variant
+  emulate   HETSLAM_FPGA_EMULATE  "1": with no ACCELERATOR device, offer the first working CPU
+                                  OpenCL device (PoCL; opencl_probe) as the FPGA's emulator, running the FPGA variant
                                   (from the binary when one is configured, else built from source)
 """
 
@@ -69,6 +69,11 @@ def unavailable_reason() -> str | None:
         return err
     if _named():
         return None
+    if config().emulate:
+        from hetslam.accel import opencl_backend
+
+        why = opencl_backend.unavailable_reason() or "the OpenCL devices that work are not CPUs"
+        return f"no OpenCL ACCELERATOR (FPGA) device found, and no working CPU OpenCL device to emulate one on: {why}"
     return "no OpenCL ACCELERATOR (FPGA) device found; set HETSLAM_FPGA_EMULATE=1 to run the FPGA variant on PoCL"
 
 

@@ -21,6 +21,7 @@ from hetslam.accel.jobs import (
     validate_ransac_inputs,
 )  # fmt: skip
 from hetslam.accel.kernel_sources import NORMALIZE_WG, opencl_program_source
+from hetslam.accel.opencl_probe import usable_devices
 from hetslam.accel.reference import canonical_sets, result_from_device
 
 try:  # pyopencl is a dependency, but an installation without an ICD must still import hetslam.accel
@@ -76,20 +77,10 @@ def device_type_name(dev) -> str:
 
 
 def all_devices() -> list:
-    """Every OpenCL device of every platform ([] when there is no ICD / platform)."""
-    if cl is None:
-        return []
-    try:
-        platforms = cl.get_platforms()
-    except cl.Error:  # "platform not found": no ICD installed
-        return []
-    out = []
-    for p in platforms:
-        try:
-            out.extend(p.get_devices())
-        except cl.Error:
-            continue
-    return out
+    """Every OpenCL device that built and ran a tiny kernel in a child process at discovery
+    (opencl_probe: a listed device may fail every build, or abort the process when it links);
+    [] when there is no ICD / platform."""
+    return usable_devices()
 
 
 def unique_names(devs: list) -> list[str]:

@@ -3,10 +3,17 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+TESTS ?= tests
 
-.PHONY: setup demo test test-fast bench clean
+.PHONY: setup system-packages demo test test-fast bench clean
+
+# The Debian packages outside the venv (PoCL's linker, python3-venv; pocl-opencl-icd warns), one line
+# each, before anything is installed; a missing one stops here with the apt-get line (README).
+system-packages:
+	@PYTHON=$(PYTHON) .ci/system-packages.sh check
 
 $(STAMP): pyproject.toml
+	@PYTHON=$(PYTHON) .ci/system-packages.sh check
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e ".[test,services,dev]"
@@ -17,8 +24,11 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/hetslam demo
 
+# HETSLAM_REQUIRE=data,opencl,zenoh (set by .ci/run) turns the skips for missing data, OpenCL or Zenoh
+# into failures; pytest's exit 5 (no test collected) fails as every non-zero status does.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -rs tests
+	@$(BIN)/python -m pytest -q -rs $(TESTS); rc=$$?; \
+	[ $$rc != 5 ] || echo "make test: pytest collected no tests (exit 5): that is a failure"; exit $$rc
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -rs -m "not slow" tests

@@ -139,7 +139,7 @@ export HETSLAM_DATASET=$DATASET
 
 # The in-process run to compare with (`hetslam run`, same settings), cached per source and dataset:
 # it costs minutes and only changes with the code.
-REF_KEY=$( { find src settings -type f \( -name '*.py' -o -name '*.yaml' -o -name '*.cl' \) -print0 | sort -z | xargs -0 sha1sum; echo "$DATASET"; } | sha1sum | cut -c1-16)
+REF_KEY=$( { find src -type f \( -name '*.py' -o -name '*.yaml' -o -name '*.cl' \) -print0 | sort -z | xargs -0 sha1sum; echo "$DATASET"; } | sha1sum | cut -c1-16)
 REF_DIR="$HETSLAM_CACHE/reference/$REF_KEY"
 REF_PID=
 if [ ! -f "$REF_DIR/trajectory.tum" ]; then

@@ -26,8 +26,6 @@ COPY pyproject.toml README.md /tmp/hetslam-src/
 COPY src /tmp/hetslam-src/src
 RUN pip install --no-deps /tmp/hetslam-src && rm -rf /tmp/hetslam-src
 
-COPY settings /opt/hetslam/settings
-ENV HETSLAM_SETTINGS_DIR=/opt/hetslam/settings
 USER hetslam
 WORKDIR /home/hetslam
 VOLUME /data

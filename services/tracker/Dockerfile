@@ -26,9 +26,6 @@ COPY pyproject.toml README.md /tmp/hetslam-src/
 COPY src /tmp/hetslam-src/src
 RUN pip install --no-deps /tmp/hetslam-src && rm -rf /tmp/hetslam-src
 
-# ORB-SLAM2 camera settings (KITTI, TUM, EuRoC, ...), found by hetslam.io.find_settings
-COPY settings /opt/hetslam/settings
-ENV HETSLAM_SETTINGS_DIR=/opt/hetslam/settings
 USER hetslam
 WORKDIR /home/hetslam
 COPY services/tracker/tracker.py /opt/hetslam/services/tracker/tracker.py

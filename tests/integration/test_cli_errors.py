@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-SETTINGS_OK = Path(__file__).resolve().parents[2] / "settings" / "KITTI04-12.yaml"
+SETTINGS_OK = Path(__file__).resolve().parents[2] / "src" / "hetslam" / "settings" / "KITTI04-12.yaml"
 
 
 def hetslam(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:

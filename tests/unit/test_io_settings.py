@@ -7,7 +7,7 @@ import pytest
 from hetslam.errors import SettingsError
 from hetslam.io.settings import available_settings, find_settings, load_settings
 
-SETTINGS = Path(__file__).resolve().parents[2] / "settings"
+SETTINGS = Path(__file__).resolve().parents[2] / "src" / "hetslam" / "settings"
 
 GOOD = """%YAML:1.0
 Camera.fx: 500.0

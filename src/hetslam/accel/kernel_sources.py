@@ -3,16 +3,18 @@
 from __future__ import annotations
 
 from functools import lru_cache
-from pathlib import Path
+from importlib import resources
 
-KERNEL_DIR = Path(__file__).resolve().parent / "kernels"
+# package data (hetslam/accel/kernels/*.cl|*.cu), read through importlib.resources so an installed
+# wheel finds them as a checkout does
+KERNELS = resources.files("hetslam.accel") / "kernels"
 NORMALIZE_WG = 256  # work-group size of the normalize kernels (power of two)
 FPGA_SIMD = 4  # num_simd_work_items of the FPGA variant (divides NORMALIZE_WG)
 
 
 @lru_cache(maxsize=None)
 def kernel_text(name: str) -> str:
-    return (KERNEL_DIR / name).read_text()
+    return (KERNELS / name).read_text()
 
 
 def _defines(d: dict) -> str:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 from typing import Callable
 
@@ -18,11 +19,15 @@ import cv2
 from hetslam.camera.pinhole import PinholeCamera
 from hetslam.errors import SettingsError
 
-# Where bare settings names ("KITTI04-12") are looked up: an explicit folder, then the repository's
-# top-level settings/ (src/hetslam/io/settings.py -> parents[3] is the repository root). No copy of
-# the files lives inside the package, so there is one source of truth.
+# Where bare settings names ("KITTI04-12") are looked up: an explicit folder, then the files shipped
+# as package data (hetslam/settings/*.yaml, in a checkout and in an installed wheel alike).
 SETTINGS_DIR_ENV = "HETSLAM_SETTINGS_DIR"
-REPO_SETTINGS_DIR = Path(__file__).resolve().parents[3] / "settings"
+
+
+def shipped_settings_dir() -> Path:
+    """The folder of the shipped settings files (package data beside the modules, as the vocabulary).
+    cv2.FileStorage reads file paths, which an installed wheel (unzipped) has."""
+    return Path(str(resources.files("hetslam") / "settings"))
 
 
 @dataclass(frozen=True)
@@ -169,7 +174,7 @@ def settings_dirs() -> list[Path]:
     dirs = []
     if os.environ.get(SETTINGS_DIR_ENV):
         dirs.append(Path(os.environ[SETTINGS_DIR_ENV]))
-    dirs.append(REPO_SETTINGS_DIR)
+    dirs.append(shipped_settings_dir())
     return dirs
 
 

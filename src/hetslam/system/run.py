@@ -11,6 +11,7 @@ from tqdm import tqdm
 
 from hetslam.errors import FrameError, HetslamError, SettingsError
 from hetslam.io import find_settings, load_settings, open_dataset
+from hetslam.system.components import DEFAULTS, SlamOptions
 from hetslam.system.outputs import write_outputs
 from hetslam.system.slam import SlamSystem
 
@@ -44,11 +45,12 @@ def resolve_settings(dataset_root: Path, settings: str | None) -> Path:
 
 def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = None, mode: str = "offline",
                 max_frames: int | None = None, stop_on_bad_frame: bool = False, progress: bool = True,
-                run_job=None, loop_closing: bool = True, relocalization: bool = True, vocabulary=None,
-                save_map: str | Path | None = None, load_map: str | Path | None = None, localize_only: bool = False,
-                **tracker_overrides) -> RunSummary:
+                run_job=None, loop_closing: bool = DEFAULTS.loop_closing, relocalization: bool = DEFAULTS.relocalization,
+                vocabulary=None, save_map: str | Path | None = None, load_map: str | Path | None = None,
+                localize_only: bool = False, accel: str = DEFAULTS.accel, **tracker_overrides) -> RunSummary:
     """vocabulary: a .hsv file (default: the shipped one); save_map: write the final map there;
-    load_map: start from a saved map; localize_only: track against it without mapping (needs load_map)."""
+    load_map: start from a saved map; localize_only: track against it without mapping (needs load_map).
+    The defaults are the services' too (system/components.py)."""
     if localize_only and load_map is None:
         raise HetslamError("--localize-only tracks against a saved map: pass --load-map FILE")
     ds = open_dataset(dataset)
@@ -56,12 +58,11 @@ def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = Non
     cfg = load_settings(settings_path)
     width, height = ds.image_size
     cfg = cfg.with_image_size(width, height)
-    vocab, vocab_name = _vocabulary(vocabulary, needed=loop_closing or relocalization or load_map or save_map)
-    if localize_only:
-        tracker_overrides["localize_only"] = True
-    system = SlamSystem(cfg, run=Path(dataset).name, mode=mode, run_job=run_job, relocalization=relocalization,
-                        loop_closing=loop_closing and not localize_only, vocabulary=vocab, load_map=load_map,
-                        **tracker_overrides)
+    options = SlamOptions(relocalization=relocalization, loop_closing=loop_closing, accel=accel,
+                          localize_only=localize_only, vocabulary=str(vocabulary) if vocabulary is not None else None)
+    system = SlamSystem(cfg, run=Path(dataset).name, mode=mode, run_job=run_job, options=options,
+                        load_map=load_map, need_vocabulary=save_map is not None, **tracker_overrides)
+    vocab, vocab_name = system.vocabulary, system.components.vocabulary_name
     out = Path(out)
     bad, stopped = 0, ""
     n = len(ds) if max_frames is None else min(max_frames, len(ds))
@@ -107,14 +108,3 @@ def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = Non
         relocalizations=sum(a.ok for a in system.relocalizer.attempts) if system.relocalizer is not None else 0,
     )
 
-
-def _vocabulary(path, needed) -> tuple[object | None, str]:
-    """The vocabulary file given (errors name it), else the shipped one when a part needs it."""
-    from hetslam.vocab import default_vocabulary_path, load_vocabulary
-
-    if path is not None:
-        return load_vocabulary(path), Path(path).name
-    if not needed:
-        return None, ""
-    default = default_vocabulary_path()
-    return load_vocabulary(default), default.name

@@ -16,19 +16,9 @@ import numpy as np
 
 from hetslam.io.settings import Settings
 from hetslam.map.messages import MapUpdate
-from hetslam.mapping.local_mapper import LocalMapper
 from hetslam.system.channel import InMemoryChannel
+from hetslam.system.components import DEFAULTS, SlamComponents, SlamOptions
 from hetslam.tracking.state import TrackingState, TrackResult
-from hetslam.tracking.tracker import Tracker, TrackerConfig
-
-
-def tracker_config(settings: Settings, **overrides) -> TrackerConfig:
-    o = settings.orb
-    cfg = TrackerConfig(n_features=o.n_features, scale_factor=o.scale_factor, n_levels=o.n_levels,
-                        ini_th_fast=o.ini_th_fast, min_th_fast=o.min_th_fast, fps=settings.camera.fps)
-    for k, v in overrides.items():
-        setattr(cfg, k, v)
-    return cfg
 
 
 @dataclass
@@ -53,8 +43,12 @@ class SlamSystem:
     "sync" — the mapper processes each keyframe before the next frame (repeatable)."""
 
     def __init__(self, settings: Settings, run: str = "default", mode: str = "offline",
-                 run_job: Callable | None = None, local_ba: bool = True, relocalization: bool = False,
-                 loop_closing: bool = False, vocabulary=None, load_map=None, **tracker_overrides) -> None:
+                 run_job: Callable | None = None, options: SlamOptions = DEFAULTS, vocabulary=None, load_map=None,
+                 need_vocabulary: bool = False, **tracker_overrides) -> None:
+        """options: relocalization, loop closing, local BA, ORB backend (system/components.py, the
+        services' defaults too); vocabulary: a loaded Vocabulary (default: options.vocabulary or the
+        shipped one, loaded when a part needs it, or need_vocabulary: saving the map); load_map: start
+        from a saved map."""
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.settings = settings
@@ -63,29 +57,16 @@ class SlamSystem:
         self.concurrent = mode != "sync"
         self.to_mapper = InMemoryChannel()
         self.to_tracker = InMemoryChannel()
-        # Relocalization, loop closing and a loaded map need the vocabulary (default: the shipped one).
-        if vocabulary is None and (relocalization or loop_closing or load_map is not None):
-            from hetslam.vocab import load_default_vocabulary
-
-            vocabulary = load_default_vocabulary()
-        self.vocabulary = vocabulary
-        self.relocalizer = None
-        if relocalization:
-            from hetslam.tracking.relocalization import Relocalizer
-
-            self.relocalizer = Relocalizer(vocabulary)
+        self.components = SlamComponents(options, vocabulary,
+                                         need_vocabulary=need_vocabulary or load_map is not None)
+        self.vocabulary = self.components.vocabulary
+        self.relocalizer = self.components.relocalizer()
         self._proc = None  # the mapper's child process in the concurrent modes
-        self.tracker = Tracker(settings.camera, tracker_config(settings, **tracker_overrides), self._to_mapper,
-                               run=run, run_job=run_job, mapper_idle=self._mapper_idle,
-                               wait_for_mapper=self._wait_mapper_idle if mode == "offline" else None,
-                               relocalize=self.relocalizer)
-        loop_closer = None
-        if loop_closing:
-            from hetslam.loop.loop_closer import LoopCloser
-
-            loop_closer = LoopCloser(settings.camera, vocabulary)
-        self.mapper = LocalMapper(settings.camera, self.tracker.pyramid, self.to_tracker.send, run=run, local_ba=local_ba,
-                                  loop_closer=loop_closer)
+        self.tracker = self.components.tracker(settings, self._to_mapper, run=run, relocalizer=self.relocalizer,
+                                               run_job=run_job, mapper_idle=self._mapper_idle,
+                                               wait_for_mapper=self._wait_mapper_idle if mode == "offline" else None,
+                                               **tracker_overrides)
+        self.mapper = self.components.local_mapper(settings, self.to_tracker.send, run=run, pyramid=self.tracker.pyramid)
         if load_map is not None:
             self._adopt_loaded_map(load_map)
         self.records: list[FrameRecord] = []

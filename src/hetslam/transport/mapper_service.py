@@ -43,6 +43,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from hetslam.map.messages import InitialMap, MapUpdate, NewKeyFrame, ResetMap
+from hetslam.system.components import DEFAULTS, SlamComponents, SlamOptions
 from hetslam.transport import codec, keys
 from hetslam.transport import slam_messages as sm
 from hetslam.transport.errors import BadKeyError, MalformedMessageError, WireError
@@ -71,8 +72,8 @@ class MapperServiceConfig(BaseModel):
     listen: list[str] = Field(default_factory=list)
     db: str = Field("hetslam-runs.db", description="SQLite store of every run (this process is its writer)")
     settings: str = Field("KITTI04-12", description="ORB-SLAM2 settings YAML or shipped name, for every run")
-    local_ba: bool = True
-    loop_closing: bool = Field(True, description="detect and close loops after each keyframe (as `hetslam run`)")
+    local_ba: bool = Field(DEFAULTS.local_ba, description="local bundle adjustment after each keyframe")
+    loop_closing: bool = Field(DEFAULTS.loop_closing, description="detect and close loops after each keyframe (as `hetslam run`)")
     vocabulary: str = Field("", description="ORB vocabulary (.hsv) for loop detection; empty: the shipped one")
     log_level: str = "INFO"
 
@@ -96,20 +97,11 @@ class RunMapper:
         self._thread.start()
 
     def _new_mapper(self, width: int, height: int):
-        from hetslam.map import ScalePyramid
-        from hetslam.mapping.local_mapper import LocalMapper
-
         s = self.service.settings
         if width > 0 and height > 0:
             s = s.with_image_size(width, height)
-        loop_closer = None
-        if self.service.vocabulary is not None:
-            from hetslam.loop.loop_closer import LoopCloser
-
-            loop_closer = LoopCloser(s.camera, self.service.vocabulary)
         self._loops_recorded = 0
-        return LocalMapper(s.camera, ScalePyramid(s.orb.scale_factor, s.orb.n_levels), self._emit, run=self.run,
-                           local_ba=self.service.config.local_ba, loop_closer=loop_closer)  # fmt: skip
+        return self.service.components.local_mapper(s, self._emit, run=self.run)
 
     def _emit(self, upd: MapUpdate) -> None:
         """LocalMapper's emit: while a keyframe is processed its updates wait for the end of it."""
@@ -232,11 +224,11 @@ class MapperService:
         keys.check_segment("service id", self.service_id)
         path = config.settings if os.path.isfile(config.settings) else find_settings(config.settings)
         self.settings = load_settings(path)
-        self.vocabulary = None
-        if config.loop_closing:  # once per process: every run's LoopCloser shares it (read-only)
-            from hetslam.vocab import default_vocabulary_path, load_vocabulary
-
-            self.vocabulary = load_vocabulary(config.vocabulary or default_vocabulary_path())
+        # the same components as an in-process run (system/components.py); the vocabulary once per
+        # process: every run's LoopCloser shares it (read-only)
+        self.components = SlamComponents(SlamOptions(loop_closing=config.loop_closing, local_ba=config.local_ba,
+                                                     relocalization=False, vocabulary=config.vocabulary or None))
+        self.vocabulary = self.components.vocabulary
         self.store = SqliteStore(config.db)
         self.recorder = RunRecorder(session, self.store, streams=("poses", "status"))
         self.rejected: Counter = Counter()

@@ -44,6 +44,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from hetslam.map.messages import InitialMap, MapUpdate, NewKeyFrame, ResetMap
 from hetslam.store.records import PoseRecord, RunStatus
+from hetslam.system.components import DEFAULTS, SlamComponents, SlamOptions
+from hetslam.tracking.extraction import ORB_BACKENDS
 from hetslam.transport import codec, keys
 from hetslam.transport import slam_messages as sm
 from hetslam.transport.errors import BadKeyError, MalformedMessageError, WireError
@@ -69,7 +71,9 @@ class TrackerServiceConfig(BaseModel):
     pool_timeout_s: float = Field(10.0, gt=0, description="per-attempt timeout of an accelerator job")
     device_type: str = Field("", description="preferred accelerator device type (cpu | gpu | fpga), empty: any")
     worker_fallback: bool = Field(True, description="run a job in-process when no worker serves it")
-    relocalization: bool = Field(True, description="a LOST run relocalizes on its map (as `hetslam run`); false: stays LOST")
+    relocalization: bool = Field(DEFAULTS.relocalization,
+                                 description="a LOST run relocalizes on its map (as `hetslam run`); false: stays LOST")
+    accel: Literal[ORB_BACKENDS] = Field(DEFAULTS.accel, description="where ORB extraction runs in this process")
     vocabulary: str = Field("", description="ORB vocabulary (.hsv) for relocalization; empty: the shipped one")
     log_level: str = "INFO"
 
@@ -78,9 +82,6 @@ class RunTracker:
     """One run: its Tracker, its frame ring and the thread that tracks."""
 
     def __init__(self, service: "TrackerService", run: str, settings, width: int, height: int):
-        from hetslam.system.slam import tracker_config
-        from hetslam.tracking.tracker import Tracker  # imported at service start: this runs in a Zenoh callback
-
         self.service = service
         self.run = run
         self.width, self.height = width, height
@@ -94,16 +95,13 @@ class RunTracker:
         self.last_state, self.last_reason, self.last_index, self.last_timestamp = "NOT_INITIALIZED", "", -1, 0.0
         self.mapper_waits_timed_out = 0
         cfg = service.config
-        self.relocalizer = None
-        if service.vocabulary is not None:  # one database per run (it follows that run's replica)
-            from hetslam.tracking.relocalization import Relocalizer
-
-            self.relocalizer = Relocalizer(service.vocabulary)
+        # the same components as an in-process run (system/components.py); one relocalizer database
+        # per run (it follows that run's replica), one vocabulary per process
+        self.relocalizer = service.components.relocalizer()
         self.relocalizations = 0
-        self.tracker = Tracker(
-            settings.camera, tracker_config(settings), self._emit, run=run, run_job=service.pool.run_job,
+        self.tracker = service.components.tracker(
+            settings, self._emit, run=run, relocalizer=self.relocalizer, run_job=service.pool.run_job,
             mapper_idle=self._mapper_idle, wait_for_mapper=self._wait_mapper_idle if cfg.wait_for_mapper else None,
-            relocalize=self.relocalizer,
         )  # fmt: skip
         self._keys = {s: keys.run_key(run, s) for s in ("keyframes", "poses", "status")}
         self._thread = threading.Thread(target=self._loop, name=f"track-{run}", daemon=True)
@@ -264,7 +262,6 @@ class RunTracker:
 class TrackerService:
     def __init__(self, config: TrackerServiceConfig, session, log: logging.Logger):
         import cv2  # noqa: F401  the heavy imports now, not inside the first frame's Zenoh callback
-        import hetslam.system.slam  # noqa: F401
         import hetslam.tracking.tracker  # noqa: F401
         import hetslam.tracking.relocalization  # noqa: F401
         from hetslam.io import find_settings, load_settings
@@ -282,11 +279,10 @@ class TrackerService:
         self.runs: dict[str, RunTracker] = {}
         self._runs_lock = threading.Lock()
         self._put_lock = threading.Lock()
-        self.vocabulary = None
-        if config.relocalization:  # once per process: every run's Relocalizer shares it (read-only)
-            from hetslam.vocab import default_vocabulary_path, load_vocabulary
-
-            self.vocabulary = load_vocabulary(config.vocabulary or default_vocabulary_path())
+        # once per process: every run's Relocalizer shares the vocabulary (read-only)
+        self.components = SlamComponents(SlamOptions(relocalization=config.relocalization, accel=config.accel,
+                                                     loop_closing=False, vocabulary=config.vocabulary or None))
+        self.vocabulary = self.components.vocabulary
         self.pool = WorkerPool(session, timeout_s=config.pool_timeout_s, device_type=config.device_type,
                                fallback=config.worker_fallback)  # fmt: skip
         self._subs: list = []
@@ -395,6 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-relocalization", dest="relocalization", action="store_const", const=False,
                    help="a LOST run stays LOST instead of relocalizing on its map")
     p.add_argument("--vocabulary", help="ORB vocabulary file (.hsv) for relocalization (default: the shipped one)")
+    p.add_argument("--accel", choices=ORB_BACKENDS, help="where ORB extraction runs in this process (default auto)")
     p.add_argument("--log-level")
     return p
 

@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TESTS ?= tests
 
-.PHONY: setup system-packages demo test test-fast bench clean
+.PHONY: setup system-packages demo test test-fast bench clean wheel-check
 
 # The Debian packages outside the venv (PoCL's linker, python3-venv; pocl-opencl-icd warns), one line
 # each, before anything is installed; a missing one stops here with the apt-get line (README).
@@ -39,6 +39,12 @@ bench: $(STAMP)
 
 clean:
 	rm -rf out .pytest_cache
+
+# The wheel as a user installs it: built, installed without extras into a fresh venv outside the
+# checkout, `hetslam demo` and `hetslam run` (40 KITTI frames) from there, and a service command that
+# names the missing extra (.ci/wheel-check.sh; needs the package index and the KITTI subset).
+wheel-check:
+	@PYTHON=$(PYTHON) .ci/wheel-check.sh
 
 # hetslam deployed with docker compose on a real engine (installs and starts one if none runs); docs/deploy.md
 .PHONY: system-test

@@ -53,3 +53,18 @@ def _run_eval(args: argparse.Namespace) -> int:
     if "plot" in public:
         print(f"plot               {public['plot']}")
     return 0
+
+
+def evaluate_into(trajectory: Path, groundtruth: Path, out: Path) -> dict:
+    """A run's evaluation as `hetslam run --eval` reports it: eval.json and trajectory.png in out, one line."""
+    from hetslam.eval import evaluate, plot_result
+
+    result = evaluate(trajectory, groundtruth, keep_aligned=True)
+    plot = plot_result(result, out / "trajectory.png")
+    result = {k: v for k, v in result.items() if not k.startswith("_")}
+    result["plot"] = str(plot)
+    (out / "eval.json").write_text(json.dumps(result, indent=2))
+    print(f"ATE RMSE (Sim(3)-aligned): {result['ate_rmse_m']:.4f} m = {result['ate_percent']:.2f} % of "
+          f"{result['path_length_m']:.2f} m; RPE trans RMSE {result['rpe_trans_rmse']:.4f}; "
+          f"{result['matched_poses']} poses; plot {plot}")
+    return result

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-from hetslam.errors import DatasetError
-from hetslam.system.run import RunSummary, run_dataset
+from hetslam.errors import DatasetError, HetslamError
+from hetslam.eval.cli import evaluate_into
+from hetslam.system.run import RunSummary, resolve_settings, run_dataset
 from hetslam.system.slam import MODES
 from hetslam.tracking.extraction import ORB_BACKENDS
 
@@ -30,7 +30,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--eval", action="store_true", help="evaluate against the dataset's ground truth afterwards")
     p.add_argument("--services", action="store_true",
-                   help="drive the dataset through the service topology instead (same as `hetslam run-services`)")
+                   help="drive the dataset through a fresh service topology instead (`hetslam run-services`; needs "
+                        "the services extra): --out, --eval, --mode offline|realtime, --accel, --settings, "
+                        "--max-frames, --vocabulary, --no-loop-closing, --no-relocalization and --no-progress apply "
+                        "there, the map and bad-frame flags are refused")
     p.add_argument("--no-loop-closing", action="store_true", help="do not detect and close loops")
     p.add_argument("--no-relocalization", action="store_true", help="stay LOST instead of relocalizing")
     p.add_argument("--vocabulary", help="ORB vocabulary file (.hsv) for place recognition (default: the shipped one)")
@@ -59,32 +62,45 @@ def _print_summary(s: RunSummary) -> None:
         print(f"  {name:11s} {path}")
 
 
-def _evaluate(traj: Path, gt: Path, out: Path) -> dict:
-    from hetslam.eval import evaluate, plot_result
+# `hetslam run --services`: the run flags and what they become for `hetslam run-services`, and the
+# ones that have no meaning on the services (refused by name, with why, rather than dropped).
+SERVICE_REFUSED = {
+    "save_map": ("--save-map", "the mapper service keeps its maps in the store, not in .hsmap files"),
+    "load_map": ("--load-map", "the services start every run from an empty map"),
+    "localize_only": ("--localize-only", "it needs --load-map"),
+    "stop_on_bad_frame": ("--stop-on-bad-frame", "the feed skips an unreadable frame and counts it"),
+}
 
-    result = evaluate(traj, gt, keep_aligned=True)
-    plot = plot_result(result, out / "trajectory.png")
-    result = {k: v for k, v in result.items() if not k.startswith("_")}
-    result["plot"] = str(plot)
-    (out / "eval.json").write_text(json.dumps(result, indent=2))
-    print(f"ATE RMSE (Sim(3)-aligned): {result['ate_rmse_m']:.4f} m = {result['ate_percent']:.2f} % of "
-          f"{result['path_length_m']:.2f} m; RPE trans RMSE {result['rpe_trans_rmse']:.4f}; "
-          f"{result['matched_poses']} poses; plot {plot}")
-    return result
+
+def services_argv(args) -> list[str]:
+    """`hetslam run --services ...` as `hetslam run-services ...` argv; HetslamError names every flag
+    that cannot be honoured there."""
+    refused = [f"{flag} ({why})" for dest, (flag, why) in SERVICE_REFUSED.items() if getattr(args, dest)]
+    if args.mode == "sync":
+        refused.append("--mode sync (tracker and mapper are separate processes: sync exists in-process only)")
+    if refused:
+        raise HetslamError(f"hetslam run --services: not available on the services: {'; '.join(refused)}; "
+                           "run without --services for these")
+    # the services run in other folders: a settings file by its absolute path (the dataset's own
+    # settings.yaml when --settings is not given, as an in-process run)
+    settings = resolve_settings(Path(args.dataset), args.settings)
+    argv = ["run-services", args.dataset, "--invoked-as", "hetslam run --services", "--settings",
+            str(settings.resolve()), "--out", args.out, "--accel", args.accel]
+    argv += ["--max-frames", str(args.max_frames)] if args.max_frames else []
+    argv += ["--realtime"] if args.mode == "realtime" else []  # offline: the tracker waits for the mapper
+    argv += ["--no-loop-closing"] if args.no_loop_closing else []
+    argv += ["--no-relocalization"] if args.no_relocalization else []
+    argv += ["--vocabulary", str(Path(args.vocabulary).resolve())] if args.vocabulary else []
+    argv += ["--eval"] if args.eval else []
+    argv += ["--no-progress"] if args.no_progress else []
+    return argv
 
 
 def cmd_run(args) -> int:
     if args.services:
         from hetslam.cli import main
 
-        forwarded = ["run-services", args.dataset]
-        if args.settings:
-            forwarded += ["--settings", args.settings]
-        if args.max_frames:
-            forwarded += ["--max-frames", str(args.max_frames)]
-        forwarded += ["--no-loop-closing"] if args.no_loop_closing else []
-        forwarded += ["--no-relocalization"] if args.no_relocalization else []
-        return main(forwarded)
+        return main(services_argv(args))
     s = run_dataset(args.dataset, args.out, settings=args.settings, mode=args.mode,
                     max_frames=args.max_frames, stop_on_bad_frame=args.stop_on_bad_frame,
                     progress=not args.no_progress, loop_closing=not args.no_loop_closing,
@@ -97,7 +113,7 @@ def cmd_run(args) -> int:
         if s.tracked < 3:
             print(f"not evaluated: only {s.tracked} frames were tracked (see {s.files['states']} for why)")
         else:
-            _evaluate(s.files["trajectory"], s.groundtruth, Path(args.out))
+            evaluate_into(s.files["trajectory"], s.groundtruth, Path(args.out))
     return 1 if s.stopped_early else 0
 
 
@@ -110,6 +126,6 @@ def cmd_demo(args) -> int:
     s = run_dataset(seq, out)
     _print_summary(s)
     if s.groundtruth is not None and s.tracked > 2:
-        _evaluate(s.files["trajectory"], s.groundtruth, out)
+        evaluate_into(s.files["trajectory"], s.groundtruth, out)
     print(f"demo outputs in {out.resolve()}")
     return 0

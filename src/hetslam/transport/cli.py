@@ -1,4 +1,7 @@
-"""Subcommands `hetslam feed`, `hetslam up` and `hetslam run-services`."""
+"""Subcommands `hetslam feed`, `hetslam up` and `hetslam run-services`.
+
+This module imports nothing of the services extra at load time (the parser is built for every
+command); each command checks for the extra first and says in one line what to install."""
 
 from __future__ import annotations
 
@@ -7,7 +10,10 @@ import sys
 import tempfile
 from pathlib import Path
 
-from hetslam.transport.feed import RATES, default_run_name, feed, summary_lines
+from hetslam.errors import DatasetError, HetslamError
+from hetslam.tracking.extraction import ORB_BACKENDS
+from hetslam.transport.extra import require_services_extra
+from hetslam.transport.pacing import RATES
 from hetslam.transport.session import DEFAULT_ROUTER
 
 
@@ -37,6 +43,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--rate", choices=RATES, default="max")
     r.add_argument("--max-frames", type=int)
     r.add_argument("--keep", action="store_true", help="a fresh topology stays up until Ctrl-C after the run")
+    r.add_argument("--out", help="write the run's results from the REST API there as `hetslam run` names them "
+                                 "(trajectory.tum, keyframes.tum, map.ply, status.json)")
+    r.add_argument("--eval", action="store_true", help="evaluate the trajectory against the dataset's ground truth "
+                                                      "afterwards (needs --out)")
+    r.add_argument("--no-progress", action="store_true", help="no progress line every 20 frames")
+    r.add_argument("--invoked-as", default="hetslam run-services", help=argparse.SUPPRESS)  # messages of run --services
     _topology_args(r)
     r.set_defaults(func=cmd_run_services)
 
@@ -51,17 +63,25 @@ def _topology_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--realtime", action="store_true", help="the tracker never waits for the mapper")
     p.add_argument("--no-relocalization", action="store_true", help="the tracker stays LOST instead of relocalizing")
     p.add_argument("--no-loop-closing", action="store_true", help="the mapper does not detect and close loops")
+    p.add_argument("--accel", choices=ORB_BACKENDS, default="auto",
+                   help="where the tracker service extracts ORB (default auto: the fastest backend it finds)")
+    p.add_argument("--vocabulary", help="ORB vocabulary file (.hsv) of the tracker and mapper (default: the shipped one)")
 
 
 def _topology(args):
     from hetslam.transport.topology import Topology
 
     workdir = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="hetslam-up-"))
+    tracker_args = (("--realtime",) if args.realtime else ()) + (("--no-relocalization",) if args.no_relocalization else ())
+    mapper_args = ("--no-loop-closing",) if args.no_loop_closing else ()
+    if args.accel != "auto":
+        tracker_args += ("--accel", args.accel)
+    if args.vocabulary:
+        tracker_args += ("--vocabulary", args.vocabulary)
+        mapper_args += ("--vocabulary", args.vocabulary)
     return Topology(workdir, workers=args.workers, router_port=args.router_port, api_port=args.api_port,
-                    settings=args.settings, worker_backends=args.backends,
-                    tracker_args=(("--realtime",) if args.realtime else ())
-                    + (("--no-relocalization",) if args.no_relocalization else ()),
-                    mapper_args=("--no-loop-closing",) if args.no_loop_closing else ())  # fmt: skip
+                    settings=args.settings, worker_backends=args.backends, tracker_args=tracker_args,
+                    mapper_args=mapper_args)
 
 
 def _progress(summary, index, state):
@@ -70,6 +90,8 @@ def _progress(summary, index, state):
 
 
 def cmd_feed(args) -> int:
+    require_services_extra("hetslam feed")
+    from hetslam.transport.feed import default_run_name, feed, summary_lines
     from hetslam.transport.session import open_session
 
     session = open_session("client", [args.connect])
@@ -103,6 +125,7 @@ def _print_topology(t) -> None:
 
 
 def cmd_up(args) -> int:
+    require_services_extra("hetslam up")
     t = _topology(args)
     t.start()
     try:
@@ -116,8 +139,19 @@ def cmd_up(args) -> int:
 
 
 def cmd_run_services(args) -> int:
+    require_services_extra(args.invoked_as)
+    from hetslam.transport.feed import default_run_name, feed, summary_lines
     from hetslam.transport.session import open_session
 
+    if args.eval and not args.out:
+        raise HetslamError(f"{args.invoked_as} --eval evaluates the fetched trajectory: pass --out DIR")
+    groundtruth = None
+    if args.eval:
+        from hetslam.io import open_dataset
+
+        groundtruth = open_dataset(args.dataset).groundtruth_path
+        if groundtruth is None:
+            raise DatasetError(f"{args.dataset}: no ground truth found to evaluate against")
     run = args.run or default_run_name(args.dataset)
     t = None
     if args.connect:
@@ -130,13 +164,16 @@ def cmd_run_services(args) -> int:
     try:
         session = open_session("client", [endpoint])
         try:
-            s = feed(session, args.dataset, run, rate=args.rate, max_frames=args.max_frames, progress=_progress)
+            s = feed(session, args.dataset, run, rate=args.rate, max_frames=args.max_frames,
+                     progress=None if args.no_progress else _progress)
         finally:
             session.close()
         for line in summary_lines(s):
             print(line)
         print(f"results:\n  {api}/runs/{run}/trajectory?format=tum\n  {api}/runs/{run}/keyframes\n"
               f"  {api}/runs/{run}/map?format=ply\n  {api}/runs/{run}/status\n  {api}/workers")
+        if args.out:
+            _write_outputs(api, run, s, Path(args.out), groundtruth)
         if t is not None:
             print(f"  store {t.db} (readable after the topology stops: python -m hetslam.api --db {t.db})")
             if args.keep:
@@ -146,3 +183,19 @@ def cmd_run_services(args) -> int:
         if t is not None:
             t.stop()
     return 0
+
+
+def _write_outputs(api: str, run: str, summary, out: Path, groundtruth: Path | None) -> None:
+    from hetslam.eval.cli import evaluate_into
+    from hetslam.transport.results import fetch_outputs
+
+    last = max(summary.outcomes) if summary.outcomes else -1
+    files = fetch_outputs(api, run, out, last)
+    for name, path in files.items():
+        print(f"  {name:11s} {path}")
+    if groundtruth is not None:
+        posed = sum(1 for line in files["trajectory"].read_text().splitlines() if line and not line.startswith("#"))
+        if posed < 3:
+            print(f"not evaluated: only {posed} frames have a pose")
+        else:
+            evaluate_into(files["trajectory"], groundtruth, out)

@@ -24,9 +24,8 @@ from hetslam.errors import DatasetError, FrameError
 from hetslam.transport import codec, keys
 from hetslam.transport import slam_messages as sm
 from hetslam.transport.errors import ServiceUnavailableError, WireError
+from hetslam.transport.pacing import RATES  # noqa: F401  (feed.RATES, as before)
 from hetslam.transport.proto_gen import slam_pb2
-
-RATES = ("native", "max")
 
 
 @dataclass

@@ -3,7 +3,7 @@ import pytest
 
 from hetslam.errors import DegenerateGeometryError
 from hetslam.geometry import invert_pose, make_pose, rotation_angle_deg, sim3_horn, sim3_ransac, so3_exp, solve_pnp_ransac
-from hetslam.geometry.synthetic import IMAGE_SIZE, K_TUM1, project
+from geometry_scenes import IMAGE_SIZE, K_TUM1, project
 
 
 def scene_in_view(rng, T_cw, n):

@@ -16,7 +16,7 @@ from hetslam.geometry import (
     so3_log,
     triangulate,
 )
-from hetslam.geometry.synthetic import K_TUM1, project, two_view_scene
+from geometry_scenes import K_TUM1, project, two_view_scene
 
 
 def random_pose(rng, angle=0.5, trans=1.0):

@@ -3,7 +3,7 @@ import pytest
 
 from hetslam.errors import DegenerateGeometryError
 from hetslam.geometry import check_rt, homography_motions, reconstruct_f, reconstruct_h, rotation_angle_deg, skew
-from hetslam.geometry.synthetic import two_view_scene
+from geometry_scenes import two_view_scene
 
 PLANE_N = np.array([np.sin(np.radians(20)), 0.0, np.cos(np.radians(20))])  # synthetic.py's plane, d = 4
 

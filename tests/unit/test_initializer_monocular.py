@@ -4,7 +4,7 @@ import pytest
 from hetslam.accel import sample_sets
 from hetslam.errors import DegenerateGeometryError
 from hetslam.geometry import rotation_angle_deg
-from hetslam.geometry.synthetic import two_view_scene
+from geometry_scenes import two_view_scene
 from hetslam.initializer import InitResult, initialize
 
 

@@ -3,7 +3,7 @@ import pytest
 
 from hetslam.errors import OptimizationError
 from hetslam.geometry import invert_pose, make_pose, rotation_angle_deg, so3_exp
-from hetslam.geometry.synthetic import IMAGE_SIZE, K_TUM1
+from geometry_scenes import IMAGE_SIZE, K_TUM1
 from hetslam.optimize import bundle_adjust, observation_chi2
 
 

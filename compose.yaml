@@ -15,7 +15,7 @@ x-build-args: &build-args
   BASE_IMAGE: ${BASE_IMAGE:-python:3.11-slim}
 
 # What every hetslam container shares. init: Python as PID 1 does not act on SIGTERM, so without an
-# init `docker compose down` waits for the 10 s kill timeout (FACTS.md). ipc: every service joins
+# init `docker compose down` waits for the 10 s kill timeout. ipc: every service joins
 # the router's IPC namespace, so Zenoh's shared-memory transport works between containers.
 x-service: &service
   init: true

@@ -50,7 +50,7 @@ def _ms(fn) -> float:
 
 def _interleaved(fa, fb, repeats: int) -> tuple[list[float], list[float]]:
     """Alternate a and b so a busy shared machine's drift hits both alike."""
-    fa(), fb()  # warm-up (the first message goes over TCP while the shared-memory pool is made, FACTS.md)
+    fa(), fb()  # warm-up (the first message goes over TCP while the shared-memory pool is made)
     a, b = [], []
     for _ in range(repeats):
         a.append(_ms(fa))

@@ -4,7 +4,7 @@
 # binary is cached in $HETSLAM_CACHE/compose/<version>/, then installed as a CLI plugin.
 #   docker/compose-plugin.sh            # ensure; prints the plugin path
 # Why not `go install`: compose's go.mod has exclude directives, which `go install pkg@version`
-# refuses (FACTS.md); downloading the module and building inside a writable copy works.
+# refuses; downloading the module and building inside a writable copy works.
 # Go: the one on PATH if new enough, else the official toolchain module golang.org/toolchain
 # from the same proxy (Debian 12's golang-go 1.19 is too old for compose 2.40).
 set -euo pipefail

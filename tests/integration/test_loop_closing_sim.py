@@ -1,6 +1,6 @@
 """Loop closing on the simulator against exact ground truth: the `corridor` scenario's revisit of its
 start is detected and corrected (from the revisit on the camera tracks the first keyframes' map again),
-and issue #6's criterion holds: with loop closing the Sim(3)-aligned ATE is at most a third of the
+and the loop-closing criterion holds: with loop closing the Sim(3)-aligned ATE is at most a third of the
 same run's without it. No loop is accepted on the nonplanar scenario (no revisit). Two sync runs of
 the 548-frame corridor and one of the 200-frame nonplanar scenario: ~6-10 minutes on 2 cores.
 
@@ -88,7 +88,7 @@ def test_after_the_loop_the_camera_is_back_on_its_first_map(loop_runs):
 
 
 def test_loop_closing_cuts_the_ate_to_a_third(loop_runs):
-    # issue #6's criterion, over every frame (measured: 11.6 vs 41.2 mm, ratio 0.28)
+    # the loop-closing criterion (ATE at most a third of the run without), over every frame (measured: 11.6 vs 41.2 mm, ratio 0.28)
     _, with_lc, _ = loop_runs["with"]
     _, without, _ = loop_runs["without"]
     assert with_lc["ate_rmse_m"] <= without["ate_rmse_m"] / 3, (with_lc["ate_rmse_m"], without["ate_rmse_m"])

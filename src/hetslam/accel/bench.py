@@ -19,7 +19,7 @@ from hetslam.accel.errors import AccelJobError
 from hetslam.accel.jobs import NormalizeJob, RansacJob
 from hetslam.accel.scenes import K_TUM1, two_view_scene
 
-ORBSLAM2_MS = {"ransac_hf": 11.5, "initialize": 31.0}  # FACTS.md: FindHomography 6.0 + FindFundamental 5.5; Initialize()
+ORBSLAM2_MS = {"ransac_hf": 11.5, "initialize": 31.0}  # ORB-SLAM2 C++ here (docs/accelerators.md): FindHomography 6.0 + FindFundamental 5.5; Initialize()
 PAPER_TABLE3 = {"Laptop CPU (i5-4300U)": 0.133, "Laptop GPU (920MX)": 0.073, "TX1 CPU": 0.365, "TX1 GPU": 0.384}
 PAPER_TABLE4 = {"DE1-SoC FPGA": 0.160, "TX1 GPU": 0.220, "Laptop GPU (920MX)": 0.026}
 

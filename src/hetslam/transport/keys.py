@@ -6,7 +6,7 @@
     hetslam/accel/jobs/<worker-id>/<op>                    job queryable, op = normalize | ransac_hf
 
 Each worker has its own job key: Zenoh delivers a query on a key that several queryables match to
-all of them (FACTS.md), so routing a job to exactly one worker means addressing that worker.
+all of them, so routing a job to exactly one worker means addressing that worker.
 The device segment after <worker-id> makes one token per device possible (two OpenCL devices of
 one worker would otherwise share one key).
 """

@@ -4,7 +4,7 @@ tracker takes either.
 
 Discovery: a liveliness subscriber with history on hetslam/accel/workers/** keeps the set of live
 workers and their devices (one token per device; a worker is gone when its last token is).
-Routing: Zenoh would deliver a query on a shared key to every worker (FACTS.md), so each job goes
+Routing: Zenoh delivers a query on a key several queryables match to every one of them, so each job goes
 to one worker's own key hetslam/accel/jobs/<worker-id>/<op>. The worker is the one that has the
 preferred device type/backend (if any does), then one that has not failed in the last
 suspect_s seconds (a hung worker keeps its token until the lease ends), then the fewest jobs in

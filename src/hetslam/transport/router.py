@@ -1,4 +1,4 @@
-"""The Zenoh router of a local topology: a Python session in mode "router" (a full router, FACTS.md).
+"""The Zenoh router of a local topology: a Python session in mode "router" (a full router: it routes between its clients as zenohd does).
 
     python -m hetslam.transport.router --listen tcp/127.0.0.1:7447
 """

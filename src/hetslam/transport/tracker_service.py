@@ -6,7 +6,7 @@
 Wiring (docs/protocol.md, docs/architecture.md "services"), the distributed form of
 hetslam.system.slam.SlamSystem:
 - one subscriber on hetslam/run/*/frames; its callback only decodes and puts the frame into its
-  run's ring of `ring_size` (1: the freshest frame wins over a backlog, FACTS.md); a frame a newer
+  run's ring of `ring_size` (1: the freshest frame wins over a backlog); a frame a newer
   one replaced before it was tracked is counted as dropped and reported in the status;
 - one thread per run owns that run's Tracker (the core has no threads of its own);
 - the initializer's RANSAC jobs go to the accelerator worker pool (WorkerPool.run_job);

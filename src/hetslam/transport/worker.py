@@ -1,6 +1,6 @@
 """The accelerator worker: a stateless process that serves normalize / ransac_hf jobs over Zenoh.
 
-Start-up order (FACTS.md): queryables first (jobs per op, capabilities), then one liveliness token
+Start-up order: queryables first (jobs per op, capabilities), then one liveliness token
 per device — a pool that sees a token can send at once. Zenoh runs query callbacks one at a time,
 so the callback only decodes and admits a job; a bounded thread pool runs it and replies.
 Stop (SIGTERM): tokens go first (pools stop routing here), in-flight jobs finish and reply, then

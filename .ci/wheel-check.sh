@@ -26,7 +26,11 @@ fail() { echo "wheel-check: FAILED: $*" >&2; exit 1; }
 [ -d "$DATASET" ] || fail "no KITTI subset at $DATASET (set HETSLAM_SHARED)"
 step "venv" "$PYTHON" -m venv "$WORK/venv"
 V=$WORK/venv/bin
-step "build the wheel (no deps)" "$V/pip" wheel --quiet --no-deps --disable-pip-version-check -w "$WORK/dist" "$REPO"
+# from a copy of what the wheel is made of: setuptools leaves build/ and *.egg-info in the tree it
+# builds, and a stale build/lib would carry deleted modules into the next wheel
+mkdir "$WORK/tree" && cp -r "$REPO/pyproject.toml" "$REPO/README.md" "$REPO/src" "$WORK/tree/"
+rm -rf "$WORK/tree/src/"*.egg-info
+step "build the wheel (no deps)" "$V/pip" wheel --quiet --no-deps --disable-pip-version-check -w "$WORK/dist" "$WORK/tree"
 WHEEL=$(ls "$WORK"/dist/hetslam-*.whl)
 # the package data a run needs from the wheel itself: settings, vocabulary, kernels
 "$V/python" - "$WHEEL" <<'PY' || fail "package data missing from the wheel"

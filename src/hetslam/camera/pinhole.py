@@ -54,8 +54,3 @@ class PinholeCamera:
         p = np.asarray(points_c, dtype=np.float64)
         inv_z = 1.0 / p[:, 2]
         return np.stack([self.fx * p[:, 0] * inv_z + self.cx, self.fy * p[:, 1] * inv_z + self.cy], axis=1)
-
-    def unproject(self, uv: np.ndarray) -> np.ndarray:
-        """Undistorted pixels (N,2) -> bearing rays (N,3) with z = 1."""
-        uv = np.asarray(uv, dtype=np.float64)
-        return np.stack([(uv[:, 0] - self.cx) / self.fx, (uv[:, 1] - self.cy) / self.fy, np.ones(len(uv))], axis=1)

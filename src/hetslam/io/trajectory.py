@@ -178,7 +178,3 @@ def read_trajectory(path: str | os.PathLike, fmt: str | None = None) -> tuple[np
     T[:, :3, :3] = Rotation.from_quat(q / norms[:, None]).as_matrix()
     T[:, :3, 3] = t
     return stamps, T
-
-
-def has_timestamps(fmt: str) -> bool:
-    return fmt != "kitti"

@@ -34,17 +34,6 @@ class Quad:
     def point(self, a: float, b: float) -> np.ndarray:
         return self.origin + a * self.edge_u + b * self.edge_v
 
-    def texture_value(self, a: float, b: float) -> float:
-        """Level-0 texture at quad coordinates (a, b), bilinear: for checking renders."""
-        tex = self.mips[0]
-        h, w = tex.shape
-        s, t = a * w - 0.5, b * h - 0.5
-        s0, t0 = int(np.floor(s)), int(np.floor(t))
-        fs, ft = s - s0, t - t0
-        s0, t0 = np.clip([s0, t0], 0, [w - 2, h - 2])
-        p = tex[t0 : t0 + 2, s0 : s0 + 2]
-        return float((1 - ft) * ((1 - fs) * p[0, 0] + fs * p[0, 1]) + ft * ((1 - fs) * p[1, 0] + fs * p[1, 1]))
-
 
 @dataclass
 class Scene:

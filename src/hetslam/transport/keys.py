@@ -104,11 +104,6 @@ def job(worker_id: str, op: str) -> str:
     return f"{ROOT}/accel/jobs/{check_segment('worker id', worker_id)}/{op}"
 
 
-def worker_jobs(worker_id: str) -> str:
-    """Key expression of all of one worker's job queryables."""
-    return f"{ROOT}/accel/jobs/{check_segment('worker id', worker_id)}/*"
-
-
 def parse_job_key(key: str) -> tuple[str, str]:
     """hetslam/accel/jobs/<worker-id>/<op> -> (worker_id, op)."""
     parts = str(key).split("/")

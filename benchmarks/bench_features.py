@@ -16,7 +16,7 @@ import numpy as np
 
 from hetslam.features import (
     FeatureGrid, ORBExtractor, hamming_pairs, match_by_descriptors, search_by_projection,
-    search_for_initialization, search_for_triangulation,
+    search_for_initialization, search_for_triangulation_knn,
 )
 from hetslam.features.descriptors import rbrief_descriptors
 from hetslam.features.fast_cells import detection_region
@@ -105,9 +105,9 @@ def main() -> int:
     e2 = e2[:2] / e2[2] if abs(e2[2]) > 1e-12 else np.array([1e9, 1e9])
     half1 = np.arange(len(k1)) % 2 == 0
     half2 = np.arange(len(k2)) % 2 == 0
-    med, mn, pairs = timed(lambda: search_for_triangulation(k1, k2, F, e2, ex.level_sigma2, ex.scale_factors, half1, half2,
-                                                             check_orientation=False), max(args.repeat // 5, 3))
-    rows.append((f"search_for_triangulation ({half1.sum()} x {half2.sum()} free)", med, mn, f"{len(pairs)} pairs"))
+    med, mn, pairs = timed(lambda: search_for_triangulation_knn(k1, k2, F, e2, ex.level_sigma2, ex.scale_factors, half1,
+                                                                 half2, check_orientation=False), max(args.repeat // 5, 3))
+    rows.append((f"search_for_triangulation_knn ({half1.sum()} x {half2.sum()} free)", med, mn, f"{len(pairs)} pairs"))
     a = np.repeat(k1.desc, 50, axis=0)
     b = np.repeat(k2.desc[: len(k1)], 50, axis=0)[: len(a)]
     med, mn, _ = timed(lambda: hamming_pairs(a, b), args.repeat)

@@ -17,8 +17,6 @@ from hetslam.features.selection import NO_DIST, best_two, unique_targets
 
 TH_HIGH = 100
 TH_LOW = 50
-CHI2_EPIPOLAR = 3.84  # chi-square 95 %, 1 dof (CheckDistEpipolarLine)
-EPIPOLE_MIN_DIST2 = 100.0  # ORB-SLAM2: reject kp2 with |kp2 - e|^2 < 100 * scaleFactor[octave]
 
 
 def _drop_inconsistent_rotation(match: np.ndarray, angle_q: np.ndarray, angle_t: np.ndarray) -> np.ndarray:
@@ -125,64 +123,3 @@ def match_by_descriptors(desc_a: np.ndarray, desc_b: np.ndarray, th: int = TH_LO
     if angle_a is not None and angle_b is not None:
         match = _drop_inconsistent_rotation(match, np.asarray(angle_a, np.float64), np.asarray(angle_b, np.float64))
     return match, np.where(match >= 0, best_d, -1)
-
-
-def search_for_triangulation(kp1: Keypoints, kp2: Keypoints, F12: np.ndarray, epipole_in_2: np.ndarray,
-                             level_sigma2: np.ndarray, scale_factors: np.ndarray, free1: np.ndarray | None = None,
-                             free2: np.ndarray | None = None, th: int = TH_LOW, nn_ratio: float | None = 0.6,
-                             check_orientation: bool = True, chunk: int = 256) -> np.ndarray:
-    """ORB-SLAM2 ORBmatcher::SearchForTriangulation without the vocabulary: among the free keypoints
-    of two keyframes, pairs within the epipolar band (CheckDistEpipolarLine: squared distance of kp2
-    to the line x1' F12 below 3.84 * level_sigma2[octave2]) and not near the epipole
-    (|kp2 - e|^2 >= 100 * scale_factors[octave2]); best distance <= th per kp1, with nn_ratio the
-    best must be < nn_ratio * second best among the geometric candidates (ORB-SLAM2 itself applies no
-    ratio here: pass None), each kp2 used once, optional rotation histogram (ORB-SLAM2's local
-    mapping calls it with check_orientation=False).
-
-    F12 (3,3) with x1' F12 x2 = 0 (ComputeF12). Returns pairs (K,2) of indices into kp1, kp2."""
-    F12 = np.asarray(F12, np.float64)
-    if F12.shape != (3, 3):
-        raise FeatureError(f"search_for_triangulation: F12 must be (3,3), got {F12.shape}")
-    e = np.asarray(epipole_in_2, np.float64).reshape(2)
-    free1 = np.ones(len(kp1), bool) if free1 is None else np.asarray(free1, bool)
-    free2 = np.ones(len(kp2), bool) if free2 is None else np.asarray(free2, bool)
-    if free1.shape != (len(kp1),) or free2.shape != (len(kp2),):
-        raise FeatureError(f"search_for_triangulation: free1/free2 must be ({len(kp1)},)/({len(kp2)},), got {free1.shape}/{free2.shape}")
-    level_sigma2 = np.asarray(level_sigma2, np.float64)
-    scale_factors = np.asarray(scale_factors, np.float64)
-    i1 = np.flatnonzero(free1)
-    i2 = np.flatnonzero(free2)
-    p2 = kp2.points[i2]
-    far = ((p2 - e) ** 2).sum(1) >= EPIPOLE_MIN_DIST2 * scale_factors[kp2.octave[i2]]
-    i2, p2 = i2[far], p2[far]
-    empty = np.zeros((0, 2), np.int64)
-    if len(i1) == 0 or len(i2) == 0:
-        return empty
-    lines = np.column_stack([kp1.points[i1], np.ones(len(i1))]) @ F12  # (a, b, c) per kp1
-    norm = np.hypot(lines[:, 0], lines[:, 1])
-    # unit-normal lines give the point-line distance directly; a degenerate line (den == 0) matches nothing
-    lines = np.where(norm[:, None] > 0, lines / np.where(norm > 0, norm, 1.0)[:, None], np.nan)
-    x2, y2 = p2[:, 0], p2[:, 1]
-    band2 = np.sqrt(CHI2_EPIPOLAR * level_sigma2[kp2.octave[i2]])  # dsqr < 3.84 sigma2  <=>  |d| < sqrt(.)
-    qs, ks = [], []
-    for s in range(0, len(i1), chunk):
-        ln = lines[s:s + chunk]
-        # broadcasting, not a BLAS product: a 3-wide matmul gains nothing and BLAS threads stall on a busy box
-        dist_line = ln[:, 0:1] * x2
-        dist_line += ln[:, 1:2] * y2
-        dist_line += ln[:, 2:3]
-        np.abs(dist_line, out=dist_line)
-        q, k = np.nonzero(dist_line < band2)
-        qs.append(q + s)
-        ks.append(k)
-    q, k = np.concatenate(qs), np.concatenate(ks)
-    d = hamming_rows(kp1.desc, i1[q], kp2.desc, i2[k])
-    best_k, best_d, _, second_d = best_two(q, k, d, len(i1))
-    ok = (best_k >= 0) & (best_d <= th)
-    if nn_ratio is not None:
-        ok &= best_d < nn_ratio * second_d
-    m = unique_targets(np.where(ok, best_k, -1), best_d)
-    if check_orientation:
-        m = _drop_inconsistent_rotation(m, kp1.angle[i1], kp2.angle[i2])
-    sel = np.flatnonzero(m >= 0)
-    return np.column_stack([i1[sel], i2[m[sel]]]).astype(np.int64) if len(sel) else empty

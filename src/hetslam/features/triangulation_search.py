@@ -1,4 +1,5 @@
-"""Epipolar-constrained matching between two keyframes through descriptor nearest neighbours.
+"""Epipolar-constrained matching between two keyframes through descriptor nearest neighbours: the
+triangulation matcher of local mapping (mapping/new_points.py).
 
 ORB-SLAM2's SearchForTriangulation compares only keypoints that share a vocabulary node. Without
 one, testing every pair against the epipolar band is quadratic in Python-visible work; instead each
@@ -16,8 +17,8 @@ from hetslam.features.errors import FeatureError
 from hetslam.features.matching import TH_LOW, _drop_inconsistent_rotation
 from hetslam.features.selection import unique_targets
 
-CHI2_EPIPOLAR = 3.84
-EPIPOLE_MIN_DIST2 = 100.0
+CHI2_EPIPOLAR = 3.84  # chi-square 95 %, 1 dof (CheckDistEpipolarLine)
+EPIPOLE_MIN_DIST2 = 100.0  # ORB-SLAM2: reject kp2 with |kp2 - e|^2 < 100 * scaleFactor[octave]
 
 
 def search_for_triangulation_knn(kp1, kp2, F12: np.ndarray, epipole_in_2: np.ndarray, level_sigma2: np.ndarray,

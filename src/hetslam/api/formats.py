@@ -1,5 +1,5 @@
 """Response bodies in files' formats: trajectories (via hetslam.io.trajectory's line writer, so a
-REST download equals a file the in-process run writes) and map points as PLY."""
+REST download equals a file the in-process run writes); map points as PLY come from hetslam.io.ply."""
 
 from __future__ import annotations
 
@@ -20,11 +20,3 @@ def trajectory_text(fmt: str, stamps, poses) -> str:
 def pose_json(T: np.ndarray) -> dict:
     qx, qy, qz, qw = Rotation.from_matrix(T[:3, :3]).as_quat()
     return {"T_wc": T.tolist(), "t": T[:3, 3].tolist(), "q_xyzw": [qx, qy, qz, qw]}
-
-
-def ply_ascii(ids: np.ndarray, xyz: np.ndarray) -> str:
-    """ASCII PLY of the map points, with each point's id as a vertex property."""
-    head = ["ply", "format ascii 1.0", "comment hetslam map points (world frame)", f"element vertex {len(ids)}",
-            "property double x", "property double y", "property double z", "property int64 id", "end_header"]  # fmt: skip
-    body = [f"{p[0]:.9g} {p[1]:.9g} {p[2]:.9g} {int(i)}" for i, p in zip(ids, xyz)]
-    return "\n".join(head + body) + "\n"

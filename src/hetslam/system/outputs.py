@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hetslam.io.ply import write_ply
 from hetslam.io.trajectory import write_trajectory
 
 TRACKING_BLOCKS = [
@@ -110,14 +111,6 @@ def timing_markdown(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_ply(path: Path, points: np.ndarray) -> None:
-    with open(path, "w") as f:
-        f.write(f"ply\nformat ascii 1.0\nelement vertex {len(points)}\nproperty float x\nproperty float y\n"
-                "property float z\nend_header\n")
-        for p in points:
-            f.write(f"{p[0]:.6f} {p[1]:.6f} {p[2]:.6f}\n")
-
-
 def write_states(path: Path, records) -> None:
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
@@ -139,7 +132,7 @@ def write_outputs(out: Path, system) -> dict[str, Path]:
         "trajectory": write_trajectory(out / "trajectory.tum", stamps, poses, "tum"),
         "keyframes": write_trajectory(out / "keyframes.tum", kf_stamps, kf_poses, "tum"),
     }
-    write_ply(out / "map.ply", system.map_points())
+    write_ply(out / "map.ply", *system.map_points())
     files["map"] = out / "map.ply"
     write_states(out / "states.csv", system.records)
     files["states"] = out / "states.csv"

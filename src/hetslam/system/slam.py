@@ -197,5 +197,8 @@ class SlamSystem:
         kfs = sorted(self.mapper.map.keyframes.values(), key=lambda k: k.frame_index)
         return np.array([k.timestamp for k in kfs]), np.array([np.linalg.inv(k.T_cw) for k in kfs]).reshape(-1, 4, 4)
 
-    def map_points(self) -> np.ndarray:
-        return np.array([p.pos for p in self.mapper.map.points.values()]).reshape(-1, 3)
+    def map_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """-> ids (M,) int64, positions (M,3) of the mapper's map points, ordered by id (as the store's)."""
+        pts = self.mapper.map.points
+        ids = np.array(sorted(pts), dtype=np.int64)
+        return ids, np.array([pts[i].pos for i in ids]).reshape(-1, 3)

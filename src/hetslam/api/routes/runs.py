@@ -8,8 +8,9 @@ from fastapi import APIRouter, Depends, HTTPException, Path, Query
 from fastapi.responses import PlainTextResponse, Response
 
 from hetslam.api.deps import get_store, require_run
-from hetslam.api.formats import ply_ascii, pose_json, trajectory_text
+from hetslam.api.formats import pose_json, trajectory_text
 from hetslam.api.models import KeyframesJson, MapJson, RunItem, StatusJson, TrajectoryJson
+from hetslam.io.ply import ply_text
 from hetslam.store import SqliteStore
 
 router = APIRouter(prefix="/runs", tags=["runs"])
@@ -92,7 +93,7 @@ def map_points(store: StoreDep, run: RunName, format: Annotated[Literal["ply", "
     require_run(store, run)
     ids, xyz = store.map_points(run)
     if format == "ply":
-        return Response(ply_ascii(ids, xyz), media_type="application/x-ply")
+        return Response(ply_text(ids, xyz), media_type="application/x-ply")
     return MapJson(run=run, count=len(ids), points=[{"id": int(i), "xyz": p.tolist()} for i, p in zip(ids, xyz)])
 
 

@@ -11,7 +11,7 @@ import pytest
 
 from hetslam.geometry import make_pose, so3_exp
 from hetslam.store import KeyframeRecord, LoopRecord, PoseRecord, SqliteStore, StoreError
-from hetslam.store.compose import keyframe_pose, place_frames
+from hetslam.store.pose_composition import keyframe_pose, place_frames
 
 
 def _pose(seed: int) -> np.ndarray:

@@ -373,7 +373,7 @@ class SqliteStore:
         """Per-frame records with each T_wc placed on its reference keyframe's latest pose (after
         local BA and culling), as the in-process run's trajectory file; poses() gives the tracker's.
         A frame whose keyframe a map reset dropped has no place (T_wc None; left out if posed_only)."""
-        from hetslam.store.compose import place_frames
+        from hetslam.store.pose_composition import place_frames
 
         recs = self.poses(run, t0, t1, posed_only=False)
         kfs = {k.kf_id: _invert(k.T_wc) for k in self.keyframes(run)}

@@ -36,8 +36,8 @@ def services(dataset: Path, work: Path, settings: str, frames: int, workers: int
     import httpx
 
     from hetslam.eval import evaluate
-    from hetslam.transport.feed import feed
-    from hetslam.transport.topology import Topology
+    from hetslam.services.feed import feed
+    from hetslam.services.topology import Topology
 
     t_up = time.perf_counter()
     with Topology(work, workers=workers, router_port=0, api_port=0, settings=settings) as topo:

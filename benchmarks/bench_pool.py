@@ -21,7 +21,7 @@ from hetslam.accel import NormalizeJob, RansacJob, run_job
 from hetslam.accel.scenes import two_view_scene
 from hetslam.transport import accel_messages as am
 from hetslam.transport import codec
-from hetslam.transport.pool import WorkerPool
+from hetslam.services.pool import WorkerPool
 from hetslam.transport.session import open_session
 
 
@@ -75,11 +75,11 @@ def main() -> int:
     endpoint = f"tcp/127.0.0.1:{port}"
     py = sys.executable
     quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    router = subprocess.Popen([py, "-m", "hetslam.transport.router", "--listen", endpoint], **quiet)
+    router = subprocess.Popen([py, "-m", "hetslam.services.router", "--listen", endpoint], **quiet)
     worker = None
     try:
         _wait_port(port)
-        worker = subprocess.Popen([py, "-m", "hetslam.transport.worker", "--connect", endpoint, "--worker-id", "bench",
+        worker = subprocess.Popen([py, "-m", "hetslam.services.accel_worker", "--connect", endpoint, "--worker-id", "bench",
                                    "--backends", args.backend], **quiet)  # fmt: skip
         session = open_session("client", [endpoint])
         pool = WorkerPool(session, timeout_s=30.0, fallback=False)

@@ -1,5 +1,5 @@
 """Container health check of a hetslam service that answers health queries over Zenoh
-(hetslam.transport.health): healthy when a process of SERVICE on this container's host answers.
+(hetslam.services.health): healthy when a process of SERVICE on this container's host answers.
 
     python /opt/hetslam/healthcheck.py tracker      # router endpoint from HETSLAM_TRACKER_CONNECT
 """
@@ -14,7 +14,7 @@ def main(argv: list[str]) -> int:
         print(__doc__, file=sys.stderr)
         return 2
     service = argv[1]
-    from hetslam.transport.health import query_health
+    from hetslam.services.health import query_health
     from hetslam.transport.session import open_session
 
     connect = os.environ.get(f"HETSLAM_{service.upper()}_CONNECT", "tcp/127.0.0.1:7447").split(",")

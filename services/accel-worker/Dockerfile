@@ -1,4 +1,4 @@
-# accel-worker: serves normalize / ransac_hf jobs over Zenoh (hetslam.transport.worker) on the OpenCL devices it finds (PoCL CPU here), CUDA with EXTRAS=services,cuda, numpy always.
+# accel-worker: serves normalize / ransac_hf jobs over Zenoh (hetslam.services.accel_worker) on the OpenCL devices it finds (PoCL CPU here), CUDA with EXTRAS=services,cuda, numpy always.
 # Built by compose.yaml from the repository root:  docker compose build accel-worker
 # BASE_IMAGE: any Debian-based Python 3.11 image; docker/base-image.sh makes one without a registry.
 ARG BASE_IMAGE=python:3.11-slim

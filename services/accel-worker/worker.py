@@ -1,11 +1,11 @@
-"""The accel-worker service process. All logic is in hetslam.transport.worker.
+"""The accel-worker service process. All logic is in hetslam.services.accel_worker.
 
     python services/accel-worker/worker.py --config services/accel-worker/config.yaml
 """
 
 import sys
 
-from hetslam.transport.worker import main
+from hetslam.services.accel_worker import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -1,4 +1,4 @@
-"""The mapper service process. All logic is in hetslam.transport.mapper_service.
+"""The mapper service process. All logic is in hetslam.services.mapper.
 
     python services/mapper/mapper.py --config services/mapper/config.yaml
 """
@@ -8,7 +8,7 @@ import sys
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy loads: services share few cores
 
-from hetslam.transport.mapper_service import main  # noqa: E402
+from hetslam.services.mapper import main  # noqa: E402
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -1,4 +1,4 @@
-# Zenoh router of a hetslam deployment: a Python Zenoh session in router mode (hetslam.transport.router), the same Zenoh release as the services.
+# Zenoh router of a hetslam deployment: a Python Zenoh session in router mode (hetslam.services.router), the same Zenoh release as the services.
 # Built by compose.yaml from the repository root:  docker compose build router
 # BASE_IMAGE: any Debian-based Python 3.11 image; docker/base-image.sh makes one without a registry.
 ARG BASE_IMAGE=python:3.11-slim
@@ -33,4 +33,4 @@ EXPOSE 7447
 # The router answers on its TCP endpoint once its session is open.
 HEALTHCHECK --interval=5s --timeout=5s --start-period=20s --retries=3 \
     CMD ["python", "-c", "import socket; socket.create_connection(('127.0.0.1', 7447), 3).close()"]
-CMD ["python", "-m", "hetslam.transport.router", "--config", "/etc/hetslam/router.yaml"]
+CMD ["python", "-m", "hetslam.services.router", "--config", "/etc/hetslam/router.yaml"]

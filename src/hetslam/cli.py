@@ -17,7 +17,7 @@ COMMAND_MODULES = [
     "hetslam.eval.cli",  # eval
     "hetslam.accel.cli",  # accel, bench
     "hetslam.vocab.cli",  # vocab
-    "hetslam.transport.cli",  # up, feed, services
+    "hetslam.services.cli",  # up, feed, services
 ]
 
 

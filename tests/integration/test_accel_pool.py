@@ -21,9 +21,9 @@ from hetslam.accel import AccelJobError, NormalizeJob, RansacJob, run_job  # noq
 from hetslam.accel.scenes import two_view_scene  # noqa: E402
 from hetslam.transport import accel_messages as am  # noqa: E402
 from hetslam.transport import codec, keys  # noqa: E402
-from hetslam.transport.directory import query_capabilities  # noqa: E402
+from hetslam.services.directory import query_capabilities  # noqa: E402
 from hetslam.transport.errors import WorkerPoolError  # noqa: E402
-from hetslam.transport.pool import WorkerPool  # noqa: E402
+from hetslam.services.pool import WorkerPool  # noqa: E402
 from hetslam.transport.proto_gen import accel_pb2  # noqa: E402
 
 

@@ -84,7 +84,7 @@ def test_run_services_forwards_the_flags_that_apply(kitti07, tmp_path):
     # what run-services parses from it is what the run asked for
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers()
-    from hetslam.transport.cli import add_commands as add_service_commands
+    from hetslam.services.cli import add_commands as add_service_commands
 
     add_service_commands(sub)
     got = parser.parse_args(argv)

@@ -3,7 +3,7 @@
 import pytest
 
 from hetslam.transport.errors import ServiceConfigError
-from hetslam.transport.worker import build_parser, config_from_args
+from hetslam.services.accel_worker import build_parser, config_from_args
 
 
 def test_yaml_then_env_then_cli(tmp_path):
@@ -39,7 +39,7 @@ def test_errors_name_the_field_and_the_source(tmp_path):
 
 def _service_config(module, model, argv):
     """A service's config from its own parser and flags alone (no YAML, no environment)."""
-    from hetslam.transport.config import load_config
+    from hetslam.services.config import load_config
 
     args = module.build_parser().parse_args(argv)
     return load_config(model, None, module.ENV_PREFIX, {k: v for k, v in vars(args).items() if k != "config"}, {})
@@ -48,17 +48,17 @@ def _service_config(module, model, argv):
 def test_topology_flags_reach_the_tracker_and_mapper_configs(tmp_path):
     """`hetslam run-services / up --no-loop-closing --no-relocalization` end up in the services' configs."""
     from hetslam.cli import build_parser as hetslam_parser
-    from hetslam.transport import cli as transport_cli
-    from hetslam.transport import mapper_service, tracker_service
+    from hetslam.services import cli as service_cli
+    from hetslam.services import mapper as mapper_service, tracker as tracker_service
 
     args = hetslam_parser().parse_args(["run-services", "DATA", "--workdir", str(tmp_path), "--no-loop-closing",
                                         "--no-relocalization", "--realtime"])
-    topo = transport_cli._topology(args)
+    topo = service_cli._topology(args)
     assert topo.mapper_args == ("--no-loop-closing",)
     assert topo.tracker_args == ("--realtime", "--no-relocalization")
     assert _service_config(mapper_service, mapper_service.MapperServiceConfig, list(topo.mapper_args)).loop_closing is False
     assert _service_config(tracker_service, tracker_service.TrackerServiceConfig, list(topo.tracker_args)).relocalization is False
-    plain = transport_cli._topology(hetslam_parser().parse_args(["up", "--workdir", str(tmp_path)]))
+    plain = service_cli._topology(hetslam_parser().parse_args(["up", "--workdir", str(tmp_path)]))
     assert plain.mapper_args == () and plain.tracker_args == ()
     assert _service_config(mapper_service, mapper_service.MapperServiceConfig, []).loop_closing is True
     assert _service_config(tracker_service, tracker_service.TrackerServiceConfig, []).relocalization is True

@@ -16,9 +16,9 @@ zenoh = import_or_skip("zenoh", "zenoh", "eclipse-zenoh (the 'services' extra) i
 from hetslam.store import PoseRecord, SqliteStore  # noqa: E402
 from hetslam.transport import codec, keys  # noqa: E402
 from hetslam.transport import slam_messages as sm  # noqa: E402
-from hetslam.transport.health import query_health  # noqa: E402
+from hetslam.services.health import query_health  # noqa: E402
 from hetslam.transport.proto_gen import frames_pb2, slam_pb2  # noqa: E402
-from hetslam.transport.topology import Topology  # noqa: E402
+from hetslam.services.topology import Topology  # noqa: E402
 
 RUN = "bad-input"
 

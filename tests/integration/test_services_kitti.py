@@ -25,9 +25,9 @@ import_or_skip("zenoh", "zenoh", "eclipse-zenoh (the 'services' extra) is not in
 httpx = pytest.importorskip("httpx", reason="httpx is not installed")
 
 from hetslam.eval import evaluate  # noqa: E402
-from hetslam.transport.feed import feed  # noqa: E402
-from hetslam.transport.health import query_health  # noqa: E402
-from hetslam.transport.topology import SERVICE_ENV, Topology  # noqa: E402
+from hetslam.services.feed import feed  # noqa: E402
+from hetslam.services.health import query_health  # noqa: E402
+from hetslam.services.topology import SERVICE_ENV, Topology  # noqa: E402
 
 pytestmark = pytest.mark.slow
 SETTINGS = "KITTI04-12"

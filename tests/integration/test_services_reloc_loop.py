@@ -27,10 +27,10 @@ from hetslam.eval import evaluate  # noqa: E402
 from hetslam.sim import render_scenario  # noqa: E402
 from hetslam.sim.scenarios import FPS, kidnap_frames  # noqa: E402
 from hetslam.store import SqliteStore  # noqa: E402
-from hetslam.transport.config import load_config  # noqa: E402
-from hetslam.transport.feed import feed  # noqa: E402
-from hetslam.transport.health import query_health  # noqa: E402
-from hetslam.transport.topology import Topology  # noqa: E402
+from hetslam.services.config import load_config  # noqa: E402
+from hetslam.services.feed import feed  # noqa: E402
+from hetslam.services.health import query_health  # noqa: E402
+from hetslam.services.topology import Topology  # noqa: E402
 
 pytestmark = pytest.mark.slow
 RUN = "kidnap"
@@ -144,12 +144,12 @@ def test_mapper_service_checks_every_keyframe_for_a_loop_and_accepts_no_false_on
 
 
 def test_relocalization_and_loop_closing_settings_follow_the_config_layers(tmp_path):
-    from hetslam.transport.mapper_service import ENV_PREFIX as MAPPER_ENV
-    from hetslam.transport.mapper_service import MapperServiceConfig
-    from hetslam.transport.mapper_service import build_parser as mapper_parser
-    from hetslam.transport.tracker_service import ENV_PREFIX as TRACKER_ENV
-    from hetslam.transport.tracker_service import TrackerServiceConfig
-    from hetslam.transport.tracker_service import build_parser as tracker_parser
+    from hetslam.services.mapper import ENV_PREFIX as MAPPER_ENV
+    from hetslam.services.mapper import MapperServiceConfig
+    from hetslam.services.mapper import build_parser as mapper_parser
+    from hetslam.services.tracker import ENV_PREFIX as TRACKER_ENV
+    from hetslam.services.tracker import TrackerServiceConfig
+    from hetslam.services.tracker import build_parser as tracker_parser
 
     def cli(parser, argv):
         return {k: v for k, v in vars(parser().parse_args(argv)).items() if k != "config"}
@@ -173,8 +173,8 @@ def test_relocalization_and_loop_closing_settings_follow_the_config_layers(tmp_p
 def test_a_bad_vocabulary_file_stops_either_service_with_a_clear_error(tmp_path):
     import logging
 
-    from hetslam.transport.mapper_service import MapperService, MapperServiceConfig
-    from hetslam.transport.tracker_service import TrackerService, TrackerServiceConfig
+    from hetslam.services.mapper import MapperService, MapperServiceConfig
+    from hetslam.services.tracker import TrackerService, TrackerServiceConfig
     from hetslam.vocab.errors import VocabularyFileError
 
     bad = tmp_path / "bad.hsv"

@@ -21,9 +21,9 @@ from hetslam.map.messages import InitialMap, KeyFrameState, MapUpdate, NewKeyFra
 from hetslam.store import PoseRecord, RunStatus, SqliteStore  # noqa: E402
 from hetslam.transport import codec, keys  # noqa: E402
 from hetslam.transport import slam_messages as sm  # noqa: E402
-from hetslam.transport.pool import WorkerPool  # noqa: E402
+from hetslam.services.pool import WorkerPool  # noqa: E402
 from hetslam.transport.proto_gen import slam_pb2  # noqa: E402
-from hetslam.transport.recorder import RunRecorder  # noqa: E402
+from hetslam.services.recorder import RunRecorder  # noqa: E402
 
 
 @pytest.fixture(scope="module")

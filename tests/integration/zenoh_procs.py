@@ -61,13 +61,13 @@ class Proc:
 def start_router(tmp: Path, port: int | None = None) -> tuple[Proc, str]:
     port = port or free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    proc = Proc(["-m", "hetslam.transport.router", "--listen", endpoint], tmp / f"router-{port}.log")
+    proc = Proc(["-m", "hetslam.services.router", "--listen", endpoint], tmp / f"router-{port}.log")
     wait_port(port)
     return proc, endpoint
 
 
 def start_worker(tmp: Path, endpoint: str, worker_id: str, *extra: str, env: dict | None = None) -> Proc:
-    args = ["-m", "hetslam.transport.worker", "--connect", endpoint, "--worker-id", worker_id, "--backends", "numpy", *extra]
+    args = ["-m", "hetslam.services.accel_worker", "--connect", endpoint, "--worker-id", worker_id, "--backends", "numpy", *extra]
     return Proc(args, tmp / f"worker-{worker_id}.log", env=env)
 
 

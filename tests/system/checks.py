@@ -78,7 +78,7 @@ def cmd_jobs(args) -> int:
 
     from hetslam.accel import RansacJob, run_job
     from hetslam.accel.scenes import two_view_scene
-    from hetslam.transport.pool import WorkerPool
+    from hetslam.services.pool import WorkerPool
     from hetslam.transport.session import open_session
 
     before = {wid: w["jobs_served"] for wid, w in serving_workers(args.api).items()}

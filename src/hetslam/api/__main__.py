@@ -62,8 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     from hetslam.api.app import create_app
     from hetslam.api.workers import ZenohWorkers
     from hetslam.store import SqliteStore
-    from hetslam.transport.config import load_config
-    from hetslam.transport.logs import log_event, setup_json_logging
+    from hetslam.services.config import load_config
+    from hetslam.services.logs import log_event, setup_json_logging
     from hetslam.transport.session import open_session
 
     _Server = _server_class()

@@ -12,7 +12,7 @@ def get_store(request: Request) -> SqliteStore:
 
 
 def get_workers_source(request: Request):
-    """A callable -> list of worker dicts (hetslam.transport.directory.capabilities_to_dict)."""
+    """A callable -> list of worker dicts (hetslam.services.directory.capabilities_to_dict)."""
     source = request.app.state.workers_source
     if source is None:
         raise HTTPException(status_code=503, detail="no Zenoh session: this API was started without --connect")

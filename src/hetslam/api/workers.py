@@ -5,7 +5,7 @@ from __future__ import annotations
 import threading
 import time
 
-from hetslam.transport.directory import capabilities_to_dict, query_capabilities
+from hetslam.services.directory import capabilities_to_dict, query_capabilities
 
 
 class ZenohWorkers:

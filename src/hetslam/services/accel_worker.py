@@ -7,7 +7,7 @@ Stop (SIGTERM): tokens go first (pools stop routing here), in-flight jobs finish
 the queryables and the session close.
 
     python services/accel-worker/worker.py --config services/accel-worker/config.yaml
-    python -m hetslam.transport.worker --connect tcp/127.0.0.1:7447 --backends numpy
+    python -m hetslam.services.accel_worker --connect tcp/127.0.0.1:7447 --backends numpy
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from hetslam.transport import accel_messages as am
 from hetslam.transport import codec, keys
 from hetslam.transport.errors import ServiceConfigError, WireError
-from hetslam.transport.logs import log_event, setup_json_logging
+from hetslam.services.logs import log_event, setup_json_logging
 from hetslam.transport.proto_gen import accel_pb2
 from hetslam.transport.session import DEFAULT_ROUTER, open_session
 
@@ -273,7 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(args: argparse.Namespace, environ=None) -> WorkerConfig:
-    from hetslam.transport.config import load_config
+    from hetslam.services.config import load_config
 
     def split(v):
         return None if v is None else [s.strip() for s in v.split(",") if s.strip()]
@@ -285,7 +285,7 @@ def config_from_args(args: argparse.Namespace, environ=None) -> WorkerConfig:
 
 
 def check_health(config: WorkerConfig, timeout_s: float = 3.0) -> int:
-    from hetslam.transport.directory import query_capabilities
+    from hetslam.services.directory import query_capabilities
 
     if not config.worker_id:
         raise ServiceConfigError("--check-health needs --worker-id (or worker_id in the config)")
@@ -300,7 +300,7 @@ def check_health(config: WorkerConfig, timeout_s: float = 3.0) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hetslam.transport.service import StopSignal
+    from hetslam.services.process import StopSignal
 
     args = build_parser().parse_args(argv)
     try:

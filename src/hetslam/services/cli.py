@@ -12,8 +12,8 @@ from pathlib import Path
 
 from hetslam.errors import DatasetError, HetslamError
 from hetslam.tracking.extraction import ORB_BACKENDS
-from hetslam.transport.extra import require_services_extra
-from hetslam.transport.pacing import RATES
+from hetslam.services.extra import require_services_extra
+from hetslam.services.pacing import RATES
 from hetslam.transport.session import DEFAULT_ROUTER
 
 
@@ -69,7 +69,7 @@ def _topology_args(p: argparse.ArgumentParser) -> None:
 
 
 def _topology(args):
-    from hetslam.transport.topology import Topology
+    from hetslam.services.topology import Topology
 
     workdir = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="hetslam-up-"))
     tracker_args = (("--realtime",) if args.realtime else ()) + (("--no-relocalization",) if args.no_relocalization else ())
@@ -91,7 +91,7 @@ def _progress(summary, index, state):
 
 def cmd_feed(args) -> int:
     require_services_extra("hetslam feed")
-    from hetslam.transport.feed import default_run_name, feed, summary_lines
+    from hetslam.services.feed import default_run_name, feed, summary_lines
     from hetslam.transport.session import open_session
 
     session = open_session("client", [args.connect])
@@ -106,7 +106,7 @@ def cmd_feed(args) -> int:
 
 
 def _wait_for_stop(topology) -> None:
-    from hetslam.transport.service import StopSignal
+    from hetslam.services.process import StopSignal
 
     stop = StopSignal()
     while not stop.wait(1.0):
@@ -140,7 +140,7 @@ def cmd_up(args) -> int:
 
 def cmd_run_services(args) -> int:
     require_services_extra(args.invoked_as)
-    from hetslam.transport.feed import default_run_name, feed, summary_lines
+    from hetslam.services.feed import default_run_name, feed, summary_lines
     from hetslam.transport.session import open_session
 
     if args.eval and not args.out:
@@ -187,7 +187,7 @@ def cmd_run_services(args) -> int:
 
 def _write_outputs(api: str, run: str, summary, out: Path, groundtruth: Path | None) -> None:
     from hetslam.eval.cli import evaluate_into
-    from hetslam.transport.results import fetch_outputs
+    from hetslam.services.results import fetch_outputs
 
     last = max(summary.outcomes) if summary.outcomes else -1
     files = fetch_outputs(api, run, out, last)

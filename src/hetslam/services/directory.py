@@ -8,7 +8,7 @@ from hetslam.transport import codec, keys
 from hetslam.transport.errors import WireError
 from hetslam.transport.proto_gen import accel_pb2
 
-log = logging.getLogger("hetslam.transport.directory")
+log = logging.getLogger("hetslam.services.directory")
 
 
 def query_capabilities(session, worker_id: str = "*", timeout_s: float = 2.0) -> list[accel_pb2.WorkerCapabilities]:

@@ -24,7 +24,7 @@ from hetslam.errors import DatasetError, FrameError
 from hetslam.transport import codec, keys
 from hetslam.transport import slam_messages as sm
 from hetslam.transport.errors import ServiceUnavailableError, WireError
-from hetslam.transport.pacing import RATES  # noqa: F401  (feed.RATES, as before)
+from hetslam.services.pacing import RATES  # noqa: F401  (feed.RATES, as before)
 from hetslam.transport.proto_gen import slam_pb2
 
 
@@ -130,7 +130,7 @@ def feed(session, source: str, run: str, rate: str = "max", max_frames: int | No
     max: waits up to frame_timeout_s for each frame's pose (ServiceUnavailableError past it).
     native: paces by the source's timestamps and, at the end, waits for the last frame's pose.
     progress: optional callable(summary, index, state) called after each frame."""
-    from hetslam.transport.health import wait_for_service
+    from hetslam.services.health import wait_for_service
 
     if rate not in RATES:
         raise DatasetError(f"rate {rate!r} is not one of {', '.join(RATES)}")

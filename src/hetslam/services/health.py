@@ -15,7 +15,7 @@ from typing import Callable
 from hetslam.transport import keys
 from hetslam.transport.errors import ServiceUnavailableError
 
-log = logging.getLogger("hetslam.transport.health")
+log = logging.getLogger("hetslam.services.health")
 JSON_ENCODING = "application/json"
 
 

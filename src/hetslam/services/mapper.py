@@ -2,7 +2,7 @@
 closer) per run, and the durable record of every run (SQLite) — the store's single writer.
 
     python services/mapper/mapper.py --config services/mapper/config.yaml
-    python -m hetslam.transport.mapper_service --connect tcp/127.0.0.1:7447 --db runs.db
+    python -m hetslam.services.mapper --connect tcp/127.0.0.1:7447 --db runs.db
 
 Wiring (docs/architecture.md "services"), the mapper half of hetslam.system.slam.SlamSystem:
 - one subscriber on hetslam/run/*/keyframes; its callback decodes once and hands the message, in
@@ -47,8 +47,8 @@ from hetslam.system.components import DEFAULTS, SlamComponents, SlamOptions
 from hetslam.transport import codec, keys
 from hetslam.transport import slam_messages as sm
 from hetslam.transport.errors import BadKeyError, MalformedMessageError, WireError
-from hetslam.transport.health import HealthQueryable
-from hetslam.transport.logs import log_event
+from hetslam.services.health import HealthQueryable
+from hetslam.services.logs import log_event
 from hetslam.transport.proto_gen import slam_pb2
 from hetslam.transport.session import DEFAULT_ROUTER
 
@@ -215,7 +215,7 @@ class MapperService:
         import hetslam.loop.loop_closer  # noqa: F401
         from hetslam.io import find_settings, load_settings
         from hetslam.store import SqliteStore
-        from hetslam.transport.recorder import RunRecorder
+        from hetslam.services.recorder import RunRecorder
 
         self.config = config
         self.session = session
@@ -313,7 +313,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hetslam.transport.service import run_service_process
+    from hetslam.services.process import run_service_process
 
     return run_service_process("mapper", build_parser(), MapperServiceConfig, ENV_PREFIX, MapperService, argv)
 

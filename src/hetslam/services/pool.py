@@ -28,9 +28,9 @@ from hetslam.transport import accel_messages as am
 from hetslam.transport import codec, keys
 from hetslam.transport.errors import BadKeyError, WireError, WorkerPoolError
 from hetslam.transport.proto_gen import accel_pb2
-from hetslam.transport.worker import RETRYABLE_CODES
+from hetslam.services.accel_worker import RETRYABLE_CODES
 
-log = logging.getLogger("hetslam.transport.pool")
+log = logging.getLogger("hetslam.services.pool")
 
 
 @dataclass

@@ -40,8 +40,8 @@ def run_service_process(name: str, parser: argparse.ArgumentParser, config_model
     The config model needs the fields log_level, mode, connect and listen; the parser a --config
     flag, and every other flag named as a config field (None: not given)."""
     from hetslam.errors import HetslamError
-    from hetslam.transport.config import load_config
-    from hetslam.transport.logs import setup_json_logging
+    from hetslam.services.config import load_config
+    from hetslam.services.logs import setup_json_logging
     from hetslam.transport.session import open_session
 
     args = parser.parse_args(argv)

@@ -21,7 +21,7 @@ from hetslam.transport import slam_messages as sm
 from hetslam.transport.errors import BadKeyError, WireError
 from hetslam.transport.proto_gen import slam_pb2
 
-log = logging.getLogger("hetslam.transport.recorder")
+log = logging.getLogger("hetslam.services.recorder")
 _STOP = object()
 
 

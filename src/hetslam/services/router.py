@@ -1,6 +1,6 @@
 """The Zenoh router of a local topology: a Python session in mode "router" (a full router: it routes between its clients as zenohd does).
 
-    python -m hetslam.transport.router --listen tcp/127.0.0.1:7447
+    python -m hetslam.services.router --listen tcp/127.0.0.1:7447
 """
 
 from __future__ import annotations
@@ -29,9 +29,9 @@ def open_router(config: RouterConfig):
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hetslam.transport.config import load_config
-    from hetslam.transport.logs import log_event, setup_json_logging
-    from hetslam.transport.service import StopSignal
+    from hetslam.services.config import load_config
+    from hetslam.services.logs import log_event, setup_json_logging
+    from hetslam.services.process import StopSignal
 
     p = argparse.ArgumentParser(prog="hetslam-router", description=__doc__.splitlines()[0])
     p.add_argument("--config", help="YAML (overridden by HETSLAM_ROUTER_* env, overridden by flags)")

@@ -112,21 +112,21 @@ class Topology:
         return svc
 
     def start_router(self) -> Service:
-        svc = self._spawn("router", ["-m", "hetslam.transport.router", "--listen", self.endpoint])
+        svc = self._spawn("router", ["-m", "hetslam.services.router", "--listen", self.endpoint])
         wait_port(self.router_port, proc=svc)
         return svc
 
     def start_worker(self, i: int) -> Service:
-        return self._spawn(f"worker-w{i}", ["-m", "hetslam.transport.worker", "--connect", self.endpoint,
+        return self._spawn(f"worker-w{i}", ["-m", "hetslam.services.accel_worker", "--connect", self.endpoint,
                                            "--worker-id", f"w{i}", "--backends", self.worker_backends])  # fmt: skip
 
     def start_mapper(self) -> Service:
-        return self._spawn("mapper", ["-m", "hetslam.transport.mapper_service", "--connect", self.endpoint,
+        return self._spawn("mapper", ["-m", "hetslam.services.mapper", "--connect", self.endpoint,
                                       "--service-id", "mapper", "--db", str(self.db), "--settings", self.settings,
                                       *self.mapper_args])  # fmt: skip
 
     def start_tracker(self) -> Service:
-        return self._spawn("tracker", ["-m", "hetslam.transport.tracker_service", "--connect", self.endpoint,
+        return self._spawn("tracker", ["-m", "hetslam.services.tracker", "--connect", self.endpoint,
                                        "--service-id", "tracker", "--settings", self.settings, *self.tracker_args])  # fmt: skip
 
     def start_api(self) -> Service:
@@ -152,8 +152,8 @@ class Topology:
 
     def wait_ready(self, timeout_s: float = 60.0, session=None) -> None:
         """Until tracker and mapper answer their health queries and every worker has its token."""
-        from hetslam.transport.health import query_health
-        from hetslam.transport.pool import WorkerPool
+        from hetslam.services.health import query_health
+        from hetslam.services.pool import WorkerPool
 
         own = session is None
         session = session or self.session()

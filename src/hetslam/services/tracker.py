@@ -1,7 +1,7 @@
 """The tracker service: frames of any run in, poses, status and keyframes out, one Tracker per run.
 
     python services/tracker/tracker.py --config services/tracker/config.yaml
-    python -m hetslam.transport.tracker_service --connect tcp/127.0.0.1:7447 --settings KITTI04-12
+    python -m hetslam.services.tracker --connect tcp/127.0.0.1:7447 --settings KITTI04-12
 
 Wiring (docs/protocol.md, docs/architecture.md "services"), the distributed form of
 hetslam.system.slam.SlamSystem:
@@ -49,8 +49,8 @@ from hetslam.tracking.extraction import ORB_BACKENDS
 from hetslam.transport import codec, keys
 from hetslam.transport import slam_messages as sm
 from hetslam.transport.errors import BadKeyError, MalformedMessageError, WireError
-from hetslam.transport.health import HealthQueryable
-from hetslam.transport.logs import log_event
+from hetslam.services.health import HealthQueryable
+from hetslam.services.logs import log_event
 from hetslam.transport.proto_gen import frames_pb2, slam_pb2
 from hetslam.transport.session import DEFAULT_ROUTER
 
@@ -265,7 +265,7 @@ class TrackerService:
         import hetslam.tracking.tracker  # noqa: F401
         import hetslam.tracking.relocalization  # noqa: F401
         from hetslam.io import find_settings, load_settings
-        from hetslam.transport.pool import WorkerPool
+        from hetslam.services.pool import WorkerPool
 
         self.config = config
         self.session = session
@@ -397,7 +397,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hetslam.transport.service import run_service_process
+    from hetslam.services.process import run_service_process
 
     return run_service_process("tracker", build_parser(), TrackerServiceConfig, ENV_PREFIX, TrackerService, argv)
 

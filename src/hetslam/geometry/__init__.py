@@ -19,17 +19,21 @@ from hetslam.geometry.poses import (
 )
 from hetslam.geometry.reconstruction import (
     Reconstruction,
+    MotionScores,
+    check_motions,
     check_rt,
     homography_motions,
     reconstruct_f,
     reconstruct_h,
 )
 from hetslam.geometry.sim3 import Sim3Ransac, sim3_horn, sim3_ransac
-from hetslam.geometry.triangulation import triangulate
+from hetslam.geometry.null_vectors import smallest_right_singular_vectors
+from hetslam.geometry.triangulation import triangulate, triangulate_many
 
 __all__ = [
-    "Reconstruction", "Sim3Ransac", "check_rt", "decompose_essential", "epipolar_line_distance_sq",
-    "essential_from_fundamental", "fundamental_from_poses", "homography_motions", "invert_pose", "make_pose",
-    "reconstruct_f", "reconstruct_h", "rotation_angle_deg", "se3_exp", "se3_log", "skew", "so3_exp",
-    "so3_log", "sim3_horn", "sim3_ransac", "solve_pnp_ransac", "triangulate",
+    "MotionScores", "Reconstruction", "Sim3Ransac", "check_motions", "check_rt", "decompose_essential",
+    "epipolar_line_distance_sq", "essential_from_fundamental", "fundamental_from_poses", "homography_motions",
+    "invert_pose", "make_pose", "reconstruct_f", "reconstruct_h", "rotation_angle_deg", "se3_exp", "se3_log",
+    "skew", "so3_exp", "so3_log", "sim3_horn", "sim3_ransac", "smallest_right_singular_vectors",
+    "solve_pnp_ransac", "triangulate", "triangulate_many",
 ]

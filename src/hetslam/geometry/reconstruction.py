@@ -14,7 +14,7 @@ import numpy as np
 
 from hetslam.errors import DegenerateGeometryError
 from hetslam.geometry.epipolar import decompose_essential, essential_from_fundamental
-from hetslam.geometry.triangulation import triangulate
+from hetslam.geometry.triangulation import triangulate_many
 
 # cos(parallax) at or above this (parallax below ~0.36 deg) counts as "no parallax" in ORB-SLAM2.
 COS_PARALLAX_MAX = 0.99998
@@ -60,57 +60,87 @@ def _check_K(K):
     return K
 
 
-def check_rt(R, t, x1, x2, inliers, K, th2: float = 4.0):
-    """Score one motion hypothesis (R, t) on the inlier matches, as ORB-SLAM2 Initializer::CheckRT.
+@dataclass(frozen=True)
+class MotionScores:
+    """check_motions' verdict on h motion hypotheses over the n inlier matches (idx into the N matches)."""
+
+    idx: np.ndarray               # (n,) indices of the inlier matches
+    X: np.ndarray                 # (h,n,3) DLT points in frame 1 (zeros where not finite)
+    counted: np.ndarray           # (h,n) bool: finite, in front of both cameras, reprojects within th2
+    far: np.ndarray               # (h,n) bool: parallax too small to measure (cos >= COS_PARALLAX_MAX)
+    n_good: np.ndarray            # (h,) int: counted.sum(1)
+    parallax_deg: np.ndarray      # (h,) float
+
+    def outcome(self, k: int, n: int):
+        """Hypothesis k as check_rt returns it: (n_good, points (n,3) NaN where not counted, good, parallax)."""
+        points = np.full((n, 3), np.nan)
+        good = np.zeros(n, dtype=bool)
+        c = self.counted[k]
+        points[self.idx[c]] = self.X[k][c]
+        good[self.idx[c & ~self.far[k]]] = True
+        return int(self.n_good[k]), points, good, float(self.parallax_deg[k])
+
+
+def check_motions(Rs, ts, x1, x2, inliers, K, th2: float = 4.0) -> MotionScores:
+    """ORB-SLAM2 Initializer::CheckRT for h motion hypotheses (Rs (h,3,3), ts (h,3)) at once.
 
     A match counts ("n_good") when its DLT point is finite, lies in front of both cameras (unless the
     rays are nearly parallel), and reprojects within th2 (squared pixels, ORB-SLAM2 uses 4 sigma^2)
-    in both images. Of those, good[i] is set only where the parallax is measurable
-    (cos < 0.99998). parallax_deg is taken at the min(50, n-1)-th smallest cosine over counted matches.
-
-    Returns (n_good, points (N,3) in frame 1 with NaN where not counted, good (N,) bool, parallax_deg).
+    in both images. Of those, good is set only where the parallax is measurable (cos < 0.99998).
+    parallax_deg is taken at the min(50, n-1)-th smallest cosine over counted matches. All h x n
+    points are triangulated in one batch (triangulate_many) and checked as (h,n) arrays.
     """
     x1, x2, inliers = _check_matches(x1, x2, inliers)
     K = _check_K(K)
+    Rs = np.asarray(Rs, dtype=np.float64)
+    ts = np.asarray(ts, dtype=np.float64)
+    if Rs.ndim != 3 or Rs.shape[1:] != (3, 3) or ts.shape != (len(Rs), 3):
+        raise DegenerateGeometryError(f"check_motions needs Rs (h,3,3) and ts (h,3), got {Rs.shape} and {ts.shape}")
+    h = len(Rs)
+    idx = np.flatnonzero(inliers)
+    n = len(idx)
+    if n == 0 or h == 0:
+        z = np.zeros((h, n), dtype=bool)
+        return MotionScores(idx, np.zeros((h, n, 3)), z, z, np.zeros(h, dtype=np.int64), np.zeros(h))
+    P1 = K @ np.hstack([np.eye(3), np.zeros((3, 1))])
+    # one K @ [R|t] per hypothesis, as check_rt always formed them (bitwise the same P2, hence A)
+    P2s = np.stack([K @ np.hstack([R, t[:, None]]) for R, t in zip(Rs, ts)])
+    O2 = -np.einsum("hji,hj->hi", Rs, ts)[:, None, :]  # second optical centres in frame 1, (h,1,3)
+    a, b = x1[idx], x2[idx]
+    X = triangulate_many(P1, P2s, a, b)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        finite = np.all(np.isfinite(X), axis=2)
+        X = np.where(finite[..., None], X, 0.0)
+        n2 = X - O2
+        cos_par = np.sum(X * n2, axis=2) / (np.linalg.norm(X, axis=2) * np.linalg.norm(n2, axis=2))
+        far = cos_par >= COS_PARALLAX_MAX  # ORB-SLAM2 waives the depth test for (almost) parallel rays
+        X2 = np.matmul(X, Rs.transpose(0, 2, 1)) + ts[:, None, :]
+        in_front = ((X[..., 2] > 0) | far) & ((X2[..., 2] > 0) | far)
+        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        e1 = (fx * X[..., 0] / X[..., 2] + cx - a[:, 0]) ** 2 + (fy * X[..., 1] / X[..., 2] + cy - a[:, 1]) ** 2
+        e2 = (fx * X2[..., 0] / X2[..., 2] + cx - b[:, 0]) ** 2 + (fy * X2[..., 1] / X2[..., 2] + cy - b[:, 1]) ** 2
+        counted = finite & np.isfinite(cos_par) & in_front & (e1 <= th2) & (e2 <= th2)
+    n_good = counted.sum(axis=1)
+    parallax = np.zeros(h)
+    for k in np.flatnonzero(n_good):
+        c = cos_par[k][counted[k]]
+        rank = min(PARALLAX_RANK, len(c) - 1)
+        parallax[k] = np.degrees(np.arccos(np.clip(np.partition(c, rank)[rank], -1.0, 1.0)))
+    return MotionScores(idx, X, counted, far, n_good, parallax)
+
+
+def check_rt(R, t, x1, x2, inliers, K, th2: float = 4.0):
+    """Score one motion hypothesis (R, t) on the inlier matches, as ORB-SLAM2 Initializer::CheckRT
+    (check_motions with h = 1; see there for the rules).
+
+    Returns (n_good, points (N,3) in frame 1 with NaN where not counted, good (N,) bool, parallax_deg).
+    """
     R = np.asarray(R, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64).reshape(-1)
     if R.shape != (3, 3) or t.shape != (3,):
         raise DegenerateGeometryError(f"check_rt needs R (3,3) and t (3,), got {R.shape} and {t.shape}")
-    n = len(x1)
-    points = np.full((n, 3), np.nan)
-    good = np.zeros(n, dtype=bool)
-    idx = np.flatnonzero(inliers)
-    if len(idx) == 0:
-        return 0, points, good, 0.0
-
-    P1 = K @ np.hstack([np.eye(3), np.zeros((3, 1))])
-    P2 = K @ np.hstack([R, t[:, None]])
-    O2 = -R.T @ t  # second optical centre in frame 1
-    a, b = x1[idx], x2[idx]
-    X = triangulate(P1, P2, a, b)
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        finite = np.all(np.isfinite(X), axis=1)
-        X = np.where(finite[:, None], X, 0.0)
-        n1 = X
-        n2 = X - O2
-        cos_par = np.sum(n1 * n2, axis=1) / (np.linalg.norm(n1, axis=1) * np.linalg.norm(n2, axis=1))
-        far = cos_par >= COS_PARALLAX_MAX  # ORB-SLAM2 waives the depth test for (almost) parallel rays
-        X2 = X @ R.T + t
-        in_front = ((X[:, 2] > 0) | far) & ((X2[:, 2] > 0) | far)
-        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-        e1 = (fx * X[:, 0] / X[:, 2] + cx - a[:, 0]) ** 2 + (fy * X[:, 1] / X[:, 2] + cy - a[:, 1]) ** 2
-        e2 = (fx * X2[:, 0] / X2[:, 2] + cx - b[:, 0]) ** 2 + (fy * X2[:, 1] / X2[:, 2] + cy - b[:, 1]) ** 2
-        counted = finite & np.isfinite(cos_par) & in_front & (e1 <= th2) & (e2 <= th2)
-
-    n_good = int(counted.sum())
-    points[idx[counted]] = X[counted]
-    good[idx[counted & ~far]] = True
-    if n_good == 0:
-        return 0, points, good, 0.0
-    cos_sorted = np.sort(cos_par[counted])
-    c = cos_sorted[min(PARALLAX_RANK, n_good - 1)]
-    parallax = float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
-    return n_good, points, good, parallax
+    scores = check_motions(R[None], t[None], x1, x2, inliers, K, th2)
+    return scores.outcome(0, len(np.asarray(x1)))
 
 
 def reconstruct_f(F21, inliers, x1, x2, K, sigma: float = 1.0, min_parallax: float = 1.0,
@@ -127,14 +157,15 @@ def reconstruct_f(F21, inliers, x1, x2, K, sigma: float = 1.0, min_parallax: flo
     R1, R2, t = decompose_essential(essential_from_fundamental(F21, K))
     motions = [(R1, t), (R2, t), (R1, -t), (R2, -t)]
     th2 = 4.0 * sigma * sigma
-    scored = [check_rt(R, tt, x1, x2, inliers, K, th2) for R, tt in motions]
-    counts = [s[0] for s in scored]
+    scores = check_motions(np.stack([m[0] for m in motions]), np.stack([m[1] for m in motions]), x1, x2,
+                           inliers, K, th2)
+    counts = [int(c) for c in scores.n_good]
     max_good = max(counts)
     best = int(np.argmax(counts))
     min_good = max(int(0.9 * n_inl), min_triangulated)
     n_similar = sum(c > 0.7 * max_good for c in counts)
-    n_good, points, good, parallax = scored[best]
-    hyps = [(s[0], s[3]) for s in scored]
+    n_good, points, good, parallax = scores.outcome(best, len(x1))
+    hyps = [(c, float(p)) for c, p in zip(counts, scores.parallax_deg)]
 
     reasons = []
     if max_good < min_good:
@@ -213,18 +244,20 @@ def reconstruct_h(H21, inliers, x1, x2, K, sigma: float = 1.0, min_parallax: flo
         return Reconstruction(False, f"homography cannot be decomposed ({exc})", None, None,
                               np.full((n, 3), np.nan), np.zeros(n, bool), 0.0, 0)
     th2 = 4.0 * sigma * sigma
-    scored = [check_rt(R, tt, x1, x2, inliers, K, th2) for R, tt, _ in motions]
+    scores = check_motions(np.stack([m[0] for m in motions]), np.stack([m[1] for m in motions]), x1, x2,
+                           inliers, K, th2)
+    counts = [int(c) for c in scores.n_good]
     best_good, second_good, best = 0, 0, -1
-    for i, sc in enumerate(scored):  # ORB-SLAM2's running best / second best (ties keep the first)
-        if sc[0] > best_good:
-            second_good, best_good, best = best_good, sc[0], i
-        elif sc[0] > second_good:
-            second_good = sc[0]
-    hyps = [(sc[0], sc[3]) for sc in scored]
+    for i, c in enumerate(counts):  # ORB-SLAM2's running best / second best (ties keep the first)
+        if c > best_good:
+            second_good, best_good, best = best_good, c, i
+        elif c > second_good:
+            second_good = c
+    hyps = [(c, float(p)) for c, p in zip(counts, scores.parallax_deg)]
     if best < 0:
         return Reconstruction(False, "no H hypothesis triangulates any point", None, None,
                               np.full((n, 3), np.nan), np.zeros(n, bool), 0.0, 0, hyps)
-    n_good, points, good, parallax = scored[best]
+    n_good, points, good, parallax = scores.outcome(best, n)
     reasons = []
     if not second_good < 0.75 * best_good:
         reasons.append(f"no clearly best H hypothesis (second best {second_good} >= 0.75 x best {best_good} "

@@ -95,8 +95,11 @@ def run_benchmarks(repeats: int = 30, as_json: bool = False, matches: int = 2000
         for label, backend, dev, caps in targets:
             t = _time(lambda: run_job(njob, backend=backend, device=dev), repeats)
             rows.append({"job": name, "target": label, **t})
+    from hetslam.accel.opencl_runtime import lane_choices
+
+    lanes = {name: {"lanes": c.lanes, "kernel_ms": c.kernel_ms, "setup_s": c.setup_s} for name, c in lane_choices().items()}
     if as_json:
-        json.dump({"matches": matches, "iterations": 200, "rows": rows}, sys.stdout)
+        json.dump({"matches": matches, "iterations": 200, "rows": rows, "hypothesis_lanes": lanes}, sys.stdout)
         sys.stdout.write("\n")
         return 0
     print(f"ransac_hf scene: {matches} matches, 20 % outliers, 1 px noise, 200 iterations, both models")
@@ -108,6 +111,10 @@ def run_benchmarks(repeats: int = 30, as_json: bool = False, matches: int = 2000
         k = "-" if r.get("kernel_median_ms") is None else f"{r['kernel_median_ms']:.3f}"
         o = "-" if r.get("orbslam2_ms") is None else f"{r['orbslam2_ms']:.1f}"
         print(f"{r['job']:18s} {r['target'][:62]:62s} {r['median_ms']:10.3f} {r['p90_ms']:8.3f} {k:>10s} {o:>13s}")
+    for name, c in lanes.items():
+        per = ", ".join(f"{w}: {t:.3f}" for w, t in c["kernel_ms"].items())
+        print(f"hypotheses lanes on {name}: {c['lanes']} (chosen at set-up in {c['setup_s']:.2f} s; "
+              f"hypotheses kernel median ms per width {per})")
     print("\nPaper Table 3 (Normalize, 2 frames x 2048 keypoints, ms):", ", ".join(f"{k} {v}" for k, v in PAPER_TABLE3.items()))
     print("Paper Table 4 (Normalize, 1 frame x 1024 keypoints, ms):", ", ".join(f"{k} {v}" for k, v in PAPER_TABLE4.items()))
     return 0

@@ -52,14 +52,74 @@ def score_layout(dev, score_real: str) -> tuple[int, int]:
     return width, max(1, SCORE_CHUNK_CPU // width)
 
 
-def hypothesis_lanes(dev) -> int:
-    """Iterations per work-item of the hypotheses kernel: on a CPU with double SIMD its native
-    double vector width (ransac_lanes.cl; 8 with AVX-512, 4 with AVX2), elsewhere 1 (the scalar
-    kernel: SIMT GPUs run work-items in lanes themselves, an FPGA build keeps the paper's kernels)."""
+def lane_candidates(dev) -> tuple[int, ...]:
+    """The hypotheses lane widths worth timing on dev: on a CPU 1 (the scalar kernel) and every
+    power of two up to twice its native double vector width (16 with AVX-512, 8 with AVX2: a vector
+    of two registers gives the core two independent chains per op, and measured fastest on this
+    box's Zen 5, docs/accelerators.md); elsewhere only 1 (SIMT GPUs run work-items in lanes
+    themselves, an FPGA build keeps the paper's kernels)."""
     if device_type_name(dev) != "cpu":
-        return 1
-    width = int(dev.native_vector_width_double)
-    return max([w for w in (1, 2, 4, 8, 16) if w <= max(1, width)])
+        return (1,)
+    native = max(1, int(dev.native_vector_width_double))
+    return tuple(w for w in (1, 2, 4, 8, 16) if w <= 2 * native)
+
+
+LANE_PROBE_ROUNDS = 7  # timed runs per width (interleaved across widths; the median counts)
+LANE_PROBE_MATCHES, LANE_PROBE_ITERATIONS = 500, 200  # the probe job: ORB-SLAM2's 200 iterations
+
+
+@dataclass(frozen=True)
+class LaneChoice:
+    """How a device's hypotheses lane width was chosen: the width, each candidate's median
+    hypotheses-kernel time (ms, profiling events) and the seconds the choice took (builds and runs)."""
+
+    lanes: int
+    kernel_ms: dict
+    setup_s: float
+
+
+_LANE_CHOICES: dict[tuple, LaneChoice] = {}
+_LANE_LOCK = threading.Lock()
+
+
+def lane_choices() -> dict[str, LaneChoice]:
+    """The lane widths measured so far in this process, by device name."""
+    with _LANE_LOCK:
+        return {key[1]: choice for key, choice in _LANE_CHOICES.items()}
+
+
+def hypothesis_lanes(dev, caps: DeviceCapabilities | None = None, score_real: str = "double") -> LaneChoice:
+    """The hypotheses lane width for dev, chosen by measurement once per process and device: for
+    each of lane_candidates(dev) a runner with that width times a fixed ransac_hf job (500 matches,
+    200 iterations, seeded) LANE_PROBE_ROUNDS times, interleaved, and the smallest median
+    hypotheses-kernel time wins (ties: the narrower width). Every width gives the same choices and
+    scores (tests), so only speed depends on it. A device with one candidate is not timed."""
+    cands = lane_candidates(dev)
+    if len(cands) == 1:
+        return LaneChoice(cands[0], {}, 0.0)
+    key = (dev.platform.name.strip(), dev.name.strip(), int(dev.int_ptr))
+    with _LANE_LOCK:
+        hit = _LANE_CHOICES.get(key)
+        if hit is not None:
+            return hit
+        from hetslam.accel.scenes import two_view_scene
+
+        t0 = time.perf_counter()
+        caps = caps if caps is not None else capabilities(dev, dev.name.strip(), "opencl", "generic")
+        runners = {w: DeviceRunner(dev, caps, score_real=score_real, hyp_lanes=w) for w in cands}
+        x1, x2, _ = two_view_scene(LANE_PROBE_MATCHES, planar=0.0, outliers=0.2, noise_px=1.0, seed=0)
+        job = RansacJob(x1, x2, iterations=LANE_PROBE_ITERATIONS, sigma=1.0, seed=0)
+        times: dict[int, list[float]] = {w: [] for w in cands}
+        for r in runners.values():  # first launches pay one-off costs (PoCL's kernel loading)
+            r.ransac(job)
+        for _ in range(LANE_PROBE_ROUNDS):
+            for w, r in runners.items():
+                r.ransac(job)
+                times[w].append(r.last_kernel_ms["hypotheses"])
+        medians = {w: float(np.median(t)) for w, t in times.items()}
+        best = min(cands, key=lambda w: (medians[w], w))
+        choice = _LANE_CHOICES[key] = LaneChoice(best, medians, time.perf_counter() - t0)
+        return choice
 
 
 def opencl_import_error() -> str | None:
@@ -127,7 +187,7 @@ class DeviceRunner:
     fpga: bool = False
     binary: bytes | None = None  # an offline-compiled program (.aocx, or a PoCL binary in tests)
     score_real: str = "double"  # precision of the per-match scoring (models are always solved in double)
-    hyp_lanes: int | None = None  # iterations per hypotheses work-item (None: hypothesis_lanes(device))
+    hyp_lanes: int | None = None  # iterations per hypotheses work-item (None: chosen by hypothesis_lanes)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def __post_init__(self):
@@ -140,8 +200,13 @@ class DeviceRunner:
         self.constant_ransac = int(dev.max_constant_buffer_size) >= MAX_POINTS_BYTES
         self.constant_normalize = int(dev.max_constant_buffer_size) >= CONSTANT_PTS_FOR_NORMALIZE
         self.score_vector, self.score_vectors = score_layout(dev, self.score_real)
+        self.lane_choice: LaneChoice | None = None  # how hyp_lanes was measured, where it was
         if self.hyp_lanes is None:
-            self.hyp_lanes = 1 if self.fpga or self.binary is not None else hypothesis_lanes(dev)
+            if self.fpga or self.binary is not None or not self.with_ransac:
+                self.hyp_lanes = 1
+            else:
+                self.lane_choice = hypothesis_lanes(dev, self.caps, self.score_real)
+                self.hyp_lanes = self.lane_choice.lanes
         self.score_chunk = self.score_vector * self.score_vectors
         # one program; the ransac part reads points through __constant only where even the largest job fits
         self.source = opencl_program_source(

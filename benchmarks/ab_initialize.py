@@ -7,8 +7,9 @@ Per round, in alternating order, each tree runs in its own subprocess (PYTHONPAT
 `hetslam bench accel --repeats R --json` (its initialize and ransac_hf rows), and initialize() on the
 inputs of every call the tracker makes while initializing on KITTI 07 (recorded once, with this tree,
 at the start). Each round also times the yardstick, cv2.ORB_create(2000, 1.2, 8).detectAndCompute on
-KITTI 07 frame 0. Then, in this process, one runner per hypotheses lane width on the default OpenCL
-device, ransac_hf jobs (the bench scene) interleaved across the widths. Medians over everything.
+KITTI 07 frame 0. Then, in this process: the old and the new reconstruct_f / reconstruct_h side by
+side (the old module loaded from its file), and one runner per hypotheses lane width on the default
+OpenCL device, ransac_hf jobs (the bench scene) interleaved across the widths. Medians throughout.
 (OCL_ICD_VENDORS as above leaves out the pip-bundled PoCL device that cannot build kernels here.)
 """
 
@@ -140,6 +141,44 @@ def lanes_ab(rounds: int, jobs_per_round: int) -> None:
               f"{np.median(hyp[w]):.3f} | {m / y:.4f} |")
 
 
+def reconstruction_ab(old_src: Path, rounds: int, reps: int) -> None:
+    """reconstruct_f / reconstruct_h of the old tree's geometry/reconstruction.py (loaded from its file
+    under another name: what it imports, triangulate and the E decomposition, is unchanged) against
+    this tree's, in this process, interleaved, on the bench scene's RANSAC models and inliers."""
+    import importlib.util
+
+    from hetslam.accel import RansacJob, run_job
+    from hetslam.accel.scenes import K_TUM1, two_view_scene
+    from hetslam.geometry import reconstruction as new
+
+    spec = importlib.util.spec_from_file_location("old_reconstruction", old_src / "hetslam/geometry/reconstruction.py")
+    old = sys.modules["old_reconstruction"] = importlib.util.module_from_spec(spec)  # dataclasses look it up
+    spec.loader.exec_module(old)
+    x1, x2, _ = two_view_scene(2000, planar=0.0, outliers=0.2, noise_px=1.0, seed=0)
+    r = run_job(RansacJob(x1, x2, iterations=200, sigma=1.0, seed=0), backend="numpy")
+    cases = {"reconstruct_f (4 motions x %d inliers)" % r.inliers_f.sum(): ("reconstruct_f", r.F21, r.inliers_f),
+             "reconstruct_h (8 motions x %d inliers)" % r.inliers_h.sum(): ("reconstruct_h", r.H21, r.inliers_h)}
+    times = {(c, m): [] for c in cases for m in ("old", "new")}
+    yard = []
+    for rnd in range(rounds):
+        yard.append(yardstick_ms(5))
+        for c, (fn, model, inl) in cases.items():
+            for m in (("old", "new") if rnd % 2 == 0 else ("new", "old")):
+                f = getattr(old if m == "old" else new, fn)
+                for _ in range(reps):
+                    t0 = time.perf_counter()
+                    f(model, inl, x1, x2, K_TUM1)
+                    times[(c, m)].append((time.perf_counter() - t0) * 1e3)
+    y = float(np.median(yard))
+    print(f"\nreconstruction alone (bench scene, numpy RANSAC's models), in one process, {rounds} rounds x {reps}, "
+          f"interleaved; yardstick ORB {y:.2f} ms")
+    print("| step | old ms | new ms | new / old | new / yardstick |")
+    print("| --- | --- | --- | --- | --- |")
+    for c in cases:
+        o, n = float(np.median(times[(c, "old")])), float(np.median(times[(c, "new")]))
+        print(f"| {c} | {o:.3f} | {n:.3f} | {n / o:.3f} | {n / y:.4f} |")
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--old-src", required=True, type=Path)
@@ -186,6 +225,7 @@ def main() -> int:
         n = float(np.median([k[i] for k in kitti["new"]]))
         backend = "numpy (the tracker's)" if i < n_calls else "opencl"
         print(f"| {i % n_calls} | {backend} | {o:.3f} | {n:.3f} | {n / o:.3f} |")
+    reconstruction_ab(trees["old"], a.rounds * 2, 10)
     lanes_ab(a.lane_rounds, a.lane_jobs)
     return 0
 

@@ -4,6 +4,11 @@ check_rt, reconstruct_f and reconstruct_h follow ORB-SLAM2 Initializer::CheckRT 
 ReconstructH (Mur-Artal et al., TRO 2015, sec. IV-D). They never raise on a scene that merely fails
 the rules: they return ok=False with a human-readable reason (the tracker reports it to users).
 Malformed input (wrong shapes) raises DegenerateGeometryError.
+
+ORB-SLAM2 runs CheckRT once per motion hypothesis, one SVD per match; here check_motions scores all
+of them (8 for H, 4 for F) in one batch: every motion x match DLT is solved together
+(triangulate_many) and the checks run on (motions, matches) arrays, with the same decisions
+(benchmarks/compare_initialization.py checks them against the per-hypothesis code).
 """
 
 from __future__ import annotations

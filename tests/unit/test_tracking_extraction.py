@@ -60,3 +60,14 @@ def test_a_bad_image_is_an_error_naming_the_field_not_a_device_failure():
     with pytest.raises(AccelJobError, match="image"):
         ex.extract(np.zeros((480, 640), np.float32))
     assert ex.fallback is None
+
+
+def test_the_initializer_runs_ransac_on_the_extraction_device_only_where_it_serves_ransac():
+    from hetslam.accel import list_devices
+    from hetslam.tracking.extraction import ransac_target
+
+    assert ransac_target(OrbChoice("numpy", "numpy", None, "test")) == {}
+    assert ransac_target(OrbChoice("opencl", "opencl", "no-such-device", "test")) == {}
+    for d in list_devices(("opencl",)):
+        if "ransac_hf" in d.jobs:
+            assert ransac_target(OrbChoice("opencl", "opencl", d.name, "test")) == {"backend": "opencl", "device": d.name}

@@ -112,6 +112,15 @@ def _measure_auto(settings: tuple, width: int, height: int) -> OrbChoice:
     return OrbChoice("auto", best[0], best[1], why, probe)
 
 
+def ransac_target(choice: OrbChoice) -> dict:
+    """backend/device keyword arguments for the initializer's ransac_hf job: the device ORB extraction
+    runs on, where it serves ransac_hf too (every backend gives the same answer), else the reference."""
+    if choice.backend == "numpy":
+        return {}
+    serves = any(d.name == choice.device and "ransac_hf" in d.jobs for d in list_devices((choice.backend,)))
+    return {"backend": choice.backend, "device": choice.device} if serves else {}
+
+
 class JobExtractor:
     """extract(gray) -> Keypoints on the chosen backend. A device that fails is dropped for the rest of
     the run: that frame and every later one go to the reference, after one logged line."""

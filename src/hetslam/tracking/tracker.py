@@ -22,7 +22,7 @@ from hetslam.initializer import initialize
 from hetslam.map import TRACKER, IdAllocator, InitialMap, Map, MapUpdate, NewKeyFrame, ResetMap, ScalePyramid
 from hetslam.map.entities import KeypointsView, grid_of
 from hetslam.optimize import optimize_pose
-from hetslam.tracking.extraction import JobExtractor, choose_orb_backend
+from hetslam.tracking.extraction import JobExtractor, choose_orb_backend, ransac_target
 from hetslam.tracking.frame import Frame
 from hetslam.tracking.initial_map import InitialMapError, build_initial_map, keyframe_from_frame
 from hetslam.map.projection import project_points
@@ -211,7 +211,8 @@ class Tracker:
             self.reason = (f"no camera motion yet: matched features moved {shift:.2f} px (median) since the reference "
                            f"frame, need {cfg.init_min_shift_px:.1f} px of parallax to initialize")
             return
-        kwargs = {"run_job": self.run_job} if self.run_job is not None else {}
+        # a service's pool, else the device ORB extraction runs on (the paper's accelerated block)
+        kwargs = {"run_job": self.run_job} if self.run_job is not None else ransac_target(self.orb_choice)
         try:
             res = initialize(self.init_ref.uvu[i1], frame.uvu[matches[i1]], self.camera.K, sigma=1.0,
                              iterations=cfg.init_iterations, seed=cfg.init_seed, **kwargs)

@@ -25,8 +25,42 @@ import hetslam
 from hetslam.accel import RansacJob, run_job
 from hetslam.accel.scenes import K_TUM1, two_view_scene as accel_scene
 from hetslam.geometry import reconstruct_f, reconstruct_h, skew, check_rt
-from hetslam.geometry.synthetic import two_view_scene
+from hetslam.geometry.poses import so3_exp
 from hetslam.initializer import initialize
+
+PLANE_N = np.array([np.sin(np.radians(20)), 0.0, np.cos(np.radians(20))])
+K_TUM1_EXACT = np.array([[517.306408, 0.0, 318.643040], [0.0, 516.469215, 255.313989], [0.0, 0.0, 1.0]])  # TUM1.yaml
+
+
+def two_view_scene(n, planar, noise_px, outlier_ratio, seed, rotation_deg=(2.0, -4.0, 1.0), translation=(0.6, 0.05, 0.1)):
+    """The scenes of the comparison, carried here so that every tree gets the same input (it was
+    hetslam.geometry.synthetic, which newer trees no longer have): points 3-8 m ahead, or on the
+    plane PLANE_N . X = 4, seen from identity and (R21, t21)."""
+    from types import SimpleNamespace
+    K = K_TUM1_EXACT
+    rng = np.random.default_rng(seed)
+    R21 = so3_exp(np.radians(np.asarray(rotation_deg, dtype=float)))
+    t21 = np.asarray(translation, dtype=float)
+    w, h = 640, 480
+    proj = lambda X: np.stack([K[0, 0] * X[:, 0] / X[:, 2] + K[0, 2], K[1, 1] * X[:, 1] / X[:, 2] + K[1, 2]], axis=1)
+    pts = []
+    while sum(len(p) for p in pts) < n:
+        m = 4 * n
+        uv = rng.uniform([0, 0], [w, h], size=(m, 2))
+        rays = np.column_stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones(m)])
+        depth = 4.0 / (rays @ PLANE_N) if planar else rng.uniform(3.0, 8.0, size=m)
+        X = rays * depth[:, None]
+        X2 = X @ R21.T + t21
+        u2 = proj(X2)
+        keep = (X2[:, 2] > 0.5) & (u2[:, 0] >= 0) & (u2[:, 0] < w) & (u2[:, 1] >= 0) & (u2[:, 1] < h)
+        pts.append(X[keep])
+    X = np.concatenate(pts)[:n]
+    x1 = proj(X) + rng.normal(0.0, noise_px, size=(n, 2))
+    x2 = proj(X @ R21.T + t21) + rng.normal(0.0, noise_px, size=(n, 2))
+    outlier = rng.random(n) < outlier_ratio
+    x2[outlier] = rng.uniform([0, 0], [w, h], size=(int(outlier.sum()), 2))
+    return SimpleNamespace(K=K.copy(), R21=R21, t21=t21, points=X, x1=x1, x2=x2, outlier=outlier)
+
 
 out = {"file": hetslam.__file__}
 
@@ -37,7 +71,6 @@ def init_dict(r):
     d = {k: getattr(r, k) for k in ("ok", "reason", "model", "R21", "t21", "points", "triangulated", "parallax_deg", "n_triangulated")}
     return d
 
-PLANE_N = np.array([np.sin(np.radians(20)), 0.0, np.cos(np.radians(20))])
 # 1. synthetic scenes: true and RANSAC models, F and H, many seeds and settings
 recs = []
 for seed in range(60):

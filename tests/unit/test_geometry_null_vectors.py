@@ -7,7 +7,7 @@ import pytest
 from hetslam.errors import DegenerateGeometryError
 from hetslam.geometry import check_motions, check_rt, homography_motions, skew
 from hetslam.geometry.null_vectors import null_vectors_soa, smallest_right_singular_vectors
-from hetslam.geometry.synthetic import two_view_scene
+from geometry_scenes import two_view_scene
 from hetslam.geometry.triangulation import triangulate, triangulate_many
 
 

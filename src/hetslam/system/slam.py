@@ -18,6 +18,7 @@ from hetslam.io.settings import Settings
 from hetslam.map.messages import MapUpdate
 from hetslam.system.channel import InMemoryChannel
 from hetslam.system.components import DEFAULTS, SlamComponents, SlamOptions
+from hetslam.system.components import tracker_config  # noqa: F401  (its old home: benchmarks that also run older trees import it here)
 from hetslam.tracking.state import TrackingState, TrackResult
 
 

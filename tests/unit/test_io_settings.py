@@ -74,6 +74,18 @@ def test_find_settings_accepts_names_files_and_lists_known_on_error(tmp_path):
         find_settings("KITTI99")
 
 
+def test_settings_dir_env_is_searched_before_the_shipped_files(tmp_path, monkeypatch):
+    from hetslam.io.settings import SETTINGS_DIR_ENV, shipped_settings_dir
+
+    assert shipped_settings_dir() == SETTINGS  # package data, through importlib.resources
+    own = write(tmp_path, GOOD.replace("500.0", "612.5"), name="TUM1.yaml")
+    write(tmp_path, GOOD, name="Mine.yaml")
+    monkeypatch.setenv(SETTINGS_DIR_ENV, str(tmp_path))
+    assert find_settings("TUM1") == own and load_settings(find_settings("TUM1")).camera.fx == 612.5
+    assert find_settings("KITTI04-12") == SETTINGS / "KITTI04-12.yaml"  # the rest still from the package
+    assert "Mine" in available_settings()
+
+
 def test_good_file_and_image_size_copy(tmp_path):
     s = load_settings(write(tmp_path, GOOD))
     assert s.camera.dist == (0.1, -0.2, 0.001, 0.002, 0.0)  # k3 optional

@@ -110,6 +110,8 @@ def has_fp64(dev) -> bool:
 
 def capabilities(dev, name: str, backend: str, variant: str) -> DeviceCapabilities:
     jobs = ("normalize", "ransac_hf") if has_fp64(dev) else ("normalize",)
+    if backend == "opencl":  # the FPGA variant's program (an offline binary) holds no orb kernels
+        jobs += ("orb_extract",)
     return DeviceCapabilities(
         backend=backend, name=name, type=device_type_name(dev), vendor=dev.vendor.strip(),
         compute_units=int(dev.max_compute_units), global_mem_bytes=int(dev.global_mem_size),
@@ -187,6 +189,7 @@ class DeviceRunner:
         self._args: dict[int, tuple] = {}  # per kernel, the arguments last set (kept alive: see _set_args)
         self._locals: dict[int, object] = {}
         self.align = max(int(dev.mem_base_addr_align) // 8, 16)  # bytes
+        self._orb = None  # the orb_extract program and buffers (opencl_orb.OrbPipeline), made at its first job
 
     def program_binary(self) -> bytes:
         """The built program as the device's binary (what the fpga backend can load)."""
@@ -335,6 +338,23 @@ class DeviceRunner:
         out = result[: 8 * n_out].view(np.float64)
         return result_from_device(inputs.x1, sets, out, result[8 * n_out :], self.caps.backend, kms)
 
+    def orb(self, job: OrbJob):
+        """One orb_extract job (accel/opencl_orb.py); its program is built at the first one."""
+        inputs = validate_orb(job)
+        if self.fpga:
+            raise AccelJobError(f"{self.caps.name}: orb_extract is not served by the FPGA variant (its program has no orb kernels)")
+        from hetslam.accel.opencl_orb import OrbPipeline
+
+        with self.lock:
+            if self._orb is None:
+                self._orb = OrbPipeline(cl, self.ctx, self.queue, self.device, zero_copy=self.zero_copy,
+                                        fp64=has_fp64(self.device), name=self.caps.name)  # fmt: skip
+            try:
+                return self._orb.run(inputs, self.caps.backend)
+            except BaseException:
+                self.queue.finish()  # nothing of this job may still use the buffers
+                raise
+
     def _enqueue_ransac(self, inputs: RansacInputs, result: np.ndarray):
         """Queue a job's upload, its four kernels and the read into result (nothing waits);
         -> (sample sets, kernel events, read event). Under the lock."""
@@ -416,6 +436,5 @@ def run_on(runner: DeviceRunner, job):
     if isinstance(job, RansacJob):
         return runner.ransac(job)
     if isinstance(job, OrbJob):
-        validate_orb(job)  # a bad job gets the same error as on every backend
-        raise AccelJobError(f"{runner.caps.name}: orb_extract is not served by this device (its capabilities do not list it)")
+        return runner.orb(job)
     raise AccelJobError(f"not an accel job: {type(job).__name__}")

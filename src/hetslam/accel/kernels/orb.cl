@@ -1,0 +1,435 @@
+// orb_extract: ORB-SLAM2's ORB extractor as hetslam.features implements it (the numpy/OpenCV
+// reference), in five kernels over all pyramid levels at once (one launch each, a level table
+// says where each level's data lies):
+//   fast_scores   FAST-9 score of every detection-region pixel, 16 pixels per work-item
+//   fast_strong   per ~30 px cell: FAST(iniThFAST) corners with non-max suppression over the region
+//   fast_weak     per cell without a strong corner: FAST(minThFAST) on the cell's sub-image, the
+//                 way features/fast_cells.py runs it (all weak sub-images side by side in a strip)
+//   orb_blur      the 7x7 sigma-2 Gaussian cv2.ORB smooths each level with (float, FMA, as cv2)
+//   orb_describe  per kept keypoint: intensity-centroid moments and angle, 256-bit rBRIEF
+// The quadtree distribution between fast_weak and orb_describe runs on the host.
+//
+// The FAST score is cv2's: the largest t for which the pixel is a corner at threshold t (an arc
+// of 9 of the 16 circle pixels all brighter than centre + t, or all darker than centre - t), which
+// does not depend on the threshold (docs/accelerators.md). Scores below MIN_TH are stored as 0,
+// exactly what cv2's FAST(minThFAST) keeps in its non-max-suppression buffer; a FAST(iniThFAST)
+// corner is a pixel with score >= INI_TH strictly above its 8 neighbours' stored scores (a
+// neighbour below INI_TH cannot beat it, so the two thresholds share one score map).
+//
+// Host defines: MIN_TH, INI_TH, CELL_WG (work-items per cell work-group), LV_STRIDE and the
+// LV_* field indices of the level table, the blur kernel BK0..BK3 (float literals of
+// cv2.getGaussianKernel(7, 2)), HAVE_FP64 where the device has doubles.
+
+#pragma OPENCL FP_CONTRACT OFF
+
+#ifdef HAVE_FP64
+#pragma OPENCL EXTENSION cl_khr_fp64 : enable
+#endif
+
+#define FAST_BORDER 3
+#define REGION_OFF 16  // EDGE_THRESHOLD - FAST_BORDER: the detection region's corner in the level image
+#define CELL_OVERLAP 6
+#define HALF_PATCH 15
+
+// level table, LV_STRIDE ints per level (filled by accel/opencl_orb.py)
+#define LV(l, f) lv[(l) * LV_STRIDE + (f)]
+
+inline int level_of(__global const int *lv, int n_levels, int field, int id)
+{
+    int l = 0;
+    while (l + 1 < n_levels && id >= LV(l + 1, field)) l++;
+    return l;
+}
+
+// ---- FAST score -------------------------------------------------------------------------------
+// max over the 16 arcs of 9 of min(d), for d = centre - circle and for -d, minus one (cv2's
+// cornerScore<16>); min over 9 consecutive by doubling: runs of 2, 4, 8, then one more.
+#define ARC9_MAX_MIN(T, d, out)                                                  \
+    {                                                                            \
+        T m2[16], m4[16];                                                        \
+        for (int k = 0; k < 16; k++) m2[k] = min(d[k], d[(k + 1) & 15]);        \
+        for (int k = 0; k < 16; k++) m4[k] = min(m2[k], m2[(k + 2) & 15]);      \
+        out = min(min(m4[0], m4[4]), d[8]);                                      \
+        for (int k = 1; k < 16; k++) out = max(out, min(min(m4[k], m4[(k + 4) & 15]), d[(k + 8) & 15])); \
+    }
+
+__constant int CIRCLE_X[16] = {0, 1, 2, 3, 3, 3, 2, 1, 0, -1, -2, -3, -3, -3, -2, -1};
+__constant int CIRCLE_Y[16] = {3, 3, 2, 1, 0, -1, -2, -3, -3, -3, -2, -1, 0, 1, 2, 3};
+
+// Scores (>= 0) of 16 consecutive pixels of one row (p points at the first), row stride `step`,
+// in saturating uchar arithmetic: where an arc's min(centre - circle) is >= 1 every term is positive
+// and sub_sat is exact; where it is <= 0 the score is below any threshold and 0 is stored anyway.
+inline uchar16 fast_score16(uchar16 c, __global const uchar *p, int step)
+{
+    uchar16 d[16], nd[16];
+    for (int k = 0; k < 16; k++) {
+        uchar16 q = vload16(0, p + CIRCLE_Y[k] * step + CIRCLE_X[k]);
+        d[k] = sub_sat(c, q);
+        nd[k] = sub_sat(q, c);
+    }
+    uchar16 a, b;
+    ARC9_MAX_MIN(uchar16, d, a)
+    ARC9_MAX_MIN(uchar16, nd, b)
+    return max(a, b);  // the score plus one
+}
+
+// Whether any of 16 pixels can be a FAST(t) corner: an arc of 9 of the 16 holds two neighbouring
+// compass points (0-4, 4-8, 8-12 or 12-0), so at least one such pair must pass (as cv2's test).
+inline int fast_candidates16(uchar16 c, __global const uchar *p, int step, uchar t)
+{
+    uchar16 n = vload16(0, p - 3 * step), e = vload16(0, p + 3), so = vload16(0, p + 3 * step), w = vload16(0, p - 3);
+    uchar16 tt = (uchar16)t;
+    char16 bn = sub_sat(c, n) > tt, be = sub_sat(c, e) > tt, bs = sub_sat(c, so) > tt, bw = sub_sat(c, w) > tt;
+    char16 dn = sub_sat(n, c) > tt, de = sub_sat(e, c) > tt, ds = sub_sat(so, c) > tt, dw = sub_sat(w, c) > tt;
+    char16 m = (bn & be) | (be & bs) | (bs & bw) | (bw & bn) | (dn & de) | (de & ds) | (ds & dw) | (dw & dn);
+    return any(m);
+}
+
+// One pixel's score from its centre value and 16 circle values (the strip pixels of fast_weak).
+inline int fast_score1(int c, const int *px)
+{
+    int d[16], nd[16];
+    for (int k = 0; k < 16; k++) {
+        d[k] = c - px[k];
+        nd[k] = -d[k];
+    }
+    int a, b;
+    ARC9_MAX_MIN(int, d, a)
+    ARC9_MAX_MIN(int, nd, b)
+    return max(a, b) - 1;
+}
+
+// Score map of every level's detection region (region-sized, rows LV_MAP_STRIDE apart, a multiple
+// of 16): the score where cv2's FAST would evaluate the pixel (3 px inside the region) and the
+// score is >= MIN_TH, else 0. One work-item: 16 pixels of one row. It also clears the cells'
+// strong flags for fast_strong.
+__kernel void fast_scores(__global const uchar *restrict img, __global const int *restrict lv, const int n_levels,
+                          const int n_items, __global uchar *restrict smap, __global int *restrict strong,
+                          const int n_cells)
+{
+    int id = get_global_id(0);
+    if (id < n_cells) strong[id] = 0;
+    if (id >= n_items) return;
+    int l = level_of(lv, n_levels, LV_ITEM_BASE, id);
+    int local_id = id - LV(l, LV_ITEM_BASE);
+    int chunks = LV(l, LV_MAP_STRIDE) / 16;
+    int y = local_id / chunks, x0 = (local_id - y * chunks) * 16;
+    int rw = LV(l, LV_REG_W), rh = LV(l, LV_REG_H), W = LV(l, LV_W);
+    __global uchar *out = smap + LV(l, LV_MAP_OFF) + y * LV(l, LV_MAP_STRIDE) + x0;
+    if (y < FAST_BORDER || y >= rh - FAST_BORDER) {
+        vstore16((uchar16)0, 0, out);
+        return;
+    }
+    // the buffer has 64 bytes of slack after the last level, so a chunk past the row end may read on
+    __global const uchar *p = img + LV(l, LV_IMG_OFF) + (y + REGION_OFF) * W + x0 + REGION_OFF;
+    uchar16 c = vload16(0, p);
+    if (!fast_candidates16(c, p, W, (uchar)MIN_TH)) {
+        vstore16((uchar16)0, 0, out);
+        return;
+    }
+    short16 s = convert_short16(fast_score16(c, p, W)) - (short16)1;
+    short16 xs = (short16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15) + (short16)x0;
+    short16 keep = (s >= (short16)MIN_TH) & (xs >= (short16)FAST_BORDER) & (xs < (short16)(rw - FAST_BORDER));
+    vstore16(convert_uchar16(select((short16)0, s, keep)), 0, out);
+}
+
+// ---- corners per cell -------------------------------------------------------------------------
+// Cell c of level l, (i, j) = its row and column: ORB-SLAM2's sub-image starts at (j w, i h) in
+// region pixels, w = ceil(reg_w / n_cols) (likewise h), and is w + 6 by h + 6 px, clipped to the
+// region; FAST fires 3 px inside it, so the cell owns region pixels [3 + j w, 3 + j w + valid_w - 6).
+#define CELL_GEOMETRY                                                                \
+    int c = get_group_id(0);                                                         \
+    int l = level_of(lv, n_levels, LV_CELL_BASE, c);                                 \
+    int cl_ = c - LV(l, LV_CELL_BASE);                                               \
+    int ncols = LV(l, LV_NCOLS);                                                     \
+    int ci = cl_ / ncols, cj = cl_ - ci * ncols;                                     \
+    int rw = LV(l, LV_REG_W), rh = LV(l, LV_REG_H);                                  \
+    int wc = LV(l, LV_WCELL), hc = LV(l, LV_HCELL);                                  \
+    int tx0 = cj * wc, ty0 = ci * hc;                                                \
+    int tile_w = wc + CELL_OVERLAP, tile_h = hc + CELL_OVERLAP;                      \
+    int valid_w = min(tile_w, rw - tx0), valid_h = min(tile_h, rh - ty0);            \
+    int mstride = LV(l, LV_MAP_STRIDE);                                              \
+    __global const uchar *sm = smap + LV(l, LV_MAP_OFF);
+
+inline ulong corner_key(int l, int x, int y, int s)
+{
+    return ((ulong)l << 34) | ((ulong)y << 21) | ((ulong)x << 8) | (ulong)s;
+}
+
+inline void emit(__global volatile int *count, __global ulong *keys, int cap, ulong key)
+{
+    int at = atomic_inc(count);
+    if (at < cap) keys[at] = key;
+}
+
+// FAST(iniThFAST) with non-max suppression over the whole region, 16 pixels of a row per
+// work-item (the score map's chunks); each corner marks its cell strong (features/fast_cells.py:
+// the cell whose sub-image FAST saw it in; every writer stores 1, so no atomics).
+__kernel void fast_strong(__global const uchar *restrict smap, __global const int *restrict lv, const int n_levels,
+                          const int n_items, __global volatile int *count, __global ulong *restrict keys,
+                          const int cap, __global int *restrict strong)
+{
+    int id = get_global_id(0);
+    if (id >= n_items) return;
+    int l = level_of(lv, n_levels, LV_ITEM_BASE, id);
+    int local_id = id - LV(l, LV_ITEM_BASE);
+    int ms = LV(l, LV_MAP_STRIDE);
+    int chunks = ms / 16;
+    int y = local_id / chunks, x0 = (local_id - y * chunks) * 16;
+    if (y < FAST_BORDER || y >= LV(l, LV_REG_H) - FAST_BORDER) return;
+    __global const uchar *q = smap + LV(l, LV_MAP_OFF) + y * ms + x0;
+    uchar16 s = vload16(0, q);
+    char16 m = s >= (uchar16)INI_TH;
+    if (!any(m)) return;
+    m &= (s > vload16(0, q - 1)) & (s > vload16(0, q + 1));
+    m &= (s > vload16(0, q - ms - 1)) & (s > vload16(0, q - ms)) & (s > vload16(0, q - ms + 1));
+    m &= (s > vload16(0, q + ms - 1)) & (s > vload16(0, q + ms)) & (s > vload16(0, q + ms + 1));
+    if (!any(m)) return;
+    char mm[16];
+    uchar ss[16];
+    vstore16(m, 0, mm);
+    vstore16(s, 0, ss);
+    int wc = LV(l, LV_WCELL), hc = LV(l, LV_HCELL), base = LV(l, LV_CELL_BASE) + ((y - FAST_BORDER) / hc) * LV(l, LV_NCOLS);
+    for (int i = 0; i < 16; i++) {
+        if (!mm[i]) continue;
+        int x = x0 + i;
+        emit(count, keys, cap, corner_key(l, x, y, ss[i]));
+        strong[base + (x - FAST_BORDER) / wc] = 1;
+    }
+}
+
+// The reference lays the weak cells' sub-images (tiles) of a level side by side in one strip,
+// in row-major cell order, zero-padded past the region, and runs FAST(minThFAST) on the strip
+// once: a score 2 px inside a tile (a non-max-suppression neighbour of the tile's first valid
+// column or row) is then computed with the neighbouring tile's pixels, or zeros, or not at all at
+// the strip's ends. These are the strip's pixels and scores, so the corners are the reference's.
+typedef struct {
+    int tx0, ty0;
+} tile_t;
+
+inline int strip_px(__global const uchar *img, int W, int rw, int rh, tile_t prev, tile_t self, tile_t next,
+                    int tile_w, int lx, int ly)
+{
+    tile_t t = self;
+    if (lx < 0) {
+        t = prev;
+        lx += tile_w;
+    } else if (lx >= tile_w) {
+        t = next;
+        lx -= tile_w;
+    }
+    int x = t.tx0 + lx, y = t.ty0 + ly;
+    return (x < rw && y < rh) ? img[(y + REGION_OFF) * W + x + REGION_OFF] : 0;
+}
+
+// Stored score (>= MIN_TH or 0) of strip position (lx, ly) of this cell's tile, for positions on
+// the tile's rim (1 px outside its valid corner area); inside it the strip score is the region's.
+inline int rim_score(__global const uchar *img, int W, int rw, int rh, tile_t prev, tile_t self, tile_t next,
+                     int has_prev, int has_next, int tile_w, int tile_h, int valid_w, int lx, int ly)
+{
+    if (ly < FAST_BORDER || ly >= tile_h - FAST_BORDER) return 0;   // strip rows FAST never evaluates
+    if (lx < FAST_BORDER && !has_prev) return 0;                     // the strip's first columns
+    if (lx >= tile_w - FAST_BORDER && !has_next) return 0;           // and its last ones
+    int px[16];
+    for (int k = 0; k < 16; k++)
+        px[k] = strip_px(img, W, rw, rh, prev, self, next, tile_w, lx + CIRCLE_X[k], ly + CIRCLE_Y[k]);
+    int s = fast_score1(strip_px(img, W, rw, rh, prev, self, next, tile_w, lx, ly), px);
+    (void)valid_w;
+    return s >= MIN_TH ? s : 0;
+}
+
+__kernel __attribute__((reqd_work_group_size(CELL_WG, 1, 1)))
+void fast_weak(__global const uchar *restrict img, __global const uchar *restrict smap, __global const int *restrict lv,
+               const int n_levels, __global volatile int *count, __global ulong *restrict keys, const int cap,
+               __global const int *restrict strong)
+{
+    CELL_GEOMETRY
+    if (strong[c]) return;  // the whole work-group leaves: no barrier below
+    int first = LV(l, LV_CELL_BASE), last = first + ncols * LV(l, LV_NROWS) - 1;
+    int cp = c - 1, cn = c + 1;
+    while (cp >= first && strong[cp]) cp--;
+    while (cn <= last && strong[cn]) cn++;
+    int has_prev = cp >= first, has_next = cn <= last;
+    tile_t self = {tx0, ty0}, prev = self, next = self;
+    if (has_prev) {
+        int k = cp - first, pi = k / ncols;
+        prev.tx0 = (k - pi * ncols) * wc;
+        prev.ty0 = pi * hc;
+    }
+    if (has_next) {
+        int k = cn - first, ni = k / ncols;
+        next.tx0 = (k - ni * ncols) * wc;
+        next.ty0 = ni * hc;
+    }
+    int W = LV(l, LV_W);
+    __global const uchar *limg = img + LV(l, LV_IMG_OFF);
+    int lid = get_local_id(0);
+    for (int ly = FAST_BORDER; ly < valid_h - FAST_BORDER; ly++) {
+        for (int lx = FAST_BORDER + lid; lx < valid_w - FAST_BORDER; lx += CELL_WG) {
+            int x = tx0 + lx, y = ty0 + ly;
+            __global const uchar *q = sm + y * mstride + x;
+            int s = q[0];  // strip score == region score: the circle lies inside the tile's valid part
+            if (s < MIN_TH) continue;
+            int beaten = 0;
+            for (int dy = -1; dy <= 1 && !beaten; dy++) {
+                for (int dx = -1; dx <= 1; dx++) {
+                    if (dx == 0 && dy == 0) continue;
+                    int nx = lx + dx, ny = ly + dy;
+                    int inner = nx >= FAST_BORDER && nx < valid_w - FAST_BORDER && ny >= FAST_BORDER &&
+                                ny < valid_h - FAST_BORDER;
+                    int sn = inner ? q[dy * mstride + dx]
+                                   : rim_score(limg, W, rw, rh, prev, self, next, has_prev, has_next, tile_w, tile_h,
+                                               valid_w, nx, ny);
+                    if (sn >= s) {
+                        beaten = 1;
+                        break;
+                    }
+                }
+            }
+            if (!beaten) emit(count, keys, cap, corner_key(l, x, y, s));
+        }
+    }
+}
+
+// ---- smoothing --------------------------------------------------------------------------------
+// cv2.ORB smooths each level with GaussianBlur(7x7, sigma 2, BORDER_REFLECT_101); the cv2 this was
+// checked against runs it as a float separable filter: rows k0 p0 then fma over taps 1..6,
+// columns k3 h0 then fma over the symmetric pairs, rounded half to even (tests compare bitwise).
+inline int reflect101(int i, int n)
+{
+    i = i < 0 ? -i : i;
+    return i >= n ? 2 * n - 2 - i : i;
+}
+
+inline float16 blur_row(__global const uchar *row, int x0, int W, int inner)
+{
+    float16 p[7];
+    if (inner) {
+        for (int t = 0; t < 7; t++) p[t] = convert_float16(vload16(0, row + x0 + t - 3));
+    } else {
+        for (int t = 0; t < 7; t++) {
+            float v[16];
+            for (int i = 0; i < 16; i++) v[i] = row[reflect101(min(x0 + i, W - 1) + t - 3, W)];
+            p[t] = vload16(0, v);
+        }
+    }
+    float16 s = (float16)BK0 * p[0];
+    s = fma(p[1], (float16)BK1, s);
+    s = fma(p[2], (float16)BK2, s);
+    s = fma(p[3], (float16)BK3, s);
+    s = fma(p[4], (float16)BK2, s);
+    s = fma(p[5], (float16)BK1, s);
+    s = fma(p[6], (float16)BK0, s);
+    return s;
+}
+
+// One work-item: 16 columns by BLUR_ROWS rows, the row-filtered rows kept in a sliding window.
+__kernel void orb_blur(__global const uchar *restrict img, __global const int *restrict lv, const int n_levels,
+                       const int n_items, __global uchar *restrict out)
+{
+    int id = get_global_id(0);
+    if (id >= n_items) return;
+    int l = level_of(lv, n_levels, LV_BLUR_BASE, id);
+    int W = LV(l, LV_W), H = LV(l, LV_H);
+    int chunks = (W + 15) / 16;
+    int k = id - LV(l, LV_BLUR_BASE);
+    int yb = k / chunks, x0 = (k - yb * chunks) * 16;
+    int y0 = yb * BLUR_ROWS, y1 = min(y0 + BLUR_ROWS, H);
+    __global const uchar *src = img + LV(l, LV_IMG_OFF);
+    __global uchar *dst = out + LV(l, LV_IMG_OFF) + x0;
+    int inner = x0 >= 3 && x0 + 16 + 3 <= W;
+    float16 h0, h1, h2, h3, h4, h5, h6;
+    h1 = blur_row(src + reflect101(y0 - 3, H) * W, x0, W, inner);
+    h2 = blur_row(src + reflect101(y0 - 2, H) * W, x0, W, inner);
+    h3 = blur_row(src + reflect101(y0 - 1, H) * W, x0, W, inner);
+    h4 = blur_row(src + reflect101(y0, H) * W, x0, W, inner);
+    h5 = blur_row(src + reflect101(y0 + 1, H) * W, x0, W, inner);
+    h6 = blur_row(src + reflect101(y0 + 2, H) * W, x0, W, inner);
+    for (int y = y0; y < y1; y++) {
+        h0 = h1; h1 = h2; h2 = h3; h3 = h4; h4 = h5; h5 = h6;
+        h6 = blur_row(src + reflect101(y + 3, H) * W, x0, W, inner);
+        float16 v = (float16)BK3 * h3;
+        v = fma(h4 + h2, (float16)BK2, v);
+        v = fma(h5 + h1, (float16)BK1, v);
+        v = fma(h6 + h0, (float16)BK0, v);
+        uchar16 o = convert_uchar16_sat_rte(v);
+        if (x0 + 16 <= W) {
+            vstore16(o, 0, dst + y * W);
+        } else {
+            uchar t[16];
+            vstore16(o, 0, t);
+            for (int i = 0; x0 + i < W; i++) dst[y * W + i] = t[i];
+        }
+    }
+}
+
+// ---- orientation and descriptor ---------------------------------------------------------------
+// kp[i] = (level, x, y) in level-image pixels. Moments m10 = sum u I, m01 = sum v I over the
+// radius-15 circle (features/orientation.py); the angle in degrees as the reference computes it
+// (double atan2, then [0, 360)); the descriptor as cv2.ORB.compute: angle as float, times
+// (float)(pi/180), cos and sin rounded to float, each pattern point rotated in float and rounded
+// half to even, bit = blurred(a) < blurred(b).
+// One work-item per keypoint, in explicit vectors (implicit vectorization across work-items of
+// gathers and of the circle's uneven rows did not pay on PoCL): the moments row by row as two
+// 16-lane vectors masked to the circle (wmask: per row |v| the 32 weights u where |u| <= umax[|v|],
+// u = -15..16, 0 outside), then 16 pattern pairs at a time rotated in float16.
+__kernel void orb_describe(__global const uchar *restrict img, __global const uchar *restrict blurred,
+                           __global const int *restrict lv, __global const int *restrict kp, const int n_kp,
+                           __constant float *restrict pattern, __constant short *restrict wmask,
+                           __global int *restrict moments, __global uint *restrict desc)
+{
+    int i = get_global_id(0);
+    if (i >= n_kp) return;
+    int l = kp[3 * i], x = kp[3 * i + 1], y = kp[3 * i + 2];
+    int W = LV(l, LV_W);
+    __global const uchar *c = img + LV(l, LV_IMG_OFF) + y * W + x - HALF_PATCH;
+    int16 acc10 = (int16)0;
+    int m01 = 0;
+    for (int v = -HALF_PATCH; v <= HALF_PATCH; v++) {
+        __global const uchar *row = c + v * W;
+        __constant const short *wm = wmask + 32 * abs(v);
+        short16 w0 = vload16(0, wm), w1 = vload16(1, wm);
+        short16 p0 = convert_short16(vload16(0, row)), p1 = convert_short16(vload16(0, row + 16));
+        short16 in0 = select((short16)0, p0, w0 != (short16)0x7fff), in1 = select((short16)0, p1, w1 != (short16)0x7fff);
+        short16 u0 = select(w0, (short16)0, w0 == (short16)0x7fff), u1 = select(w1, (short16)0, w1 == (short16)0x7fff);
+        acc10 += convert_int16(u0) * convert_int16(in0) + convert_int16(u1) * convert_int16(in1);
+        int16 rs = convert_int16(in0) + convert_int16(in1);
+        int rsum = rs.s0 + rs.s1 + rs.s2 + rs.s3 + rs.s4 + rs.s5 + rs.s6 + rs.s7 + rs.s8 + rs.s9 + rs.sa + rs.sb + rs.sc +
+                   rs.sd + rs.se + rs.sf;
+        m01 += v * rsum;
+    }
+    int m10 = acc10.s0 + acc10.s1 + acc10.s2 + acc10.s3 + acc10.s4 + acc10.s5 + acc10.s6 + acc10.s7 + acc10.s8 + acc10.s9 +
+              acc10.sa + acc10.sb + acc10.sc + acc10.sd + acc10.se + acc10.sf;
+    moments[2 * i] = m10;
+    moments[2 * i + 1] = m01;
+#ifdef HAVE_FP64
+    double deg = atan2((double)m01, (double)m10) * (180.0 / M_PI);
+    if (deg < 0.0) deg += 360.0;
+    if (deg >= 360.0) deg = 0.0;
+    float ang = (float)deg * (float)(M_PI / 180.0);
+    float a = (float)cos((double)ang), b = (float)sin((double)ang);
+#else
+    float deg = atan2((float)m01, (float)m10) * (float)(180.0 / M_PI);
+    if (deg < 0.0f) deg += 360.0f;
+    if (deg >= 360.0f) deg = 0.0f;
+    float ang = deg * (float)(M_PI / 180.0);
+    float a = cos(ang), b = sin(ang);
+#endif
+    __global const uchar *bc = blurred + LV(l, LV_IMG_OFF) + y * W + x;
+    float16 fa = (float16)a, fb = (float16)b;
+    for (int g = 0; g < 16; g++) {  // pairs 16 g .. 16 g + 15; pattern rows: ax, ay, bx, by (16 each)
+        __constant const float *pg = pattern + 64 * g;
+        float16 ax = vload16(0, pg), ay = vload16(1, pg), bx = vload16(2, pg), by = vload16(3, pg);
+        int16 ia = convert_int16_rte(ax * fb + ay * fa) * (int16)W + convert_int16_rte(ax * fa - ay * fb);
+        int16 ib = convert_int16_rte(bx * fb + by * fa) * (int16)W + convert_int16_rte(bx * fa - by * fb);
+        int oa[16], ob[16];
+        vstore16(ia, 0, oa);
+        vstore16(ib, 0, ob);
+        uint bits = 0;
+        for (int k = 0; k < 16; k++) bits |= (uint)(bc[oa[k]] < bc[ob[k]]) << k;
+        if (g & 1)
+            desc[8 * i + (g >> 1)] |= bits << 16;
+        else
+            desc[8 * i + (g >> 1)] = bits;
+    }
+}

@@ -1,0 +1,325 @@
+"""orb_extract on an OpenCL device: kernels/orb.cl plus the host's share (pyramid, quadtree).
+
+Per job: the host builds the pyramid with cv2.resize straight into the packed level buffer (the
+reference's resize, bit for bit; on a CPU device the buffer is the device's memory, no upload),
+then queues fast_scores, fast_strong, fast_weak (all levels, one launch each), the read of the
+corners and orb_blur, which runs while the host distributes the corners with the reference's
+quadtree (features/quadtree.py); then orb_describe for the kept keypoints and one read. Keypoint
+order, angles (from the device's integer moments, with the reference's float64 formula), level-0
+positions and sizes are computed on the host exactly as features/orb_extractor.py does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from hetslam.accel.errors import AccelJobError
+from hetslam.accel.jobs import OrbInputs, OrbResult
+from hetslam.accel.kernel_sources import kernel_text
+from hetslam.accel.orb_pattern import blur_kernel, orb_pattern
+
+CELL_WG = 32  # work-items per cell work-group in fast_weak (a cell is at most 59 px wide)
+DESC_WG = 64  # orb_describe: 8 keypoints of 8 work-items per work-group
+BLUR_ROWS = 16  # rows per orb_blur work-item (6 extra row filters per BLUR_ROWS rows)
+FAST_BORDER = 3
+EDGE_THRESHOLD = 19
+CELL_SIZE = 30
+REGION_OFF = EDGE_THRESHOLD - FAST_BORDER
+PATCH_SIZE = 31
+SLACK = 64  # bytes after the last level: fast_scores' last vector may read 2 bytes past a row
+ORB_KERNELS = ("fast_scores", "fast_strong", "fast_weak", "orb_blur", "orb_describe")
+LV_FIELDS = ("IMG_OFF", "W", "H", "REG_W", "REG_H", "MAP_OFF", "MAP_STRIDE", "NCOLS", "NROWS", "WCELL", "HCELL",
+             "CELL_BASE", "ITEM_BASE", "BLUR_BASE")  # fmt: skip
+
+
+def _float_literal(v: np.float32) -> str:
+    """The shortest decimal that reads back as this float32 (OpenCL C rounds 'f' literals correctly)."""
+    return f"{np.format_float_scientific(np.float32(v), unique=True)}f"
+
+
+def orb_program_source(ini_th: int, min_th: int, fp64: bool) -> str:
+    k = blur_kernel()
+    d = {"MIN_TH": min_th, "INI_TH": ini_th, "CELL_WG": CELL_WG, "DESC_WG": DESC_WG, "BLUR_ROWS": BLUR_ROWS,
+         "LV_STRIDE": len(LV_FIELDS),
+         "BK0": _float_literal(k[0]), "BK1": _float_literal(k[1]), "BK2": _float_literal(k[2]),
+         "BK3": _float_literal(k[3])}  # fmt: skip
+    d.update({f"LV_{f}": i for i, f in enumerate(LV_FIELDS)})
+    if fp64:
+        d["HAVE_FP64"] = 1
+    return "".join(f"#define {a} {b}\n" for a, b in d.items()) + kernel_text("orb.cl")
+
+
+@dataclass(frozen=True)
+class OrbLayout:
+    """Where every level lies in the packed buffers, for one image size and settings."""
+
+    sizes: tuple[tuple[int, int], ...]  # (width, height) per level
+    table: np.ndarray  # (levels, len(LV_FIELDS)) int32
+    img_bytes: int
+    map_bytes: int
+    n_cells: int
+    n_score_items: int
+    n_blur_items: int
+    budgets: np.ndarray  # features per level
+    scale_factors: np.ndarray
+
+
+@lru_cache(maxsize=16)
+def orb_layout(width: int, height: int, n_features: int, scale_factor: float, n_levels: int) -> OrbLayout:
+    from hetslam.features.pyramid import features_per_level, level_scales, level_sizes
+
+    scales, _, _ = level_scales(scale_factor, n_levels)
+    sizes = level_sizes(width, height, scales)
+    rows = []
+    img_off = map_off = cells = items = blur = 0
+    for w, h in sizes:
+        rw, rh = w - 2 * REGION_OFF, h - 2 * REGION_OFF
+        stride = -(-rw // 16) * 16
+        ncols, nrows = max(rw // CELL_SIZE, 1), max(rh // CELL_SIZE, 1)
+        wc, hc = -(-rw // ncols), -(-rh // nrows)
+        rows.append([img_off, w, h, rw, rh, map_off, stride, ncols, nrows, wc, hc, cells, items, blur])
+        img_off += -(-(w * h) // 64) * 64  # each level 64-byte aligned
+        map_off += stride * rh
+        cells += ncols * nrows
+        items += rh * (stride // 16)
+        blur += -(-h // BLUR_ROWS) * -(-w // 16)
+    table = np.array(rows, dtype=np.int32)
+    table.setflags(write=False)
+    budgets = features_per_level(n_features, scale_factor, n_levels)
+    return OrbLayout(tuple(sizes), table, img_off + SLACK, map_off + SLACK, cells, items, blur, budgets, scales)
+
+
+def moment_weights() -> np.ndarray:
+    """(16, 32) int16 for orb_describe: row |v| of the radius-15 circle as weights u = -15..16 where
+    |u| <= umax[|v|] (features/orientation.circle_umax), 0x7fff outside (a pixel not summed)."""
+    from hetslam.features.orientation import circle_umax
+
+    umax = circle_umax()
+    u = np.arange(-15, 17)
+    w = np.where(np.abs(u)[None, :] <= umax[:, None], u[None, :], 0x7FFF).astype(np.int16)
+    return np.ascontiguousarray(w)
+
+
+def pattern_vectors(pattern: np.ndarray) -> np.ndarray:
+    """(16 groups, 4 coordinates, 16 pairs) float32: the pattern laid out for 16-lane loads."""
+    p = pattern.astype(np.float32).reshape(16, 16, 4)
+    return np.ascontiguousarray(p.transpose(0, 2, 1))
+
+
+class OrbPipeline:
+    """One device's orb_extract program and buffers (made by DeviceRunner at the first orb job,
+    used under its lock)."""
+
+    def __init__(self, cl, ctx, queue, device, zero_copy: bool, fp64: bool, name: str):
+        self.cl, self.ctx, self.queue, self.name = cl, ctx, queue, name
+        self.zero_copy, self.fp64 = zero_copy, fp64
+        self._programs: dict[tuple[int, int], dict] = {}
+        mf = cl.mem_flags
+        self.b_pattern = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pattern_vectors(orb_pattern()))
+        self.b_umax = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=moment_weights())
+        self._bufs: dict[str, tuple[int, object, np.ndarray | None]] = {}
+        self._lv: dict[tuple, object] = {}
+        self.key_guess = 4096  # corners read with the first read (grows to what jobs need)
+        self.last_kernel_ms: dict[str, float] = {}
+
+    def _kernels(self, ini: int, mn: int) -> dict:
+        """The program for one threshold pair (the thresholds are compile-time constants)."""
+        k = self._programs.get((ini, mn))
+        if k is None:
+            cl = self.cl
+            src = orb_program_source(ini, mn, self.fp64)
+            try:
+                prg = cl.Program(self.ctx, src).build(options=["-cl-std=CL1.2"])
+            except cl.Error as exc:
+                raise AccelJobError(f"{self.name}: orb_extract program build failed: {exc}") from exc
+            k = {name: cl.Kernel(prg, name) for name in ORB_KERNELS}
+            i32 = np.int32
+            k["fast_scores"].set_scalar_arg_dtypes([None, None, i32, i32, None, None, i32])
+            k["fast_strong"].set_scalar_arg_dtypes([None, None, i32, i32, None, None, i32, None])
+            k["fast_weak"].set_scalar_arg_dtypes([None, None, None, i32, None, None, i32, None])
+            k["orb_blur"].set_scalar_arg_dtypes([None, None, i32, i32, None])
+            k["orb_describe"].set_scalar_arg_dtypes([None, None, None, None, i32, None, None, None, None])
+            if len(self._programs) > 4:
+                self._programs.clear()
+            self._programs[(ini, mn)] = k
+        return k
+
+    def _buffer(self, key: str, nbytes: int, host: bool = False):
+        """(device buffer, host array or None) of at least nbytes, grown never shrunk; host=True
+        gives a host array the buffer is made on (USE_HOST_PTR) where the device computes in host
+        memory, else a plain host array to copy to and from."""
+        have = self._bufs.get(key)
+        if have is None or have[0] < nbytes:
+            cl = self.cl
+            size = max(nbytes, 4096)
+            arr = None
+            if host:
+                from hetslam.accel.opencl_runtime import _page_aligned
+
+                arr = _page_aligned(size)
+                if self.zero_copy:
+                    buf = cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.USE_HOST_PTR, hostbuf=arr)
+                else:
+                    buf = cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY, size)
+            else:
+                buf = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, size)
+            have = (size, buf, arr)
+            self._bufs[key] = have
+        return have[1], have[2]
+
+    def _level_table(self, layout: OrbLayout):
+        key = id(layout)
+        b = self._lv.get(key)
+        if b is None:
+            if len(self._lv) > 16:
+                self._lv.clear()
+            b = self._lv[key] = (layout, self.cl.Buffer(self.ctx, self.cl.mem_flags.READ_ONLY | self.cl.mem_flags.COPY_HOST_PTR,
+                                                         hostbuf=np.ascontiguousarray(layout.table)))  # fmt: skip
+        return b[1]
+
+    def run(self, inputs: OrbInputs, backend: str) -> OrbResult:
+        cl, q = self.cl, self.queue
+        img = inputs.image
+        h, w = img.shape
+        lay = orb_layout(w, h, inputs.n_features, inputs.scale_factor, inputs.n_levels)
+        kern = self._kernels(inputs.ini_th_fast, inputs.min_th_fast)
+        n_levels = len(lay.sizes)
+        b_lv = self._level_table(lay)
+        b_img, host_img = self._buffer("img", lay.img_bytes, host=True)
+        levels = _fill_pyramid(host_img, lay, img)
+        b_map, _ = self._buffer("map", lay.map_bytes)
+        b_blur, _ = self._buffer("blur", lay.img_bytes)
+        cap = max(lay.map_bytes // 4, 1024)  # strict local maxima: at most one pixel in four
+        b_keys, _ = self._buffer("keys", 8 * cap)
+        b_count, _ = self._buffer("count", 8)
+        b_flags, _ = self._buffer("flags", 4 * lay.n_cells)
+        evs = []
+        if not self.zero_copy:
+            cl.enqueue_copy(q, b_img, host_img[: lay.img_bytes], is_blocking=False)
+        cl.enqueue_fill_buffer(q, b_count, np.zeros(1, np.int32), 0, 4)
+        n_items = max(lay.n_score_items, lay.n_cells)
+        kern["fast_scores"].set_args(b_img, b_lv, n_levels, lay.n_score_items, b_map, b_flags, lay.n_cells)
+        evs.append(cl.enqueue_nd_range_kernel(q, kern["fast_scores"], (_round_up(n_items, 64),), None))
+        kern["fast_strong"].set_args(b_map, b_lv, n_levels, lay.n_score_items, b_count, b_keys, cap, b_flags)
+        evs.append(cl.enqueue_nd_range_kernel(q, kern["fast_strong"], (_round_up(lay.n_score_items, 64),), None))
+        kern["fast_weak"].set_args(b_img, b_map, b_lv, n_levels, b_count, b_keys, cap, b_flags)
+        evs.append(cl.enqueue_nd_range_kernel(q, kern["fast_weak"], (lay.n_cells * CELL_WG,), (CELL_WG,)))
+        guess = min(self.key_guess, cap)
+        count_host = np.empty(1, np.int32)
+        head = np.empty(guess, np.uint64)  # most jobs' corners, read without waiting for the count
+        cl.enqueue_copy(q, count_host, b_count, is_blocking=False)
+        read = cl.enqueue_copy(q, head, b_keys, is_blocking=False)
+        kern["orb_blur"].set_args(b_img, b_lv, n_levels, lay.n_blur_items, b_blur)
+        evs.append(cl.enqueue_nd_range_kernel(q, kern["orb_blur"], (_round_up(lay.n_blur_items, 64),), None))
+        read.wait()
+        count = int(count_host[0])
+        if count > cap:
+            q.finish()
+            raise AccelJobError(f"{self.name}: orb_extract found {count} corners, more than its buffer of {cap}")
+        if count > guess:
+            keys = np.empty(count, np.uint64)
+            cl.enqueue_copy(q, keys, b_keys, is_blocking=True)
+        else:
+            keys = head[:count]
+        self.key_guess = max(self.key_guess, int(count * 1.25) + 64)
+        kp_level, kp_x, kp_y, kp_resp = _distribute(np.sort(keys), lay)
+        n = len(kp_level)
+        if n == 0:
+            q.finish()
+            return _empty(backend)
+        b_kp, host_kp = self._buffer("kp", 12 * n, host=True)
+        kp = host_kp[: 12 * n].view(np.int32).reshape(n, 3)
+        kp[:, 0] = kp_level
+        kp[:, 1] = kp_x + REGION_OFF
+        kp[:, 2] = kp_y + REGION_OFF
+        if not self.zero_copy:
+            cl.enqueue_copy(q, b_kp, kp, is_blocking=False)
+        b_mom, _ = self._buffer("moments", 8 * n)
+        b_desc, _ = self._buffer("desc", 32 * n)
+        kern["orb_describe"].set_args(b_img, b_blur, b_lv, b_kp, n, self.b_pattern, self.b_umax, b_mom, b_desc)
+        evs.append(cl.enqueue_nd_range_kernel(q, kern["orb_describe"], (_round_up(n, 16),), None))
+        moments = np.empty((n, 2), np.int32)
+        desc = np.empty((n, 32), np.uint8)
+        cl.enqueue_copy(q, moments, b_mom, is_blocking=False)
+        cl.enqueue_copy(q, desc, b_desc, is_blocking=True)
+        per = [(e.get_profiling_info(cl.profiling_info.END) - e.get_profiling_info(cl.profiling_info.START)) * 1e-6 for e in evs]
+        self.last_kernel_ms = dict(zip(ORB_KERNELS, [per[0], per[1], per[2], per[3], per[4]]))
+        angle = _angles(moments)
+        uv = np.empty((n, 2))
+        for l in np.unique(kp_level):  # level_to_image per level (the ratios of the rounded sizes)
+            sel = kp_level == l
+            lw, lh = lay.sizes[l]
+            uv[sel, 0] = (kp[sel, 1] + 0.5) * (w / lw) - 0.5
+            uv[sel, 1] = (kp[sel, 2] + 0.5) * (h / lh) - 0.5
+        octave = kp_level.astype(np.int32)
+        size = np.floor(PATCH_SIZE * lay.scale_factors[octave])
+        del levels
+        return OrbResult(uv=uv, octave=octave, angle=angle, response=kp_resp.astype(np.float64), size=size, desc=desc,
+                         backend=backend, kernel_ms=float(sum(per)))  # fmt: skip
+
+
+def _round_up(n: int, m: int) -> int:
+    return -(-n // m) * m
+
+
+def _fill_pyramid(host: np.ndarray, lay: OrbLayout, img: np.ndarray) -> list[np.ndarray]:
+    """cv2.resize each level from the one before (features/pyramid.build_pyramid), written in place
+    into the packed level buffer."""
+    levels = []
+    for l, (w, h) in enumerate(lay.sizes):
+        off = int(lay.table[l, 0])
+        view = host[off : off + w * h].reshape(h, w)
+        if l == 0:
+            view[:] = img
+        else:
+            cv2.resize(levels[-1], (w, h), dst=view, interpolation=cv2.INTER_LINEAR)
+        levels.append(view)
+    return levels
+
+
+def _distribute(keys: np.ndarray, lay: OrbLayout):
+    """Sorted corner keys (level, y, x, score packed) -> the kept keypoints of every level, in the
+    reference's order (level by level, row-major), via the reference's quadtree."""
+    from hetslam.features.quadtree import distribute_quadtree
+
+    level = (keys >> np.uint64(34)).astype(np.int64)
+    y = ((keys >> np.uint64(21)) & np.uint64(0x1FFF)).astype(np.int64)
+    x = ((keys >> np.uint64(8)) & np.uint64(0x1FFF)).astype(np.int64)
+    s = (keys & np.uint64(0xFF)).astype(np.float32)
+    bounds = np.searchsorted(level, np.arange(len(lay.sizes) + 1))
+    out_l, out_x, out_y, out_s = [], [], [], []
+    for l in range(len(lay.sizes)):
+        a, b = bounds[l], bounds[l + 1]
+        if a == b:
+            continue
+        lx, ly, ls = x[a:b], y[a:b], s[a:b]
+        rw, rh = int(lay.table[l, 3]), int(lay.table[l, 4])
+        keep = distribute_quadtree(lx, ly, ls, rw, rh, int(lay.budgets[l]))
+        if len(keep) == 0:
+            continue
+        keep = np.sort(keep)  # the keys are sorted by (y, x): index order is row-major order
+        out_l.append(np.full(len(keep), l, np.int64))
+        out_x.append(lx[keep])
+        out_y.append(ly[keep])
+        out_s.append(ls[keep])
+    if not out_l:
+        z = np.zeros(0, np.int64)
+        return z, z, z, np.zeros(0, np.float32)
+    return np.concatenate(out_l), np.concatenate(out_x), np.concatenate(out_y), np.concatenate(out_s)
+
+
+def _angles(moments: np.ndarray) -> np.ndarray:
+    """features/orientation.ic_angles' formula on the device's exact integer moments."""
+    m = moments.astype(np.float64)
+    angle = np.degrees(np.arctan2(m[:, 1], m[:, 0]))
+    angle = np.where(angle < 0.0, angle + 360.0, angle)
+    return np.where(angle >= 360.0, 0.0, angle)
+
+
+def _empty(backend: str) -> OrbResult:
+    return OrbResult(uv=np.zeros((0, 2)), octave=np.zeros(0, np.int32), angle=np.zeros(0), response=np.zeros(0),
+                     size=np.zeros(0), desc=np.zeros((0, 32), np.uint8), backend=backend, kernel_ms=0.0)  # fmt: skip

@@ -86,3 +86,45 @@ def test_smallest_image_the_pyramid_allows():
     assert len(run_job(OrbJob(ok, n_features=100))) > 0
     with pytest.raises(AccelJobError, match="level 7 would be 38x38, at least 39x39"):
         run_job(OrbJob(ok[:137, :137]))
+
+
+def _cli(argv, capsys):
+    import argparse
+
+    from hetslam.accel import cli
+
+    p = argparse.ArgumentParser(prog="hetslam")
+    cli.add_commands(p.add_subparsers(dest="command"))
+    args = p.parse_args(argv)
+    rc = args.func(args)
+    return rc, capsys.readouterr().out
+
+
+def test_cli_orb_writes_the_arrays(tmp_path, capsys):
+    import cv2
+
+    f = tmp_path / "frame.png"
+    cv2.imwrite(str(f), IMG)
+    out = tmp_path / "kp.npz"
+    rc, text = _cli(["accel", "orb", str(f), "--n-features", "400", "--out", str(out), "--json"], capsys)
+    d = json.loads(text)
+    ref = run_job(OrbJob(IMG, n_features=400))
+    assert rc == 0 and d["keypoints"] == len(ref) and sum(d["per_level"]) == len(ref) and d["backend"] == "numpy"
+    arr = np.load(out)
+    for name in ("uv", "octave", "angle", "response", "desc"):
+        np.testing.assert_array_equal(arr[name], getattr(ref, name))
+    assert arr["desc"].shape == (len(ref), 32) and arr["desc"].dtype == np.uint8
+    with pytest.raises(AccelJobError, match="does not exist"):
+        _cli(["accel", "orb", str(tmp_path / "missing.png")], capsys)
+    with pytest.raises(AccelJobError, match="n_levels: 0"):
+        _cli(["accel", "orb", str(f), "--n-levels", "0"], capsys)
+
+
+def test_bench_orb_rows_beside_cv2():
+    from hetslam.accel.bench import CV2_ORB, orb_rows
+    from hetslam.accel.backends import list_devices
+
+    targets = [(f"{d.backend}:{d.name}", d.backend, d.name, d) for d in list_devices(("numpy",))]
+    rows = orb_rows(IMG, targets, repeats=2)
+    assert [r["target"] for r in rows] == ["numpy:numpy", CV2_ORB]
+    assert all(r["median_ms"] > 0 for r in rows) and rows[1]["ratio_to_cv2"] == 1.0

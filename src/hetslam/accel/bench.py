@@ -11,12 +11,13 @@ from __future__ import annotations
 import json
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 from hetslam.accel.backends import list_devices, run_job
 from hetslam.accel.errors import AccelJobError
-from hetslam.accel.jobs import NormalizeJob, RansacJob
+from hetslam.accel.jobs import NormalizeJob, OrbJob, RansacJob
 from hetslam.accel.scenes import K_TUM1, two_view_scene
 
 ORBSLAM2_MS = {"ransac_hf": 11.5, "initialize": 31.0}  # FACTS.md: FindHomography 6.0 + FindFundamental 5.5; Initialize()
@@ -61,7 +62,76 @@ def _cv2_ransac(x1, x2, iterations):
     return run
 
 
-def run_benchmarks(repeats: int = 30, as_json: bool = False, matches: int = 2000) -> int:
+KITTI_FRAME = Path("datasets") / "kitti07-000-159" / "rgb" / "000000.png"
+CV2_ORB = "cv2.ORB_create(2000, 1.2, 8).detectAndCompute"
+
+
+def orb_bench_image(path: str | None = None) -> tuple[np.ndarray, str]:
+    """(gray image, what it is): the given file, else KITTI 07 frame 0 from ../shared (beside the
+    checkout or the working directory), else frame 0 of the simulator's nonplanar scenario."""
+    import cv2
+
+    if path is not None:
+        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            raise AccelJobError(f"orb bench image {path} cannot be read")
+        return img, str(path)
+    for shared in (Path(__file__).resolve().parents[3].parent / "shared", Path.cwd().parent / "shared"):
+        f = shared / KITTI_FRAME
+        if f.is_file():
+            return cv2.imread(str(f), cv2.IMREAD_GRAYSCALE), f"KITTI 07 frame 0 ({f})"
+    from hetslam.sim import CAMERA, build_scene, scenario_poses  # tooling: the CLI imports this module only
+    from hetslam.sim.render import Renderer, finish_image
+
+    pose = scenario_poses("nonplanar", 16)[0]
+    image, _ = Renderer(build_scene("nonplanar", seed=0), CAMERA.K, CAMERA.width, CAMERA.height).render(np.linalg.inv(pose))
+    return finish_image(image, np.random.default_rng(0)), "simulator frame (nonplanar scenario, frame 0; no KITTI in ../shared)"
+
+
+def orb_rows(img: np.ndarray, targets, repeats: int) -> list[dict]:
+    """orb_extract on every device that serves it and cv2's ORB on the same image, interleaved
+    (one call of each per round, `repeats` rounds, medians), each with its ratio to cv2's."""
+    import cv2
+
+    job = OrbJob(img)
+    orb = cv2.ORB_create(2000, 1.2, 8)
+    runs = [(label, (lambda b=backend, d=dev: run_job(job, backend=b, device=d)))
+            for label, backend, dev, caps in targets if "orb_extract" in caps.jobs]  # fmt: skip
+    runs.append((CV2_ORB, lambda: orb.detectAndCompute(img, None)))
+    host = {label: [] for label, _ in runs}
+    kern = {label: [] for label, _ in runs}
+    errors = {}
+    for label, fn in runs:  # warm-up: program builds, caches
+        try:
+            for _ in range(2):
+                fn()
+        except AccelJobError as exc:
+            errors[label] = str(exc)
+    for _ in range(repeats):
+        for label, fn in runs:
+            if label in errors:
+                continue
+            t0 = time.perf_counter()
+            r = fn()
+            host[label].append((time.perf_counter() - t0) * 1e3)
+            k = getattr(r, "kernel_ms", None)
+            if k is not None:
+                kern[label].append(k)
+    cv2_med = float(np.median(host[CV2_ORB]))
+    rows = []
+    for label, _ in runs:
+        if label in errors:
+            rows.append({"job": "orb_extract", "target": label, "error": errors[label]})
+            continue
+        med = float(np.median(host[label]))
+        rows.append({"job": "orb_extract" if label != CV2_ORB else "orb (cv2)", "target": label, "median_ms": med,
+                     "p90_ms": float(np.percentile(host[label], 90)),
+                     "kernel_median_ms": float(np.median(kern[label])) if kern[label] else None,
+                     "ratio_to_cv2": med / cv2_med})  # fmt: skip
+    return rows
+
+
+def run_benchmarks(repeats: int = 30, as_json: bool = False, matches: int = 2000, orb_image: str | None = None) -> int:
     x1, x2, _ = two_view_scene(matches, planar=0.0, outliers=0.2, noise_px=1.0, seed=0)
     job = RansacJob(x1, x2, iterations=200, sigma=1.0, seed=0)
     rows = []
@@ -95,19 +165,24 @@ def run_benchmarks(repeats: int = 30, as_json: bool = False, matches: int = 2000
         for label, backend, dev, caps in targets:
             t = _time(lambda: run_job(njob, backend=backend, device=dev), repeats)
             rows.append({"job": name, "target": label, **t})
+    img, what = orb_bench_image(orb_image)
+    rows.extend(orb_rows(img, targets, repeats))
     if as_json:
-        json.dump({"matches": matches, "iterations": 200, "rows": rows}, sys.stdout)
+        json.dump({"matches": matches, "iterations": 200, "orb_image": what, "rows": rows}, sys.stdout)
         sys.stdout.write("\n")
         return 0
     print(f"ransac_hf scene: {matches} matches, 20 % outliers, 1 px noise, 200 iterations, both models")
-    print(f"{'job':18s} {'target':62s} {'median ms':>10s} {'p90 ms':>8s} {'kernel ms':>10s} {'ORB-SLAM2 ms':>13s}")
+    print(f"orb_extract image: {what}, {img.shape[1]}x{img.shape[0]}, 2000 features, 8 levels, 1.2; "
+          f"interleaved with {CV2_ORB} ({repeats} rounds); ratio = median / cv2's median")
+    print(f"{'job':18s} {'target':62s} {'median ms':>10s} {'p90 ms':>8s} {'kernel ms':>10s} {'ORB-SLAM2 ms':>13s} {'ratio':>6s}")
     for r in rows:
         if "error" in r:
             print(f"{r['job']:18s} {r['target'][:62]:62s} error: {r['error']}")
             continue
         k = "-" if r.get("kernel_median_ms") is None else f"{r['kernel_median_ms']:.3f}"
         o = "-" if r.get("orbslam2_ms") is None else f"{r['orbslam2_ms']:.1f}"
-        print(f"{r['job']:18s} {r['target'][:62]:62s} {r['median_ms']:10.3f} {r['p90_ms']:8.3f} {k:>10s} {o:>13s}")
+        q = "" if r.get("ratio_to_cv2") is None else f"{r['ratio_to_cv2']:6.2f}"
+        print(f"{r['job']:18s} {r['target'][:62]:62s} {r['median_ms']:10.3f} {r['p90_ms']:8.3f} {k:>10s} {o:>13s} {q:>6s}")
     print("\nPaper Table 3 (Normalize, 2 frames x 2048 keypoints, ms):", ", ".join(f"{k} {v}" for k, v in PAPER_TABLE3.items()))
     print("Paper Table 4 (Normalize, 1 frame x 1024 keypoints, ms):", ", ".join(f"{k} {v}" for k, v in PAPER_TABLE4.items()))
     return 0

@@ -1,17 +1,18 @@
-"""`hetslam accel ransac|normalize|devices` and `hetslam bench accel`."""
+"""`hetslam accel ransac|normalize|orb|devices` and `hetslam bench accel`."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 
 from hetslam.accel.backends import BACKENDS, backend_unavailable_reason, list_devices, run_job
 from hetslam.accel.errors import AccelJobError
-from hetslam.accel.jobs import NormalizeJob, RansacJob
+from hetslam.accel.jobs import NormalizeJob, OrbJob, RansacJob
 
 
 def _load_table(path: str, cols: int, what: str, dtype=float) -> np.ndarray:
@@ -67,6 +68,30 @@ def cmd_normalize(args) -> int:
     return 0
 
 
+def cmd_orb(args) -> int:
+    import cv2
+
+    p = Path(args.image)
+    if not p.is_file():
+        raise AccelJobError(f"image file {args.image} does not exist")
+    img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise AccelJobError(f"image file {args.image} is not an image OpenCV can read")
+    job = OrbJob(img, n_features=args.n_features, scale_factor=args.scale_factor, n_levels=args.n_levels,
+                 ini_th_fast=args.ini_th_fast, min_th_fast=args.min_th_fast)  # fmt: skip
+    t0 = time.perf_counter()
+    res = run_job(job, backend=args.backend, device=args.device)
+    host_ms = (time.perf_counter() - t0) * 1e3  # includes a device's set-up on its first job
+    if args.out:
+        np.savez(args.out, uv=res.uv, octave=res.octave, angle=res.angle, response=res.response, size=res.size,
+                 desc=res.desc)  # fmt: skip
+    per_level = np.bincount(res.octave, minlength=job.n_levels).astype(int).tolist()
+    _print({"image": str(p), "width": int(img.shape[1]), "height": int(img.shape[0]), "keypoints": len(res),
+            "per_level": per_level, "backend": res.backend, "host_ms": round(host_ms, 3),
+            "kernel_ms": None if res.kernel_ms is None else round(res.kernel_ms, 3), "out": args.out}, args.json)  # fmt: skip
+    return 0
+
+
 def cmd_devices(args) -> int:
     devs = list_devices()
     if args.json:
@@ -88,7 +113,7 @@ def cmd_devices(args) -> int:
 def cmd_bench(args) -> int:
     from hetslam.accel.bench import run_benchmarks
 
-    return run_benchmarks(repeats=args.repeats, as_json=args.json, matches=args.matches)
+    return run_benchmarks(repeats=args.repeats, as_json=args.json, matches=args.matches, orb_image=args.orb_image)
 
 
 def add_commands(subparsers) -> None:
@@ -116,6 +141,17 @@ def add_commands(subparsers) -> None:
     common(n)
     n.set_defaults(func=cmd_normalize)
 
+    o = asub.add_parser("orb", help="orb_extract on an image (read as 8-bit gray); --out FILE.npz for the arrays")
+    o.add_argument("image")
+    o.add_argument("--out", default=None, help="write uv, octave, angle, response, size, desc to this .npz")
+    o.add_argument("--n-features", type=int, default=2000)
+    o.add_argument("--scale-factor", type=float, default=1.2)
+    o.add_argument("--n-levels", type=int, default=8)
+    o.add_argument("--ini-th-fast", type=int, default=20)
+    o.add_argument("--min-th-fast", type=int, default=7)
+    common(o)
+    o.set_defaults(func=cmd_orb)
+
     d = asub.add_parser("devices", help="list every backend's devices with capabilities")
     d.add_argument("--json", action="store_true")
     d.set_defaults(func=cmd_devices)
@@ -124,5 +160,7 @@ def add_commands(subparsers) -> None:
     b.add_argument("what", choices=["accel"], help="accel: every accel job on every device found")
     b.add_argument("--repeats", type=int, default=30)
     b.add_argument("--matches", type=int, default=2000)
+    b.add_argument("--orb-image", default=None, help="image for the orb_extract rows (default: KITTI 07 frame 0 "
+                   "from ../shared when there, else a simulator frame)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)

@@ -1,0 +1,68 @@
+"""orb_extract per backend beside cv2's ORB on one image, interleaved rounds, as a table.
+
+    PYTHONPATH=src .venv/bin/python benchmarks/bench_orb_extract.py [--rounds 30] [--image FILE] [--device NAME]
+
+One round runs each target once (numpy reference, opencl on its first device or --device, and
+cv2.ORB_create(2000, 1.2, 8).detectAndCompute); medians over the rounds, and each target's
+median as a ratio to cv2's in the same run. The opencl rows also split the job: the device time
+of each kernel (profiling events) and the host's wall time outside them. The machine is shared
+and noisy: compare rows of one run, not runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import cv2
+import numpy as np
+
+from hetslam.accel import OrbJob, run_job
+from hetslam.accel.bench import CV2_ORB, orb_bench_image
+from hetslam.accel.opencl_backend import get_runner
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--rounds", type=int, default=30)
+    p.add_argument("--image", default=None)
+    p.add_argument("--device", default=None)
+    p.add_argument("--n-features", type=int, default=2000)
+    args = p.parse_args()
+    img, what = orb_bench_image(args.image)
+    job = OrbJob(img, n_features=args.n_features)
+    runner = get_runner(args.device)
+    orb = cv2.ORB_create(2000, 1.2, 8)
+    targets = {
+        "numpy reference": lambda: run_job(job, backend="numpy"),
+        f"opencl:{runner.caps.name}": lambda: run_job(job, backend="opencl", device=runner.caps.name),
+        CV2_ORB: lambda: orb.detectAndCompute(img, None),
+    }
+    for fn in targets.values():
+        fn()
+        fn()
+    times = {k: [] for k in targets}
+    split: dict[str, list[float]] = {}
+    for _ in range(args.rounds):
+        for name, fn in targets.items():
+            t0 = time.perf_counter()
+            r = fn()
+            dt = (time.perf_counter() - t0) * 1e3
+            times[name].append(dt)
+            if name.startswith("opencl"):
+                ks = runner._orb.last_kernel_ms
+                for k, v in ks.items():
+                    split.setdefault(k, []).append(v)
+                split.setdefault("host outside kernels", []).append(dt - sum(ks.values()))
+    cv2_med = float(np.median(times[CV2_ORB]))
+    print(f"image: {what}, {img.shape[1]}x{img.shape[0]}; {args.n_features} features, 8 levels, 1.2; {args.rounds} interleaved rounds")
+    print(f"{'target':58s} {'median ms':>10s} {'min ms':>8s} {'ratio to cv2':>13s}")
+    for name, ts in times.items():
+        print(f"{name:58s} {np.median(ts):10.3f} {np.min(ts):8.3f} {np.median(ts) / cv2_med:13.2f}")
+    for k, v in split.items():
+        print(f"{'  opencl ' + k:58s} {np.median(v):10.3f} {np.min(v):8.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

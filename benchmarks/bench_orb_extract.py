@@ -5,7 +5,8 @@
 One round runs each target once (numpy reference, opencl on its first device or --device, and
 cv2.ORB_create(2000, 1.2, 8).detectAndCompute); medians over the rounds, and each target's
 median as a ratio to cv2's in the same run. The opencl rows also split the job: the device time
-of each kernel (profiling events) and the host's wall time outside them. The machine is shared
+of each kernel (profiling events) and the host's wall time by phase (the kernels run inside
+"enqueue", "wait for corners" and "describe + read"). The machine is shared
 and noisy: compare rows of one run, not runs.
 """
 
@@ -50,10 +51,10 @@ def main() -> int:
             dt = (time.perf_counter() - t0) * 1e3
             times[name].append(dt)
             if name.startswith("opencl"):
-                ks = runner._orb.last_kernel_ms
-                for k, v in ks.items():
-                    split.setdefault(k, []).append(v)
-                split.setdefault("host outside kernels", []).append(dt - sum(ks.values()))
+                for k, v in runner._orb.last_kernel_ms.items():
+                    split.setdefault(f"kernel {k}", []).append(v)
+                for k, v in runner._orb.last_host_ms.items():
+                    split.setdefault(f"host {k}", []).append(v)
     cv2_med = float(np.median(times[CV2_ORB]))
     print(f"image: {what}, {img.shape[1]}x{img.shape[0]}; {args.n_features} features, 8 levels, 1.2; {args.rounds} interleaved rounds")
     print(f"{'target':58s} {'median ms':>10s} {'min ms':>8s} {'ratio to cv2':>13s}")

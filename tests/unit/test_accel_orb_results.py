@@ -126,3 +126,24 @@ def test_pattern_probe_and_descriptor_model():
     with pytest.raises(Exception, match="differ from this cv2"):
         check_model(bad)
 
+
+
+@pytest.mark.skipif(backend_unavailable_reason("opencl") is not None, reason=f"opencl: {backend_unavailable_reason('opencl')}")
+@pytest.mark.parametrize("zero_copy, host_blur", [(False, False), (True, False), (False, True)])
+def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur):
+    """What a GPU runs (uploads and the orb_blur kernel) gives the same keypoints on this CPU device
+    as the CPU path (host memory, cv2's filter on the host)."""
+    from hetslam.accel.jobs import validate_orb
+    from hetslam.accel.opencl_backend import get_runner
+    from hetslam.accel.opencl_orb import OrbPipeline
+    from hetslam.accel.opencl_runtime import cl, has_fp64
+
+    r = get_runner()
+    pipe = OrbPipeline(cl, r.ctx, r.queue, r.device, zero_copy=zero_copy, fp64=has_fp64(r.device), name=r.caps.name,
+                       host_blur=host_blur)  # fmt: skip
+    for img in _kitti_frames(kitti07, (20, 100)):
+        job = OrbJob(img)
+        with r.lock:
+            got = pipe.run(validate_orb(job), "opencl")
+        assert_orb_contract(run_job(job, backend="numpy"), got)
+        assert ("orb_blur" in pipe.last_kernel_ms) == (not host_blur)

@@ -11,6 +11,7 @@ positions and sizes are computed on the host exactly as features/orb_extractor.p
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -114,9 +115,13 @@ class OrbPipeline:
     """One device's orb_extract program and buffers (made by DeviceRunner at the first orb job,
     used under its lock)."""
 
-    def __init__(self, cl, ctx, queue, device, zero_copy: bool, fp64: bool, name: str):
+    def __init__(self, cl, ctx, queue, device, zero_copy: bool, fp64: bool, name: str, host_blur: bool | None = None):
         self.cl, self.ctx, self.queue, self.name = cl, ctx, queue, name
         self.zero_copy, self.fp64 = zero_copy, fp64
+        # the smoothing for the descriptors: cv2 on the host where the device computes in host
+        # memory (a CPU: no transfer, and cv2's filter is the faster), else the orb_blur kernel
+        self.host_blur = zero_copy if host_blur is None else bool(host_blur)
+        self.last_host_ms: dict[str, float] = {}
         self._programs: dict[tuple[int, int], dict] = {}
         mf = cl.mem_flags
         self.b_pattern = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pattern_vectors(orb_pattern()))
@@ -138,11 +143,11 @@ class OrbPipeline:
                 raise AccelJobError(f"{self.name}: orb_extract program build failed: {exc}") from exc
             k = {name: cl.Kernel(prg, name) for name in ORB_KERNELS}
             i32 = np.int32
-            k["fast_scores"].set_scalar_arg_dtypes([None, None, i32, i32, None, None, i32])
-            k["fast_strong"].set_scalar_arg_dtypes([None, None, i32, i32, None, None, i32, None])
-            k["fast_weak"].set_scalar_arg_dtypes([None, None, None, i32, None, None, i32, None])
+            k["fast_scores"].set_scalar_arg_dtypes([None, None, i32, i32, None, None, i32, None])
+            k["fast_strong"].set_scalar_arg_dtypes([None, None, i32, i32, None, i32, None])
+            k["fast_weak"].set_scalar_arg_dtypes([None, None, None, i32, None, i32, None])
             k["orb_blur"].set_scalar_arg_dtypes([None, None, i32, i32, None])
-            k["orb_describe"].set_scalar_arg_dtypes([None, None, None, None, i32, None, None, None, None])
+            k["orb_describe"].set_scalar_arg_dtypes([None, None, None, None, i32, None, None, None])
             if len(self._programs) > 4:
                 self._programs.clear()
             self._programs[(ini, mn)] = k
@@ -183,6 +188,7 @@ class OrbPipeline:
 
     def run(self, inputs: OrbInputs, backend: str) -> OrbResult:
         cl, q = self.cl, self.queue
+        t0 = time.perf_counter()
         img = inputs.image
         h, w = img.shape
         lay = orb_layout(w, h, inputs.n_features, inputs.scale_factor, inputs.n_levels)
@@ -191,42 +197,49 @@ class OrbPipeline:
         b_lv = self._level_table(lay)
         b_img, host_img = self._buffer("img", lay.img_bytes, host=True)
         levels = _fill_pyramid(host_img, lay, img)
+        t_pyr = time.perf_counter()
         b_map, _ = self._buffer("map", lay.map_bytes)
-        b_blur, _ = self._buffer("blur", lay.img_bytes)
         cap = max(lay.map_bytes // 4, 1024)  # strict local maxima: at most one pixel in four
-        b_keys, _ = self._buffer("keys", 8 * cap)
-        b_count, _ = self._buffer("count", 8)
+        b_keys, _ = self._buffer("keys", 8 * (cap + 1))  # [corner count (int), pad] then the corners
         b_flags, _ = self._buffer("flags", 4 * lay.n_cells)
         evs = []
         if not self.zero_copy:
             cl.enqueue_copy(q, b_img, host_img[: lay.img_bytes], is_blocking=False)
-        cl.enqueue_fill_buffer(q, b_count, np.zeros(1, np.int32), 0, 4)
         n_items = max(lay.n_score_items, lay.n_cells)
-        kern["fast_scores"].set_args(b_img, b_lv, n_levels, lay.n_score_items, b_map, b_flags, lay.n_cells)
+        kern["fast_scores"].set_args(b_img, b_lv, n_levels, lay.n_score_items, b_map, b_flags, lay.n_cells, b_keys)
         evs.append(cl.enqueue_nd_range_kernel(q, kern["fast_scores"], (_round_up(n_items, 64),), None))
-        kern["fast_strong"].set_args(b_map, b_lv, n_levels, lay.n_score_items, b_count, b_keys, cap, b_flags)
+        kern["fast_strong"].set_args(b_map, b_lv, n_levels, lay.n_score_items, b_keys, cap, b_flags)
         evs.append(cl.enqueue_nd_range_kernel(q, kern["fast_strong"], (_round_up(lay.n_score_items, 64),), None))
-        kern["fast_weak"].set_args(b_img, b_map, b_lv, n_levels, b_count, b_keys, cap, b_flags)
+        kern["fast_weak"].set_args(b_img, b_map, b_lv, n_levels, b_keys, cap, b_flags)
         evs.append(cl.enqueue_nd_range_kernel(q, kern["fast_weak"], (lay.n_cells * CELL_WG,), (CELL_WG,)))
         guess = min(self.key_guess, cap)
-        count_host = np.empty(1, np.int32)
-        head = np.empty(guess, np.uint64)  # most jobs' corners, read without waiting for the count
-        cl.enqueue_copy(q, count_host, b_count, is_blocking=False)
+        head = np.empty(guess + 1, np.uint64)  # the count and most jobs' corners, in one read
         read = cl.enqueue_copy(q, head, b_keys, is_blocking=False)
-        kern["orb_blur"].set_args(b_img, b_lv, n_levels, lay.n_blur_items, b_blur)
-        evs.append(cl.enqueue_nd_range_kernel(q, kern["orb_blur"], (_round_up(lay.n_blur_items, 64),), None))
+        if self.host_blur:
+            # a CPU device: cv2's own filter on the host, while the device runs the FAST kernels,
+            # costs about a third of orb_blur on PoCL (docs/accelerators.md), into device memory
+            b_blur, host_blur = self._buffer("blur", lay.img_bytes, host=True)
+            _fill_blurred(host_blur, lay, levels)
+        else:
+            b_blur, _ = self._buffer("blur", lay.img_bytes)
+            kern["orb_blur"].set_args(b_img, b_lv, n_levels, lay.n_blur_items, b_blur)
+            evs.append(cl.enqueue_nd_range_kernel(q, kern["orb_blur"], (_round_up(lay.n_blur_items, 64),), None))
+        t_enq = time.perf_counter()
         read.wait()
-        count = int(count_host[0])
+        t_fast = time.perf_counter()
+        count = int(head[:1].view(np.int32)[0])
         if count > cap:
             q.finish()
             raise AccelJobError(f"{self.name}: orb_extract found {count} corners, more than its buffer of {cap}")
         if count > guess:
-            keys = np.empty(count, np.uint64)
+            keys = np.empty(count + 1, np.uint64)
             cl.enqueue_copy(q, keys, b_keys, is_blocking=True)
+            keys = keys[1:]
         else:
-            keys = head[:count]
+            keys = head[1 : count + 1]
         self.key_guess = max(self.key_guess, int(count * 1.25) + 64)
         kp_level, kp_x, kp_y, kp_resp = _distribute(np.sort(keys), lay)
+        t_qt = time.perf_counter()
         n = len(kp_level)
         if n == 0:
             q.finish()
@@ -238,17 +251,19 @@ class OrbPipeline:
         kp[:, 2] = kp_y + REGION_OFF
         if not self.zero_copy:
             cl.enqueue_copy(q, b_kp, kp, is_blocking=False)
-        b_mom, _ = self._buffer("moments", 8 * n)
-        b_desc, _ = self._buffer("desc", 32 * n)
-        kern["orb_describe"].set_args(b_img, b_blur, b_lv, b_kp, n, self.b_pattern, self.b_umax, b_mom, b_desc)
+        if not self.zero_copy and self.host_blur:
+            cl.enqueue_copy(q, b_blur, host_blur[: lay.img_bytes], is_blocking=False)
+        b_out, _ = self._buffer("out", 40 * n)  # per keypoint: 8 descriptor words, then 2 moments
+        kern["orb_describe"].set_args(b_img, b_blur, b_lv, b_kp, n, self.b_pattern, self.b_umax, b_out)
         evs.append(cl.enqueue_nd_range_kernel(q, kern["orb_describe"], (_round_up(n, 16),), None))
-        moments = np.empty((n, 2), np.int32)
-        desc = np.empty((n, 32), np.uint8)
-        cl.enqueue_copy(q, moments, b_mom, is_blocking=False)
-        cl.enqueue_copy(q, desc, b_desc, is_blocking=True)
+        out = np.empty((n, 10), np.int32)
+        cl.enqueue_copy(q, out, b_out, is_blocking=True)
+        t_desc = time.perf_counter()
         per = [(e.get_profiling_info(cl.profiling_info.END) - e.get_profiling_info(cl.profiling_info.START)) * 1e-6 for e in evs]
-        self.last_kernel_ms = dict(zip(ORB_KERNELS, [per[0], per[1], per[2], per[3], per[4]]))
-        angle = _angles(moments)
+        names = [k for k in ORB_KERNELS if k != "orb_blur" or not self.host_blur]
+        self.last_kernel_ms = dict(zip(names, per))
+        desc = out[:, :8].view(np.uint8)
+        angle = _angles(out[:, 8:])
         uv = np.empty((n, 2))
         for l in np.unique(kp_level):  # level_to_image per level (the ratios of the rounded sizes)
             sel = kp_level == l
@@ -258,6 +273,10 @@ class OrbPipeline:
         octave = kp_level.astype(np.int32)
         size = np.floor(PATCH_SIZE * lay.scale_factors[octave])
         del levels
+        t_end = time.perf_counter()
+        self.last_host_ms = {"pyramid": t_pyr - t0, "enqueue (+ host blur)": t_enq - t_pyr, "wait for corners": t_fast - t_enq,
+                             "quadtree": t_qt - t_fast, "describe + read": t_desc - t_qt, "assemble": t_end - t_desc}  # fmt: skip
+        self.last_host_ms = {k: v * 1e3 for k, v in self.last_host_ms.items()}
         return OrbResult(uv=uv, octave=octave, angle=angle, response=kp_resp.astype(np.float64), size=size, desc=desc,
                          backend=backend, kernel_ms=float(sum(per)))  # fmt: skip
 
@@ -279,6 +298,18 @@ def _fill_pyramid(host: np.ndarray, lay: OrbLayout, img: np.ndarray) -> list[np.
             cv2.resize(levels[-1], (w, h), dst=view, interpolation=cv2.INTER_LINEAR)
         levels.append(view)
     return levels
+
+
+def _fill_blurred(host: np.ndarray, lay: OrbLayout, levels: list[np.ndarray]) -> None:
+    """Every level smoothed as cv2.ORB.compute smooths it (orb_pattern.cv2_blur), in place into
+    the packed blurred-level buffer."""
+    k = _GAUSS7
+    for l, (w, h) in enumerate(lay.sizes):
+        off = int(lay.table[l, 0])
+        cv2.sepFilter2D(levels[l], -1, k, k, dst=host[off : off + w * h].reshape(h, w), borderType=cv2.BORDER_REFLECT_101)
+
+
+_GAUSS7 = cv2.getGaussianKernel(7, 2)
 
 
 def _distribute(keys: np.ndarray, lay: OrbLayout):

@@ -102,13 +102,14 @@ inline int fast_score1(int c, const int *px)
 // Score map of every level's detection region (region-sized, rows LV_MAP_STRIDE apart, a multiple
 // of 16): the score where cv2's FAST would evaluate the pixel (3 px inside the region) and the
 // score is >= MIN_TH, else 0. One work-item: 16 pixels of one row. It also clears the cells'
-// strong flags for fast_strong.
+// strong flags and the corner count for fast_strong.
 __kernel void fast_scores(__global const uchar *restrict img, __global const int *restrict lv, const int n_levels,
                           const int n_items, __global uchar *restrict smap, __global int *restrict strong,
-                          const int n_cells)
+                          const int n_cells, __global ulong *restrict keys)
 {
     int id = get_global_id(0);
     if (id < n_cells) strong[id] = 0;
+    if (id == 0) keys[0] = 0;  // the corner count of fast_strong and fast_weak
     if (id >= n_items) return;
     int l = level_of(lv, n_levels, LV_ITEM_BASE, id);
     int local_id = id - LV(l, LV_ITEM_BASE);
@@ -156,18 +157,19 @@ inline ulong corner_key(int l, int x, int y, int s)
     return ((ulong)l << 34) | ((ulong)y << 21) | ((ulong)x << 8) | (ulong)s;
 }
 
-inline void emit(__global volatile int *count, __global ulong *keys, int cap, ulong key)
+// keys[0] holds the corner count (its low int), the corners follow from keys[1]
+inline void emit(__global ulong *keys, int cap, ulong key)
 {
-    int at = atomic_inc(count);
-    if (at < cap) keys[at] = key;
+    int at = atomic_inc((__global volatile int *)keys);
+    if (at < cap) keys[1 + at] = key;
 }
 
 // FAST(iniThFAST) with non-max suppression over the whole region, 16 pixels of a row per
 // work-item (the score map's chunks); each corner marks its cell strong (features/fast_cells.py:
 // the cell whose sub-image FAST saw it in; every writer stores 1, so no atomics).
 __kernel void fast_strong(__global const uchar *restrict smap, __global const int *restrict lv, const int n_levels,
-                          const int n_items, __global volatile int *count, __global ulong *restrict keys,
-                          const int cap, __global int *restrict strong)
+                          const int n_items, __global ulong *keys, const int cap,
+                          __global int *restrict strong)
 {
     int id = get_global_id(0);
     if (id >= n_items) return;
@@ -193,7 +195,7 @@ __kernel void fast_strong(__global const uchar *restrict smap, __global const in
     for (int i = 0; i < 16; i++) {
         if (!mm[i]) continue;
         int x = x0 + i;
-        emit(count, keys, cap, corner_key(l, x, y, ss[i]));
+        emit(keys, cap, corner_key(l, x, y, ss[i]));
         strong[base + (x - FAST_BORDER) / wc] = 1;
     }
 }
@@ -240,8 +242,7 @@ inline int rim_score(__global const uchar *img, int W, int rw, int rh, tile_t pr
 
 __kernel __attribute__((reqd_work_group_size(CELL_WG, 1, 1)))
 void fast_weak(__global const uchar *restrict img, __global const uchar *restrict smap, __global const int *restrict lv,
-               const int n_levels, __global volatile int *count, __global ulong *restrict keys, const int cap,
-               __global const int *restrict strong)
+               const int n_levels, __global ulong *keys, const int cap, __global const int *restrict strong)
 {
     CELL_GEOMETRY
     if (strong[c]) return;  // the whole work-group leaves: no barrier below
@@ -286,7 +287,7 @@ void fast_weak(__global const uchar *restrict img, __global const uchar *restric
                     }
                 }
             }
-            if (!beaten) emit(count, keys, cap, corner_key(l, x, y, s));
+            if (!beaten) emit(keys, cap, corner_key(l, x, y, s));
         }
     }
 }
@@ -376,7 +377,7 @@ __kernel void orb_blur(__global const uchar *restrict img, __global const int *r
 __kernel void orb_describe(__global const uchar *restrict img, __global const uchar *restrict blurred,
                            __global const int *restrict lv, __global const int *restrict kp, const int n_kp,
                            __constant float *restrict pattern, __constant short *restrict wmask,
-                           __global int *restrict moments, __global uint *restrict desc)
+                           __global int *restrict out)
 {
     int i = get_global_id(0);
     if (i >= n_kp) return;
@@ -400,8 +401,9 @@ __kernel void orb_describe(__global const uchar *restrict img, __global const uc
     }
     int m10 = acc10.s0 + acc10.s1 + acc10.s2 + acc10.s3 + acc10.s4 + acc10.s5 + acc10.s6 + acc10.s7 + acc10.s8 + acc10.s9 +
               acc10.sa + acc10.sb + acc10.sc + acc10.sd + acc10.se + acc10.sf;
-    moments[2 * i] = m10;
-    moments[2 * i + 1] = m01;
+    __global int *o = out + 10 * i;  // 8 descriptor words, m10, m01
+    o[8] = m10;
+    o[9] = m01;
 #ifdef HAVE_FP64
     double deg = atan2((double)m01, (double)m10) * (180.0 / M_PI);
     if (deg < 0.0) deg += 360.0;
@@ -428,8 +430,8 @@ __kernel void orb_describe(__global const uchar *restrict img, __global const uc
         uint bits = 0;
         for (int k = 0; k < 16; k++) bits |= (uint)(bc[oa[k]] < bc[ob[k]]) << k;
         if (g & 1)
-            desc[8 * i + (g >> 1)] |= bits << 16;
+            o[g >> 1] = as_int(as_uint(o[g >> 1]) | (bits << 16));
         else
-            desc[8 * i + (g >> 1)] = bits;
+            o[g >> 1] = as_int(bits);
     }
 }

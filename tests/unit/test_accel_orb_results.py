@@ -147,3 +147,24 @@ def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur):
             got = pipe.run(validate_orb(job), "opencl")
         assert_orb_contract(run_job(job, backend="numpy"), got)
         assert ("orb_blur" in pipe.last_kernel_ms) == (not host_blur)
+
+
+def test_cuda_source_parses_as_cpp(tmp_path):
+    """No GPU here, so orb.cu never compiles with NVRTC in this project's tests; this only checks
+    that the assembled module (defines, orb_math.cl, orb.cu) parses and type-checks as C++ against
+    a stub of the CUDA built-ins (tests/unit/data/cuda_stub.h)."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    from hetslam.accel.opencl_orb import orb_cuda_source
+
+    gxx = shutil.which("g++")
+    if gxx is None:
+        pytest.skip("g++ not installed")
+    src = tmp_path / "orb_module.cu"
+    src.write_text(orb_cuda_source(20, 7))
+    stub = Path(__file__).parent / "data" / "cuda_stub.h"
+    r = subprocess.run([gxx, "-std=c++14", "-fsyntax-only", "-Wall", "-Werror", "-Wno-unused-function", "-include",
+                        str(stub), "-x", "c++", str(src)], capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]

@@ -52,7 +52,7 @@ def devices() -> list[DeviceCapabilities]:
         out.append(DeviceCapabilities(
             backend=BACKEND, name=f"{name}#{i}", type="gpu", vendor="NVIDIA", compute_units=int(p["multiProcessorCount"]),
             global_mem_bytes=int(p["totalGlobalMem"]), local_mem_bytes=int(p["sharedMemPerBlock"]),
-            max_work_group_size=int(p["maxThreadsPerBlock"]), jobs=("normalize", "ransac_hf"), kernel_variant="cuda",
+            max_work_group_size=int(p["maxThreadsPerBlock"]), jobs=("normalize", "ransac_hf", "orb_extract"), kernel_variant="cuda",
             platform="CUDA", driver=str(cp.cuda.runtime.driverGetVersion()),
         ))  # fmt: skip
     return out
@@ -97,6 +97,16 @@ class CudaRunner:
 
         return NormalizeResult(out[:n1], None if p2 is None else out[n1:], tmat(par[:4]),
                                None if p2 is None else tmat(par[4:]), backend=BACKEND, kernel_ms=kms)  # fmt: skip
+
+    def orb(self, job: OrbJob):
+        """orb_extract (accel/cuda_orb.py; never run here: no GPU)."""
+        from hetslam.accel.cuda_orb import CudaOrb
+
+        inputs = validate_orb(job)
+        with self.lock, self.cp.cuda.Device(self.index), self.stream:
+            if getattr(self, "_orb", None) is None:
+                self._orb = CudaOrb(self.cp)
+            return self._orb.run(inputs, BACKEND)
 
     def ransac(self, job: RansacJob):
         cp = self.cp
@@ -158,5 +168,5 @@ def run(job, device: str | None = None):
     if isinstance(job, RansacJob):
         return r.ransac(job)
     if isinstance(job, OrbJob):
-        raise AccelJobError(f"{r.caps.name}: orb_extract is not served by this device (its capabilities do not list it)")
+        return r.orb(job)
     raise AccelJobError(f"not an accel job: {type(job).__name__}")

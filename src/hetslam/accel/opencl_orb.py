@@ -24,7 +24,6 @@ from hetslam.accel.kernel_sources import kernel_text
 from hetslam.accel.orb_pattern import blur_kernel, orb_pattern
 
 CELL_WG = 32  # work-items per cell work-group in fast_weak (a cell is at most 59 px wide)
-DESC_WG = 64  # orb_describe: 8 keypoints of 8 work-items per work-group
 BLUR_ROWS = 16  # rows per orb_blur work-item (6 extra row filters per BLUR_ROWS rows)
 FAST_BORDER = 3
 EDGE_THRESHOLD = 19
@@ -42,16 +41,43 @@ def _float_literal(v: np.float32) -> str:
     return f"{np.format_float_scientific(np.float32(v), unique=True)}f"
 
 
-def orb_program_source(ini_th: int, min_th: int, fp64: bool) -> str:
+def orb_defines(ini_th: int, min_th: int) -> dict:
+    """The compile-time constants both orb.cl and orb.cu take (thresholds, layout, blur taps)."""
     k = blur_kernel()
-    d = {"MIN_TH": min_th, "INI_TH": ini_th, "CELL_WG": CELL_WG, "DESC_WG": DESC_WG, "BLUR_ROWS": BLUR_ROWS,
-         "LV_STRIDE": len(LV_FIELDS),
+    d = {"MIN_TH": min_th, "INI_TH": ini_th, "CELL_WG": CELL_WG, "BLUR_ROWS": BLUR_ROWS, "LV_STRIDE": len(LV_FIELDS),
          "BK0": _float_literal(k[0]), "BK1": _float_literal(k[1]), "BK2": _float_literal(k[2]),
          "BK3": _float_literal(k[3])}  # fmt: skip
     d.update({f"LV_{f}": i for i, f in enumerate(LV_FIELDS)})
+    return d
+
+
+def _defines(d: dict) -> str:
+    return "".join(f"#define {a} {b}\n" for a, b in d.items())
+
+
+def orb_program_source(ini_th: int, min_th: int, fp64: bool) -> str:
+    """One OpenCL program: defines, orb_math.cl (the math orb.cu shares), orb.cl."""
+    d = orb_defines(ini_th, min_th)
+    d.update({"ORB_FN": "inline", "ORB_GLOBAL": "__global", "ORB_CONST": "__constant", "ORB_RINT(x)": "convert_int_rte(x)",
+              "ORB_MUL(a, b)": "((a) * (b))", "ORB_ADD(a, b)": "((a) + (b))", "ORB_SUB(a, b)": "((a) - (b))",
+              "ORB_FMA(a, b, c)": "fma(a, b, c)", "ORB_U64": "ulong"})  # fmt: skip
+    head = "#pragma OPENCL FP_CONTRACT OFF\n"
     if fp64:
         d["HAVE_FP64"] = 1
-    return "".join(f"#define {a} {b}\n" for a, b in d.items()) + kernel_text("orb.cl")
+        head += "#pragma OPENCL EXTENSION cl_khr_fp64 : enable\n"
+    return _defines(d) + head + kernel_text("orb_math.cl") + "\n" + kernel_text("orb.cl")
+
+
+def orb_cuda_source(ini_th: int, min_th: int) -> str:
+    """The CUDA module (NVRTC via CuPy): defines, orb_math.cl, orb.cu."""
+    d = orb_defines(ini_th, min_th)
+    d.update({"ORB_FN": "__device__ inline", "ORB_GLOBAL": "", "ORB_CONST": "__constant__",
+              "ORB_RINT(x)": "__float2int_rn(x)", "ORB_MUL(a, b)": "__fmul_rn(a, b)", "ORB_ADD(a, b)": "__fadd_rn(a, b)",
+              "ORB_SUB(a, b)": "__fsub_rn(a, b)", "ORB_FMA(a, b, c)": "__fmaf_rn(a, b, c)", "HAVE_FP64": 1,
+              "ORB_U64": "unsigned long long"})  # fmt: skip
+    head = "typedef unsigned char uchar;\n#ifndef M_PI\n#define M_PI 3.14159265358979323846\n#endif\n"  # NVRTC has no M_PI
+    return (_defines(d) + head + kernel_text("orb_math.cl")
+            + "\n" + kernel_text("orb.cu"))  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -262,23 +288,33 @@ class OrbPipeline:
         per = [(e.get_profiling_info(cl.profiling_info.END) - e.get_profiling_info(cl.profiling_info.START)) * 1e-6 for e in evs]
         names = [k for k in ORB_KERNELS if k != "orb_blur" or not self.host_blur]
         self.last_kernel_ms = dict(zip(names, per))
-        desc = out[:, :8].view(np.uint8)
-        angle = _angles(out[:, 8:])
-        uv = np.empty((n, 2))
-        for l in np.unique(kp_level):  # level_to_image per level (the ratios of the rounded sizes)
-            sel = kp_level == l
-            lw, lh = lay.sizes[l]
-            uv[sel, 0] = (kp[sel, 1] + 0.5) * (w / lw) - 0.5
-            uv[sel, 1] = (kp[sel, 2] + 0.5) * (h / lh) - 0.5
-        octave = kp_level.astype(np.int32)
-        size = np.floor(PATCH_SIZE * lay.scale_factors[octave])
+        res = assemble_result(out, kp, kp_resp, lay, (h, w), backend, float(sum(per)))
         del levels
         t_end = time.perf_counter()
         self.last_host_ms = {"pyramid": t_pyr - t0, "enqueue (+ host blur)": t_enq - t_pyr, "wait for corners": t_fast - t_enq,
                              "quadtree": t_qt - t_fast, "describe + read": t_desc - t_qt, "assemble": t_end - t_desc}  # fmt: skip
         self.last_host_ms = {k: v * 1e3 for k, v in self.last_host_ms.items()}
-        return OrbResult(uv=uv, octave=octave, angle=angle, response=kp_resp.astype(np.float64), size=size, desc=desc,
-                         backend=backend, kernel_ms=float(sum(per)))  # fmt: skip
+        return res
+
+
+
+def assemble_result(out: np.ndarray, kp: np.ndarray, response: np.ndarray, lay: OrbLayout, shape: tuple[int, int],
+                    backend: str, kernel_ms: float) -> OrbResult:  # fmt: skip
+    """OrbResult from orb_describe's rows (8 descriptor words, m10, m01 per keypoint) and the kept
+    keypoints kp (level, x, y in level pixels): angles from the integer moments and level-0
+    positions and sizes exactly as features/orb_extractor.py computes them."""
+    h, w = shape
+    level = kp[:, 0]
+    uv = np.empty((len(kp), 2))
+    for l in np.unique(level):  # features.pyramid.level_to_image, per level (ratios of the rounded sizes)
+        sel = level == l
+        lw, lh = lay.sizes[l]
+        uv[sel, 0] = (kp[sel, 1] + 0.5) * (w / lw) - 0.5
+        uv[sel, 1] = (kp[sel, 2] + 0.5) * (h / lh) - 0.5
+    octave = level.astype(np.int32)
+    return OrbResult(uv=uv, octave=octave, angle=_angles(out[:, 8:]), response=response.astype(np.float64),
+                     size=np.floor(PATCH_SIZE * lay.scale_factors[octave]), desc=np.ascontiguousarray(out[:, :8]).view(np.uint8),
+                     backend=backend, kernel_ms=kernel_ms)  # fmt: skip
 
 
 def _round_up(n: int, m: int) -> int:

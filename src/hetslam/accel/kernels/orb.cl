@@ -21,40 +21,7 @@
 // cv2.getGaussianKernel(7, 2)), HAVE_FP64 where the device has doubles.
 
 #pragma OPENCL FP_CONTRACT OFF
-
-#ifdef HAVE_FP64
-#pragma OPENCL EXTENSION cl_khr_fp64 : enable
-#endif
-
-#define FAST_BORDER 3
-#define REGION_OFF 16  // EDGE_THRESHOLD - FAST_BORDER: the detection region's corner in the level image
-#define CELL_OVERLAP 6
-#define HALF_PATCH 15
-
-// level table, LV_STRIDE ints per level (filled by accel/opencl_orb.py)
-#define LV(l, f) lv[(l) * LV_STRIDE + (f)]
-
-inline int level_of(__global const int *lv, int n_levels, int field, int id)
-{
-    int l = 0;
-    while (l + 1 < n_levels && id >= LV(l + 1, field)) l++;
-    return l;
-}
-
-// ---- FAST score -------------------------------------------------------------------------------
-// max over the 16 arcs of 9 of min(d), for d = centre - circle and for -d, minus one (cv2's
-// cornerScore<16>); min over 9 consecutive by doubling: runs of 2, 4, 8, then one more.
-#define ARC9_MAX_MIN(T, d, out)                                                  \
-    {                                                                            \
-        T m2[16], m4[16];                                                        \
-        for (int k = 0; k < 16; k++) m2[k] = min(d[k], d[(k + 1) & 15]);        \
-        for (int k = 0; k < 16; k++) m4[k] = min(m2[k], m2[(k + 2) & 15]);      \
-        out = min(min(m4[0], m4[4]), d[8]);                                      \
-        for (int k = 1; k < 16; k++) out = max(out, min(min(m4[k], m4[(k + 4) & 15]), d[(k + 8) & 15])); \
-    }
-
-__constant int CIRCLE_X[16] = {0, 1, 2, 3, 3, 3, 2, 1, 0, -1, -2, -3, -3, -3, -2, -1};
-__constant int CIRCLE_Y[16] = {3, 3, 2, 1, 0, -1, -2, -3, -3, -3, -2, -1, 0, 1, 2, 3};
+// (the host prepends orb_math.cl, with ORB_FN inline, ORB_GLOBAL __global, ORB_CONST __constant)
 
 // Scores (>= 0) of 16 consecutive pixels of one row (p points at the first), row stride `step`,
 // in saturating uchar arithmetic: where an arc's min(centre - circle) is >= 1 every term is positive
@@ -83,20 +50,6 @@ inline int fast_candidates16(uchar16 c, __global const uchar *p, int step, uchar
     char16 dn = sub_sat(n, c) > tt, de = sub_sat(e, c) > tt, ds = sub_sat(so, c) > tt, dw = sub_sat(w, c) > tt;
     char16 m = (bn & be) | (be & bs) | (bs & bw) | (bw & bn) | (dn & de) | (de & ds) | (ds & dw) | (dw & dn);
     return any(m);
-}
-
-// One pixel's score from its centre value and 16 circle values (the strip pixels of fast_weak).
-inline int fast_score1(int c, const int *px)
-{
-    int d[16], nd[16];
-    for (int k = 0; k < 16; k++) {
-        d[k] = c - px[k];
-        nd[k] = -d[k];
-    }
-    int a, b;
-    ARC9_MAX_MIN(int, d, a)
-    ARC9_MAX_MIN(int, nd, b)
-    return max(a, b) - 1;
 }
 
 // Score map of every level's detection region (region-sized, rows LV_MAP_STRIDE apart, a multiple
@@ -152,11 +105,6 @@ __kernel void fast_scores(__global const uchar *restrict img, __global const int
     int mstride = LV(l, LV_MAP_STRIDE);                                              \
     __global const uchar *sm = smap + LV(l, LV_MAP_OFF);
 
-inline ulong corner_key(int l, int x, int y, int s)
-{
-    return ((ulong)l << 34) | ((ulong)y << 21) | ((ulong)x << 8) | (ulong)s;
-}
-
 // keys[0] holds the corner count (its low int), the corners follow from keys[1]
 inline void emit(__global ulong *keys, int cap, ulong key)
 {
@@ -200,46 +148,8 @@ __kernel void fast_strong(__global const uchar *restrict smap, __global const in
     }
 }
 
-// The reference lays the weak cells' sub-images (tiles) of a level side by side in one strip,
-// in row-major cell order, zero-padded past the region, and runs FAST(minThFAST) on the strip
-// once: a score 2 px inside a tile (a non-max-suppression neighbour of the tile's first valid
-// column or row) is then computed with the neighbouring tile's pixels, or zeros, or not at all at
-// the strip's ends. These are the strip's pixels and scores, so the corners are the reference's.
-typedef struct {
-    int tx0, ty0;
-} tile_t;
-
-inline int strip_px(__global const uchar *img, int W, int rw, int rh, tile_t prev, tile_t self, tile_t next,
-                    int tile_w, int lx, int ly)
-{
-    tile_t t = self;
-    if (lx < 0) {
-        t = prev;
-        lx += tile_w;
-    } else if (lx >= tile_w) {
-        t = next;
-        lx -= tile_w;
-    }
-    int x = t.tx0 + lx, y = t.ty0 + ly;
-    return (x < rw && y < rh) ? img[(y + REGION_OFF) * W + x + REGION_OFF] : 0;
-}
-
-// Stored score (>= MIN_TH or 0) of strip position (lx, ly) of this cell's tile, for positions on
-// the tile's rim (1 px outside its valid corner area); inside it the strip score is the region's.
-inline int rim_score(__global const uchar *img, int W, int rw, int rh, tile_t prev, tile_t self, tile_t next,
-                     int has_prev, int has_next, int tile_w, int tile_h, int valid_w, int lx, int ly)
-{
-    if (ly < FAST_BORDER || ly >= tile_h - FAST_BORDER) return 0;   // strip rows FAST never evaluates
-    if (lx < FAST_BORDER && !has_prev) return 0;                     // the strip's first columns
-    if (lx >= tile_w - FAST_BORDER && !has_next) return 0;           // and its last ones
-    int px[16];
-    for (int k = 0; k < 16; k++)
-        px[k] = strip_px(img, W, rw, rh, prev, self, next, tile_w, lx + CIRCLE_X[k], ly + CIRCLE_Y[k]);
-    int s = fast_score1(strip_px(img, W, rw, rh, prev, self, next, tile_w, lx, ly), px);
-    (void)valid_w;
-    return s >= MIN_TH ? s : 0;
-}
-
+// FAST(minThFAST) in every cell without a strong corner, with the reference's strip semantics
+// (orb_math.cl: strip_of, weak_corner).
 __kernel __attribute__((reqd_work_group_size(CELL_WG, 1, 1)))
 void fast_weak(__global const uchar *restrict img, __global const uchar *restrict smap, __global const int *restrict lv,
                const int n_levels, __global ulong *keys, const int cap, __global const int *restrict strong)
@@ -247,47 +157,15 @@ void fast_weak(__global const uchar *restrict img, __global const uchar *restric
     CELL_GEOMETRY
     if (strong[c]) return;  // the whole work-group leaves: no barrier below
     int first = LV(l, LV_CELL_BASE), last = first + ncols * LV(l, LV_NROWS) - 1;
-    int cp = c - 1, cn = c + 1;
-    while (cp >= first && strong[cp]) cp--;
-    while (cn <= last && strong[cn]) cn++;
-    int has_prev = cp >= first, has_next = cn <= last;
-    tile_t self = {tx0, ty0}, prev = self, next = self;
-    if (has_prev) {
-        int k = cp - first, pi = k / ncols;
-        prev.tx0 = (k - pi * ncols) * wc;
-        prev.ty0 = pi * hc;
-    }
-    if (has_next) {
-        int k = cn - first, ni = k / ncols;
-        next.tx0 = (k - ni * ncols) * wc;
-        next.ty0 = ni * hc;
-    }
+    strip_t st = strip_of(strong, c, first, last, ncols, wc, hc, tx0, ty0, rw, rh);
     int W = LV(l, LV_W);
     __global const uchar *limg = img + LV(l, LV_IMG_OFF);
     int lid = get_local_id(0);
     for (int ly = FAST_BORDER; ly < valid_h - FAST_BORDER; ly++) {
         for (int lx = FAST_BORDER + lid; lx < valid_w - FAST_BORDER; lx += CELL_WG) {
             int x = tx0 + lx, y = ty0 + ly;
-            __global const uchar *q = sm + y * mstride + x;
-            int s = q[0];  // strip score == region score: the circle lies inside the tile's valid part
-            if (s < MIN_TH) continue;
-            int beaten = 0;
-            for (int dy = -1; dy <= 1 && !beaten; dy++) {
-                for (int dx = -1; dx <= 1; dx++) {
-                    if (dx == 0 && dy == 0) continue;
-                    int nx = lx + dx, ny = ly + dy;
-                    int inner = nx >= FAST_BORDER && nx < valid_w - FAST_BORDER && ny >= FAST_BORDER &&
-                                ny < valid_h - FAST_BORDER;
-                    int sn = inner ? q[dy * mstride + dx]
-                                   : rim_score(limg, W, rw, rh, prev, self, next, has_prev, has_next, tile_w, tile_h,
-                                               valid_w, nx, ny);
-                    if (sn >= s) {
-                        beaten = 1;
-                        break;
-                    }
-                }
-            }
-            if (!beaten) emit(keys, cap, corner_key(l, x, y, s));
+            int v = weak_corner(limg, W, rw, rh, &st, sm + y * mstride + x, mstride, lx, ly);
+            if (v) emit(keys, cap, corner_key(l, x, y, v));
         }
     }
 }
@@ -296,12 +174,6 @@ void fast_weak(__global const uchar *restrict img, __global const uchar *restric
 // cv2.ORB smooths each level with GaussianBlur(7x7, sigma 2, BORDER_REFLECT_101); the cv2 this was
 // checked against runs it as a float separable filter: rows k0 p0 then fma over taps 1..6,
 // columns k3 h0 then fma over the symmetric pairs, rounded half to even (tests compare bitwise).
-inline int reflect101(int i, int n)
-{
-    i = i < 0 ? -i : i;
-    return i >= n ? 2 * n - 2 - i : i;
-}
-
 inline float16 blur_row(__global const uchar *row, int x0, int W, int inner)
 {
     float16 p[7];
@@ -404,19 +276,8 @@ __kernel void orb_describe(__global const uchar *restrict img, __global const uc
     __global int *o = out + 10 * i;  // 8 descriptor words, m10, m01
     o[8] = m10;
     o[9] = m01;
-#ifdef HAVE_FP64
-    double deg = atan2((double)m01, (double)m10) * (180.0 / M_PI);
-    if (deg < 0.0) deg += 360.0;
-    if (deg >= 360.0) deg = 0.0;
-    float ang = (float)deg * (float)(M_PI / 180.0);
-    float a = (float)cos((double)ang), b = (float)sin((double)ang);
-#else
-    float deg = atan2((float)m01, (float)m10) * (float)(180.0 / M_PI);
-    if (deg < 0.0f) deg += 360.0f;
-    if (deg >= 360.0f) deg = 0.0f;
-    float ang = deg * (float)(M_PI / 180.0);
-    float a = cos(ang), b = sin(ang);
-#endif
+    float a, b;
+    rotation_of_moments(m10, m01, &a, &b);
     __global const uchar *bc = blurred + LV(l, LV_IMG_OFF) + y * W + x;
     float16 fa = (float16)a, fb = (float16)b;
     for (int g = 0; g < 16; g++) {  // pairs 16 g .. 16 g + 15; pattern rows: ax, ay, bx, by (16 each)

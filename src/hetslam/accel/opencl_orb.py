@@ -55,8 +55,10 @@ def _defines(d: dict) -> str:
     return "".join(f"#define {a} {b}\n" for a, b in d.items())
 
 
-def orb_program_source(ini_th: int, min_th: int, fp64: bool) -> str:
-    """One OpenCL program: defines, orb_math.cl (the math orb.cu shares), orb.cl."""
+def orb_program_source(ini_th: int, min_th: int, fp64: bool, texts: dict[str, str] | None = None) -> str:
+    """One OpenCL program: defines, orb_math.cl (the math orb.cu shares), orb.cl; `texts` may give
+    other versions of those files (benchmarks/ab_orb_kernels.py builds a git revision's)."""
+    texts = texts or {}
     d = orb_defines(ini_th, min_th)
     d.update({"ORB_FN": "inline", "ORB_GLOBAL": "__global", "ORB_CONST": "__constant", "ORB_RINT(x)": "convert_int_rte(x)",
               "ORB_MUL(a, b)": "((a) * (b))", "ORB_ADD(a, b)": "((a) + (b))", "ORB_SUB(a, b)": "((a) - (b))",
@@ -65,7 +67,7 @@ def orb_program_source(ini_th: int, min_th: int, fp64: bool) -> str:
     if fp64:
         d["HAVE_FP64"] = 1
         head += "#pragma OPENCL EXTENSION cl_khr_fp64 : enable\n"
-    return _defines(d) + head + kernel_text("orb_math.cl") + "\n" + kernel_text("orb.cl")
+    return _defines(d) + head + texts.get("orb_math.cl", kernel_text("orb_math.cl")) + "\n" + texts.get("orb.cl", kernel_text("orb.cl"))
 
 
 def orb_cuda_source(ini_th: int, min_th: int) -> str:
@@ -141,13 +143,15 @@ class OrbPipeline:
     """One device's orb_extract program and buffers (made by DeviceRunner at the first orb job,
     used under its lock)."""
 
-    def __init__(self, cl, ctx, queue, device, zero_copy: bool, fp64: bool, name: str, host_blur: bool | None = None):
+    def __init__(self, cl, ctx, queue, device, zero_copy: bool, fp64: bool, name: str, host_blur: bool | None = None,
+                 texts: dict[str, str] | None = None):  # fmt: skip
         self.cl, self.ctx, self.queue, self.name = cl, ctx, queue, name
         self.zero_copy, self.fp64 = zero_copy, fp64
         # the smoothing for the descriptors: cv2 on the host where the device computes in host
         # memory (a CPU: no transfer, and cv2's filter is the faster), else the orb_blur kernel
         self.host_blur = zero_copy if host_blur is None else bool(host_blur)
         self.last_host_ms: dict[str, float] = {}
+        self.texts = texts
         self._programs: dict[tuple[int, int], dict] = {}
         mf = cl.mem_flags
         self.b_pattern = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pattern_vectors(orb_pattern()))
@@ -162,7 +166,7 @@ class OrbPipeline:
         k = self._programs.get((ini, mn))
         if k is None:
             cl = self.cl
-            src = orb_program_source(ini, mn, self.fp64)
+            src = orb_program_source(ini, mn, self.fp64, self.texts)
             try:
                 prg = cl.Program(self.ctx, src).build(options=["-cl-std=CL1.2"])
             except cl.Error as exc:

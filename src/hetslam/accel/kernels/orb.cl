@@ -256,8 +256,7 @@ __kernel void orb_describe(__global const uchar *restrict img, __global const uc
     int l = kp[3 * i], x = kp[3 * i + 1], y = kp[3 * i + 2];
     int W = LV(l, LV_W);
     __global const uchar *c = img + LV(l, LV_IMG_OFF) + y * W + x - HALF_PATCH;
-    int16 acc10 = (int16)0;
-    int m01 = 0;
+    int16 acc10 = (int16)0, acc01 = (int16)0;  // per lane: sum of u I, and of v I
     for (int v = -HALF_PATCH; v <= HALF_PATCH; v++) {
         __global const uchar *row = c + v * W;
         __constant const short *wm = wmask + 32 * abs(v);
@@ -265,14 +264,14 @@ __kernel void orb_describe(__global const uchar *restrict img, __global const uc
         short16 p0 = convert_short16(vload16(0, row)), p1 = convert_short16(vload16(0, row + 16));
         short16 in0 = select((short16)0, p0, w0 != (short16)0x7fff), in1 = select((short16)0, p1, w1 != (short16)0x7fff);
         short16 u0 = select(w0, (short16)0, w0 == (short16)0x7fff), u1 = select(w1, (short16)0, w1 == (short16)0x7fff);
-        acc10 += convert_int16(u0) * convert_int16(in0) + convert_int16(u1) * convert_int16(in1);
-        int16 rs = convert_int16(in0) + convert_int16(in1);
-        int rsum = rs.s0 + rs.s1 + rs.s2 + rs.s3 + rs.s4 + rs.s5 + rs.s6 + rs.s7 + rs.s8 + rs.s9 + rs.sa + rs.sb + rs.sc +
-                   rs.sd + rs.se + rs.sf;
-        m01 += v * rsum;
+        int16 i0 = convert_int16(in0), i1 = convert_int16(in1);
+        acc10 += convert_int16(u0) * i0 + convert_int16(u1) * i1;
+        acc01 += (int16)v * (i0 + i1);
     }
     int m10 = acc10.s0 + acc10.s1 + acc10.s2 + acc10.s3 + acc10.s4 + acc10.s5 + acc10.s6 + acc10.s7 + acc10.s8 + acc10.s9 +
               acc10.sa + acc10.sb + acc10.sc + acc10.sd + acc10.se + acc10.sf;
+    int m01 = acc01.s0 + acc01.s1 + acc01.s2 + acc01.s3 + acc01.s4 + acc01.s5 + acc01.s6 + acc01.s7 + acc01.s8 + acc01.s9 +
+              acc01.sa + acc01.sb + acc01.sc + acc01.sd + acc01.se + acc01.sf;
     __global int *o = out + 10 * i;  // 8 descriptor words, m10, m01
     o[8] = m10;
     o[9] = m01;

@@ -54,13 +54,15 @@ def main() -> int:
     wall = {k: [] for k in [*sides, CV2_ORB]}
     kern: dict[str, dict[str, list[float]]] = {k: {} for k in sides}
     for rnd in range(args.rounds + 2):
-        outs = []
-        for name, pipe in sides.items():
+        outs = {}
+        order = list(sides) if rnd % 2 == 0 else list(sides)[::-1]  # A first, then B first: no order bias
+        for name in order:
+            pipe = sides[name]
             t0 = time.perf_counter()
             with r.lock:
                 res = pipe.run(inputs, "opencl")
             dt = (time.perf_counter() - t0) * 1e3
-            outs.append(res)
+            outs[name] = res
             if rnd >= 2:
                 wall[name].append(dt)
                 for k, v in pipe.last_kernel_ms.items():
@@ -69,7 +71,7 @@ def main() -> int:
         orb.detectAndCompute(img, None)
         if rnd >= 2:
             wall[CV2_ORB].append((time.perf_counter() - t0) * 1e3)
-        a, b = outs
+        a, b = outs.values()
         assert np.array_equal(a.uv, b.uv) and np.array_equal(a.desc, b.desc) and np.array_equal(a.angle, b.angle)
     cv2_med = float(np.median(wall[CV2_ORB]))
     print(f"image: {what}; {args.rounds} rounds, A and B alternating, identical results every round")

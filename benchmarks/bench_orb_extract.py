@@ -2,7 +2,8 @@
 
     PYTHONPATH=src .venv/bin/python benchmarks/bench_orb_extract.py [--rounds 30] [--image FILE] [--device NAME]
 
-One round runs each target once (numpy reference, opencl on its first device or --device, and
+One round runs each target once, in an order that turns every round (numpy reference, opencl on its first device or --device, the
+same device with the other smoothing (orb_blur kernel or cv2 on the host) than its default, and
 cv2.ORB_create(2000, 1.2, 8).detectAndCompute); medians over the rounds, and each target's
 median as a ratio to cv2's in the same run. The opencl rows also split the job: the device time
 of each kernel (profiling events) and the host's wall time by phase (the kernels run inside
@@ -20,7 +21,10 @@ import numpy as np
 
 from hetslam.accel import OrbJob, run_job
 from hetslam.accel.bench import CV2_ORB, orb_bench_image
+from hetslam.accel.jobs import validate_orb
 from hetslam.accel.opencl_backend import get_runner
+from hetslam.accel.opencl_orb import OrbPipeline
+from hetslam.accel.opencl_runtime import cl, has_fp64
 
 
 def main() -> int:
@@ -34,9 +38,20 @@ def main() -> int:
     job = OrbJob(img, n_features=args.n_features)
     runner = get_runner(args.device)
     orb = cv2.ORB_create(2000, 1.2, 8)
+    # the same device with the other smoothing (orb_blur kernel <-> cv2 on the host) than its default
+    dev_blur = OrbPipeline(cl, runner.ctx, runner.queue, runner.device, zero_copy=runner.zero_copy,
+                           fp64=has_fp64(runner.device), name=runner.caps.name,
+                           host_blur=not runner.zero_copy)  # fmt: skip
+    inputs = validate_orb(job)
+
+    def with_other_blur():
+        with runner.lock:
+            return dev_blur.run(inputs, "opencl")
+
     targets = {
         "numpy reference": lambda: run_job(job, backend="numpy"),
         f"opencl:{runner.caps.name}": lambda: run_job(job, backend="opencl", device=runner.caps.name),
+        "  same device, smoothing " + ("by orb_blur" if runner.zero_copy else "by cv2 on the host"): with_other_blur,
         CV2_ORB: lambda: orb.detectAndCompute(img, None),
     }
     for fn in targets.values():
@@ -44,13 +59,18 @@ def main() -> int:
         fn()
     times = {k: [] for k in targets}
     split: dict[str, list[float]] = {}
-    for _ in range(args.rounds):
-        for name, fn in targets.items():
+    names = list(targets)
+    for rnd in range(args.rounds):
+        # the order turns every round: a job right after another device job finds PoCL's worker
+        # threads awake, one after the numpy reference or cv2 does not (a bias of several ms here)
+        start = rnd % len(names)
+        for name in names[start:] + names[:start]:
+            fn = targets[name]
             t0 = time.perf_counter()
             r = fn()
             dt = (time.perf_counter() - t0) * 1e3
             times[name].append(dt)
-            if name.startswith("opencl"):
+            if name.startswith("opencl:"):
                 for k, v in runner._orb.last_kernel_ms.items():
                     split.setdefault(f"kernel {k}", []).append(v)
                 for k, v in runner._orb.last_host_ms.items():

@@ -131,8 +131,8 @@ def test_pattern_probe_and_descriptor_model():
 @pytest.mark.skipif(backend_unavailable_reason("opencl") is not None, reason=f"opencl: {backend_unavailable_reason('opencl')}")
 @pytest.mark.parametrize("zero_copy, host_blur", [(False, False), (True, False), (False, True)])
 def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur):
-    """What a GPU runs (uploads and the orb_blur kernel) gives the same keypoints on this CPU device
-    as the CPU path (host memory, cv2's filter on the host)."""
+    """The paths a job can take (uploads as on a GPU, or host memory; the orb_blur kernel, or cv2's
+    filter on the host) give the reference's keypoints on this device."""
     from hetslam.accel.jobs import validate_orb
     from hetslam.accel.opencl_backend import get_runner
     from hetslam.accel.opencl_orb import OrbPipeline

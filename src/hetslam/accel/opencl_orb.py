@@ -4,7 +4,9 @@ Per job: the host builds the pyramid with cv2.resize straight into the packed le
 reference's resize, bit for bit; on a CPU device the buffer is the device's memory, no upload),
 then queues fast_scores, fast_strong, fast_weak (all levels, one launch each), the read of the
 corners and orb_blur, which runs while the host distributes the corners with the reference's
-quadtree (features/quadtree.py); then orb_describe for the kept keypoints and one read. Keypoint
+quadtree (features/quadtree.py); then orb_describe for the kept keypoints and one read.
+On CPU devices in host memory the smoothing is cv2's filter on the host, while the FAST kernels
+run, instead of orb_blur (faster in the A/B, docs/accelerators.md). Keypoint
 order, angles (from the device's integer moments, with the reference's float64 formula), level-0
 positions and sizes are computed on the host exactly as features/orb_extractor.py does.
 """
@@ -147,8 +149,9 @@ class OrbPipeline:
                  texts: dict[str, str] | None = None):  # fmt: skip
         self.cl, self.ctx, self.queue, self.name = cl, ctx, queue, name
         self.zero_copy, self.fp64 = zero_copy, fp64
-        # the smoothing for the descriptors: cv2 on the host where the device computes in host
-        # memory (a CPU: no transfer, and cv2's filter is the faster), else the orb_blur kernel
+        # the smoothing for the descriptors: where the device computes in host memory (a CPU),
+        # cv2's filter on the host while the FAST kernels run (no transfer; job medians 38.8-53.8
+        # against 48.9-69.9 ms with orb_blur in three A/B runs, docs/accelerators.md), else orb_blur
         self.host_blur = zero_copy if host_blur is None else bool(host_blur)
         self.last_host_ms: dict[str, float] = {}
         self.texts = texts
@@ -245,9 +248,7 @@ class OrbPipeline:
         guess = min(self.key_guess, cap)
         head = np.empty(guess + 1, np.uint64)  # the count and most jobs' corners, in one read
         read = cl.enqueue_copy(q, head, b_keys, is_blocking=False)
-        if self.host_blur:
-            # a CPU device: cv2's own filter on the host, while the device runs the FAST kernels,
-            # costs about a third of orb_blur on PoCL (docs/accelerators.md), into device memory
+        if self.host_blur:  # cv2's own filter on the host while the device runs the FAST kernels
             b_blur, host_blur = self._buffer("blur", lay.img_bytes, host=True)
             _fill_blurred(host_blur, lay, levels)
         else:

@@ -70,7 +70,7 @@ def distribute_quadtree(x: np.ndarray, y: np.ndarray, response: np.ndarray, widt
     x_part, y_part, depth = _path_tables(int(width), int(height))
     code = x_part[x] + y_part[y]
     response = np.asarray(response, np.float64)
-    order = np.argsort(code, kind="stable")  # corners by path: every node is a run
+    order = np.argsort(code)  # corners by path: every node is a run (codes are distinct: any sort)
     code = code[order]
     # shared[i]: deepest level at which sorted corners i and i+1 are still in one node (-1: two strips).
     diff = code[1:] ^ code[:-1]
@@ -126,10 +126,12 @@ def distribute_quadtree(x: np.ndarray, y: np.ndarray, response: np.ndarray, widt
     node = np.cumsum(first) - 1
     r_sorted = response[order]
     if r_sorted.min() >= 0 and r_sorted.max() < 256 and np.array_equal(r_sorted, np.floor(r_sorted)):
-        # FAST scores are small integers: one integer sort by (node, strongest first)
-        best = np.argsort(node * 256 + (255 - r_sorted.astype(np.int64)), kind="stable")
-    else:
-        best = np.lexsort((-r_sorted, node))
+        # FAST scores are small integers: per node the largest (score, -position) in one reduction
+        idx = np.arange(n, dtype=np.int64)
+        key = r_sorted.astype(np.int64) * n + (n - 1 - idx)
+        best = n - 1 - np.maximum.reduceat(key, np.flatnonzero(first)) % n
+        return order[best]
+    best = np.lexsort((-r_sorted, node))
     head = np.ones(n, bool)
     head[1:] = node[best][1:] != node[best][:-1]
     return order[best[head]]

@@ -47,8 +47,12 @@ def main() -> int:
     img, what = orb_bench_image(args.image)
     inputs = validate_orb(OrbJob(img))
     r = get_runner()
-    make = lambda texts: OrbPipeline(cl, r.ctx, r.queue, r.device, zero_copy=r.zero_copy, fp64=has_fp64(r.device),  # noqa: E731
-                                     name=r.caps.name, texts=texts)  # fmt: skip
+    def make(texts):
+        # a revision without the wide fast_scores kernel runs the uchar16 one
+        wide = None if texts is None or "WIDE_SCORES" in texts["orb.cl"] else False
+        return OrbPipeline(cl, r.ctx, r.queue, r.device, zero_copy=r.zero_copy, fp64=has_fp64(r.device),
+                           name=r.caps.name, texts=texts, wide=wide)  # fmt: skip
+
     sides = {f"A {args.rev}": make(git_texts(args.rev)), "B working tree": make(None)}
     orb = cv2.ORB_create(2000, 1.2, 8)
     wall = {k: [] for k in [*sides, CV2_ORB]}

@@ -129,24 +129,26 @@ def test_pattern_probe_and_descriptor_model():
 
 
 @pytest.mark.skipif(backend_unavailable_reason("opencl") is not None, reason=f"opencl: {backend_unavailable_reason('opencl')}")
-@pytest.mark.parametrize("zero_copy, host_blur", [(False, False), (True, False), (False, True)])
-def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur):
+@pytest.mark.parametrize("zero_copy, host_blur, wide", [(False, False, False), (True, False, True), (True, True, False)])
+def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur, wide):
     """The paths a job can take (uploads as on a GPU, or host memory; the orb_blur kernel, or cv2's
-    filter on the host) give the reference's keypoints on this device."""
+    filter on the host; the portable uchar16 fast_scores, or PoCL's 64-byte one) give the
+    reference's keypoints on this device."""
     from hetslam.accel.jobs import validate_orb
     from hetslam.accel.opencl_backend import get_runner
-    from hetslam.accel.opencl_orb import OrbPipeline
+    from hetslam.accel.opencl_orb import OrbPipeline, orb_program_source
     from hetslam.accel.opencl_runtime import cl, has_fp64
 
     r = get_runner()
     pipe = OrbPipeline(cl, r.ctx, r.queue, r.device, zero_copy=zero_copy, fp64=has_fp64(r.device), name=r.caps.name,
-                       host_blur=host_blur)  # fmt: skip
+                       host_blur=host_blur, wide=wide)  # fmt: skip
     for img in _kitti_frames(kitti07, (20, 100)):
         job = OrbJob(img)
         with r.lock:
             got = pipe.run(validate_orb(job), "opencl")
         assert_orb_contract(run_job(job, backend="numpy"), got)
         assert ("orb_blur" in pipe.last_kernel_ms) == (not host_blur)
+        assert ("WIDE_SCORES" in orb_program_source(20, 7, True, wide=pipe.wide)) == wide
 
 
 def test_cuda_source_parses_as_cpp(tmp_path):

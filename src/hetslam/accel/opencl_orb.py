@@ -35,7 +35,8 @@ PATCH_SIZE = 31
 SLACK = 64  # bytes after the last level: fast_scores' last vector may read 2 bytes past a row
 ORB_KERNELS = ("fast_scores", "fast_strong", "fast_weak", "orb_blur", "orb_describe")
 LV_FIELDS = ("IMG_OFF", "W", "H", "REG_W", "REG_H", "MAP_OFF", "MAP_STRIDE", "NCOLS", "NROWS", "WCELL", "HCELL",
-             "CELL_BASE", "ITEM_BASE", "BLUR_BASE")  # fmt: skip
+             "CELL_BASE", "ITEM_BASE", "BLUR_BASE", "WIDE_BASE")  # fmt: skip
+WIDE = 64  # pixels per fast_scores work-item on PoCL CPU devices (clang vectors of 64 bytes)
 
 
 def _float_literal(v: np.float32) -> str:
@@ -57,7 +58,7 @@ def _defines(d: dict) -> str:
     return "".join(f"#define {a} {b}\n" for a, b in d.items())
 
 
-def orb_program_source(ini_th: int, min_th: int, fp64: bool, texts: dict[str, str] | None = None) -> str:
+def orb_program_source(ini_th: int, min_th: int, fp64: bool, texts: dict[str, str] | None = None, wide: bool = False) -> str:
     """One OpenCL program: defines, orb_math.cl (the math orb.cu shares), orb.cl; `texts` may give
     other versions of those files (benchmarks/ab_orb_kernels.py builds a git revision's)."""
     texts = texts or {}
@@ -66,6 +67,8 @@ def orb_program_source(ini_th: int, min_th: int, fp64: bool, texts: dict[str, st
               "ORB_MUL(a, b)": "((a) * (b))", "ORB_ADD(a, b)": "((a) + (b))", "ORB_SUB(a, b)": "((a) - (b))",
               "ORB_FMA(a, b, c)": "fma(a, b, c)", "ORB_U64": "ulong"})  # fmt: skip
     head = "#pragma OPENCL FP_CONTRACT OFF\n"
+    if wide:
+        d["WIDE_SCORES"] = WIDE
     if fp64:
         d["HAVE_FP64"] = 1
         head += "#pragma OPENCL EXTENSION cl_khr_fp64 : enable\n"
@@ -93,7 +96,8 @@ class OrbLayout:
     img_bytes: int
     map_bytes: int
     n_cells: int
-    n_score_items: int
+    n_score_items: int  # 16-pixel chunks of the score map (fast_strong; fast_scores elsewhere)
+    n_wide_items: int  # WIDE-pixel chunks (fast_scores on PoCL CPU devices)
     n_blur_items: int
     budgets: np.ndarray  # features per level
     scale_factors: np.ndarray
@@ -106,22 +110,23 @@ def orb_layout(width: int, height: int, n_features: int, scale_factor: float, n_
     scales, _, _ = level_scales(scale_factor, n_levels)
     sizes = level_sizes(width, height, scales)
     rows = []
-    img_off = map_off = cells = items = blur = 0
+    img_off = map_off = cells = items = blur = wide = 0
     for w, h in sizes:
         rw, rh = w - 2 * REGION_OFF, h - 2 * REGION_OFF
-        stride = -(-rw // 16) * 16
+        stride = -(-rw // WIDE) * WIDE  # a multiple of both chunk widths
         ncols, nrows = max(rw // CELL_SIZE, 1), max(rh // CELL_SIZE, 1)
         wc, hc = -(-rw // ncols), -(-rh // nrows)
-        rows.append([img_off, w, h, rw, rh, map_off, stride, ncols, nrows, wc, hc, cells, items, blur])
+        rows.append([img_off, w, h, rw, rh, map_off, stride, ncols, nrows, wc, hc, cells, items, blur, wide])
         img_off += -(-(w * h) // 64) * 64  # each level 64-byte aligned
         map_off += stride * rh
         cells += ncols * nrows
         items += rh * (stride // 16)
+        wide += rh * (stride // WIDE)
         blur += -(-h // BLUR_ROWS) * -(-w // 16)
     table = np.array(rows, dtype=np.int32)
     table.setflags(write=False)
     budgets = features_per_level(n_features, scale_factor, n_levels)
-    return OrbLayout(tuple(sizes), table, img_off + SLACK, map_off + SLACK, cells, items, blur, budgets, scales)
+    return OrbLayout(tuple(sizes), table, img_off + SLACK, map_off + SLACK, cells, items, wide, blur, budgets, scales)
 
 
 def moment_weights() -> np.ndarray:
@@ -146,7 +151,7 @@ class OrbPipeline:
     used under its lock)."""
 
     def __init__(self, cl, ctx, queue, device, zero_copy: bool, fp64: bool, name: str, host_blur: bool | None = None,
-                 texts: dict[str, str] | None = None):  # fmt: skip
+                 texts: dict[str, str] | None = None, wide: bool | None = None):  # fmt: skip
         self.cl, self.ctx, self.queue, self.name = cl, ctx, queue, name
         self.zero_copy, self.fp64 = zero_copy, fp64
         # the smoothing for the descriptors: where the device computes in host memory (a CPU),
@@ -155,6 +160,12 @@ class OrbPipeline:
         self.host_blur = zero_copy if host_blur is None else bool(host_blur)
         self.last_host_ms: dict[str, float] = {}
         self.texts = texts
+        # PoCL on a CPU: fast_scores in clang vectors of 64 bytes, one work-item per work-group
+        # (AVX-512 registers; 3-8x faster than uchar16 here; PoCL's work-item vectorizer crashes on
+        # such vectors in larger work-groups). Elsewhere the portable uchar16 kernel.
+        self.wide = (device.type & cl.device_type.CPU) != 0 and "Portable Computing Language" in device.platform.name
+        if wide is not None:
+            self.wide = bool(wide)
         self._programs: dict[tuple[int, int], dict] = {}
         mf = cl.mem_flags
         self.b_pattern = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pattern_vectors(orb_pattern()))
@@ -169,7 +180,7 @@ class OrbPipeline:
         k = self._programs.get((ini, mn))
         if k is None:
             cl = self.cl
-            src = orb_program_source(ini, mn, self.fp64, self.texts)
+            src = orb_program_source(ini, mn, self.fp64, self.texts, wide=self.wide)
             try:
                 prg = cl.Program(self.ctx, src).build(options=["-cl-std=CL1.2"])
             except cl.Error as exc:
@@ -238,9 +249,10 @@ class OrbPipeline:
         evs = []
         if not self.zero_copy:
             cl.enqueue_copy(q, b_img, host_img[: lay.img_bytes], is_blocking=False)
-        n_items = max(lay.n_score_items, lay.n_cells)
-        kern["fast_scores"].set_args(b_img, b_lv, n_levels, lay.n_score_items, b_map, b_flags, lay.n_cells, b_keys)
-        evs.append(cl.enqueue_nd_range_kernel(q, kern["fast_scores"], (_round_up(n_items, 64),), None))
+        n_chunks = lay.n_wide_items if self.wide else lay.n_score_items
+        n_items = max(n_chunks, lay.n_cells)
+        kern["fast_scores"].set_args(b_img, b_lv, n_levels, n_chunks, b_map, b_flags, lay.n_cells, b_keys)
+        evs.append(cl.enqueue_nd_range_kernel(q, kern["fast_scores"], (_round_up(n_items, 64),), (1,) if self.wide else None))
         kern["fast_strong"].set_args(b_map, b_lv, n_levels, lay.n_score_items, b_keys, cap, b_flags)
         evs.append(cl.enqueue_nd_range_kernel(q, kern["fast_strong"], (_round_up(lay.n_score_items, 64),), None))
         kern["fast_weak"].set_args(b_img, b_map, b_lv, n_levels, b_keys, cap, b_flags)

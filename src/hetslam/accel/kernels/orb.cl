@@ -52,6 +52,91 @@ inline int fast_candidates16(uchar16 c, __global const uchar *p, int step, uchar
     return any(m);
 }
 
+#ifdef WIDE_SCORES
+// PoCL on CPUs: the same computation on WIDE_SCORES (64) pixels at once in clang's vectors of 64
+// bytes (AVX-512 registers), loaded and stored as four uchar16; sub_sat, min, max and any written
+// out (OpenCL's builtins take only its own vector types). Bitwise the uchar16 kernel's results.
+typedef uchar u8w __attribute__((ext_vector_type(64)));
+typedef char i8w __attribute__((ext_vector_type(64)));
+#define JOIN2(a, b) __builtin_shufflevector(a, b, 0,1,2,3,4,5,6,7,8,9,10,11,12,13,14,15,16,17,18,19,20,21,22,23,24,25,26,27,28,29,30,31)
+#define JOIN4(a, b) __builtin_shufflevector(a, b, 0,1,2,3,4,5,6,7,8,9,10,11,12,13,14,15,16,17,18,19,20,21,22,23,24,25,26,27,28,29,30,31,32,33,34,35,36,37,38,39,40,41,42,43,44,45,46,47,48,49,50,51,52,53,54,55,56,57,58,59,60,61,62,63)
+#define LOADW(p) JOIN4(JOIN2(vload16(0, p), vload16(1, p)), JOIN2(vload16(2, p), vload16(3, p)))
+#define PART(v, j) __builtin_shufflevector(v, v, 16 * j + 0, 16 * j + 1, 16 * j + 2, 16 * j + 3, 16 * j + 4, \
+    16 * j + 5, 16 * j + 6, 16 * j + 7, 16 * j + 8, 16 * j + 9, 16 * j + 10, 16 * j + 11, 16 * j + 12, 16 * j + 13, \
+    16 * j + 14, 16 * j + 15)
+#define STOREW(v, p) { vstore16(PART(v, 0), 0, p); vstore16(PART(v, 1), 1, p); vstore16(PART(v, 2), 2, p); vstore16(PART(v, 3), 3, p); }
+#define SUBSAT_W(a, b) ((a) > (b) ? (a) - (b) : (u8w)0)
+#define MIN_W(a, b) ((a) < (b) ? (a) : (b))
+#define MAX_W(a, b) ((a) > (b) ? (a) : (b))
+#define ANY_W(m) any(PART(m, 0) | PART(m, 1) | PART(m, 2) | PART(m, 3))
+#define ARC9_MAX_MIN_W(d, out)                                                            \
+    {                                                                                     \
+        u8w m2[16], m4[16];                                                               \
+        for (int k = 0; k < 16; k++) m2[k] = MIN_W(d[k], d[(k + 1) & 15]);               \
+        for (int k = 0; k < 16; k++) m4[k] = MIN_W(m2[k], m2[(k + 2) & 15]);             \
+        out = MIN_W(MIN_W(m4[0], m4[4]), d[8]);                                           \
+        for (int k = 1; k < 16; k++) out = MAX_W(out, MIN_W(MIN_W(m4[k], m4[(k + 4) & 15]), d[(k + 8) & 15])); \
+    }
+
+inline int fast_candidates_w(u8w c, __global const uchar *p, int step, uchar t)
+{
+    u8w n = LOADW(p - 3 * step), e = LOADW(p + 3), so = LOADW(p + 3 * step), w = LOADW(p - 3);
+    u8w tt = (u8w)t;
+    i8w bn = SUBSAT_W(c, n) > tt, be = SUBSAT_W(c, e) > tt, bs = SUBSAT_W(c, so) > tt, bw = SUBSAT_W(c, w) > tt;
+    i8w dn = SUBSAT_W(n, c) > tt, de = SUBSAT_W(e, c) > tt, ds = SUBSAT_W(so, c) > tt, dw = SUBSAT_W(w, c) > tt;
+    i8w m = (bn & be) | (be & bs) | (bs & bw) | (bw & bn) | (dn & de) | (de & ds) | (ds & dw) | (dw & dn);
+    return ANY_W(m);
+}
+
+inline u8w fast_score_w(u8w c, __global const uchar *p, int step)
+{
+    u8w d[16], nd[16];
+    for (int k = 0; k < 16; k++) {
+        u8w q = LOADW(p + CIRCLE_Y[k] * step + CIRCLE_X[k]);
+        d[k] = SUBSAT_W(c, q);
+        nd[k] = SUBSAT_W(q, c);
+    }
+    u8w a, b;
+    ARC9_MAX_MIN_W(d, a)  // orb_math.cl's ARC9_MAX_MIN with the selects of these vectors
+    ARC9_MAX_MIN_W(nd, b)
+    return MAX_W(a, b);  // the score plus one
+}
+
+// As below, WIDE_SCORES pixels per work-item (chunks counted by LV_WIDE_BASE).
+__kernel void fast_scores(__global const uchar *restrict img, __global const int *restrict lv, const int n_levels,
+                          const int n_items, __global uchar *restrict smap, __global int *restrict strong,
+                          const int n_cells, __global ulong *restrict keys)
+{
+    int id = get_global_id(0);
+    if (id < n_cells) strong[id] = 0;
+    if (id == 0) keys[0] = 0;  // the corner count of fast_strong and fast_weak
+    if (id >= n_items) return;
+    int l = level_of(lv, n_levels, LV_WIDE_BASE, id);
+    int local_id = id - LV(l, LV_WIDE_BASE);
+    int chunks = LV(l, LV_MAP_STRIDE) / WIDE_SCORES;
+    int y = local_id / chunks, x0 = (local_id - y * chunks) * WIDE_SCORES;
+    int rw = LV(l, LV_REG_W), rh = LV(l, LV_REG_H), W = LV(l, LV_W);
+    __global uchar *out = smap + LV(l, LV_MAP_OFF) + y * LV(l, LV_MAP_STRIDE) + x0;
+    u8w zero = (u8w)0;
+    if (y < FAST_BORDER || y >= rh - FAST_BORDER) {
+        STOREW(zero, out)
+        return;
+    }
+    __global const uchar *p = img + LV(l, LV_IMG_OFF) + (y + REGION_OFF) * W + x0 + REGION_OFF;
+    u8w c = LOADW(p);
+    if (!fast_candidates_w(c, p, W, (uchar)MIN_TH)) {
+        STOREW(zero, out)
+        return;
+    }
+    u8w s1 = fast_score_w(c, p, W);
+    // lanes inside [3, rw - 3) with a score >= MIN_TH (s1 = score + 1 > MIN_TH)
+    int lo = clamp(FAST_BORDER - x0, 0, 64), hi = clamp(rw - FAST_BORDER - x0, 0, 64);
+    u8w lane = (u8w)(0,1,2,3,4,5,6,7,8,9,10,11,12,13,14,15,16,17,18,19,20,21,22,23,24,25,26,27,28,29,30,31,32,33,34,35,36,37,38,39,40,41,42,43,44,45,46,47,48,49,50,51,52,53,54,55,56,57,58,59,60,61,62,63);
+    i8w keep = (lane >= (u8w)(uchar)lo) & (lane < (u8w)(uchar)hi) & (s1 > (u8w)(uchar)MIN_TH);
+    u8w s = keep ? s1 - (u8w)1 : zero;
+    STOREW(s, out)
+}
+#else
 // Score map of every level's detection region (region-sized, rows LV_MAP_STRIDE apart, a multiple
 // of 16): the score where cv2's FAST would evaluate the pixel (3 px inside the region) and the
 // score is >= MIN_TH, else 0. One work-item: 16 pixels of one row. It also clears the cells'
@@ -86,6 +171,7 @@ __kernel void fast_scores(__global const uchar *restrict img, __global const int
     short16 keep = (s >= (short16)MIN_TH) & (xs >= (short16)FAST_BORDER) & (xs < (short16)(rw - FAST_BORDER));
     vstore16(convert_uchar16(select((short16)0, s, keep)), 0, out);
 }
+#endif
 
 // ---- corners per cell -------------------------------------------------------------------------
 // Cell c of level l, (i, j) = its row and column: ORB-SLAM2's sub-image starts at (j w, i h) in

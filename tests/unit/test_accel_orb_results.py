@@ -148,7 +148,7 @@ def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur, wide):
             got = pipe.run(validate_orb(job), "opencl")
         assert_orb_contract(run_job(job, backend="numpy"), got)
         assert ("orb_blur" in pipe.last_kernel_ms) == (not host_blur)
-        assert ("WIDE_SCORES" in orb_program_source(20, 7, True, wide=pipe.wide)) == wide
+        assert pipe.wide == wide and ("#define WIDE_SCORES" in orb_program_source(20, 7, True, wide=wide)) == wide
 
 
 def test_cuda_source_parses_as_cpp(tmp_path):

@@ -1,6 +1,6 @@
 """A/B of the orb_extract OpenCL kernels: a git revision's kernels/orb*.cl against the working
-tree's, in one process, jobs alternating, on the same device and image, with cv2's ORB as the
-yardstick in the same rounds.
+tree's, in one process, on the same device and image, with cv2's ORB as the yardstick, the three
+in a new random order every round.
 
     PYTHONPATH=src .venv/bin/python benchmarks/ab_orb_kernels.py REV [--rounds 40] [--image FILE]
 
@@ -57,10 +57,19 @@ def main() -> int:
     orb = cv2.ORB_create(2000, 1.2, 8)
     wall = {k: [] for k in [*sides, CV2_ORB]}
     kern: dict[str, dict[str, list[float]]] = {k: {} for k in sides}
+    rng = np.random.default_rng(0)
     for rnd in range(args.rounds + 2):
         outs = {}
-        order = list(sides) if rnd % 2 == 0 else list(sides)[::-1]  # A first, then B first: no order bias
+        # a random order of A, B and cv2 every round: a job right after one of the same runtime
+        # finds its threads awake, so every side must have every predecessor equally often
+        order = rng.permutation([*sides, CV2_ORB]).tolist()
         for name in order:
+            if name == CV2_ORB:
+                t0 = time.perf_counter()
+                orb.detectAndCompute(img, None)
+                if rnd >= 2:
+                    wall[CV2_ORB].append((time.perf_counter() - t0) * 1e3)
+                continue
             pipe = sides[name]
             t0 = time.perf_counter()
             with r.lock:
@@ -71,14 +80,10 @@ def main() -> int:
                 wall[name].append(dt)
                 for k, v in pipe.last_kernel_ms.items():
                     kern[name].setdefault(k, []).append(v)
-        t0 = time.perf_counter()
-        orb.detectAndCompute(img, None)
-        if rnd >= 2:
-            wall[CV2_ORB].append((time.perf_counter() - t0) * 1e3)
         a, b = outs.values()
         assert np.array_equal(a.uv, b.uv) and np.array_equal(a.desc, b.desc) and np.array_equal(a.angle, b.angle)
     cv2_med = float(np.median(wall[CV2_ORB]))
-    print(f"image: {what}; {args.rounds} rounds, A and B alternating, identical results every round")
+    print(f"image: {what}; {args.rounds} rounds, A, B and cv2 in a random order each round, identical results every round")
     print(f"{'':40s} {'median ms':>10s} {'min ms':>8s} {'ratio to cv2':>13s}")
     for name, ts in wall.items():
         print(f"{name:40s} {np.median(ts):10.3f} {np.min(ts):8.3f} {np.median(ts) / cv2_med:13.2f}")

@@ -2,8 +2,9 @@
 
     PYTHONPATH=src .venv/bin/python benchmarks/bench_orb_extract.py [--rounds 30] [--image FILE] [--device NAME]
 
-One round runs each target once, in an order that turns every round (numpy reference, opencl on its first device or --device, the
-same device with the other smoothing (orb_blur kernel or cv2 on the host) than its default, and
+One round runs each target once, in a new random order every round (numpy reference, opencl on
+its first device or --device, the
+same device with one choice flipped (--flip: host_blur, wide), and
 cv2.ORB_create(2000, 1.2, 8).detectAndCompute); medians over the rounds, and each target's
 median as a ratio to cv2's in the same run. The opencl rows also split the job: the device time
 of each kernel (profiling events) and the host's wall time by phase (the kernels run inside
@@ -33,25 +34,31 @@ def main() -> int:
     p.add_argument("--image", default=None)
     p.add_argument("--device", default=None)
     p.add_argument("--n-features", type=int, default=2000)
+    p.add_argument("--flip", choices=["host_blur", "wide"], default="host_blur",
+                   help="the OrbPipeline choice the extra opencl row flips against the default")
     args = p.parse_args()
     img, what = orb_bench_image(args.image)
     job = OrbJob(img, n_features=args.n_features)
     runner = get_runner(args.device)
     orb = cv2.ORB_create(2000, 1.2, 8)
-    # the same device with the other smoothing (orb_blur kernel <-> cv2 on the host) than its default
-    dev_blur = OrbPipeline(cl, runner.ctx, runner.queue, runner.device, zero_copy=runner.zero_copy,
+    # the same device with one of OrbPipeline's choices flipped against its default (--flip)
+    default = OrbPipeline(cl, runner.ctx, runner.queue, runner.device, zero_copy=runner.zero_copy,
+                          fp64=has_fp64(runner.device), name=runner.caps.name)  # fmt: skip
+    flipped = {"host_blur": not default.host_blur, "wide": not default.wide}
+    flipped_pipe = OrbPipeline(cl, runner.ctx, runner.queue, runner.device, zero_copy=runner.zero_copy,
                            fp64=has_fp64(runner.device), name=runner.caps.name,
-                           host_blur=not runner.zero_copy)  # fmt: skip
+                           **({args.flip: flipped[args.flip]} if args.flip in flipped else {}))  # fmt: skip
+    flip_label = f"  same device, {args.flip} = {getattr(flipped_pipe, args.flip)}"
     inputs = validate_orb(job)
 
-    def with_other_blur():
+    def with_flipped():
         with runner.lock:
-            return dev_blur.run(inputs, "opencl")
+            return flipped_pipe.run(inputs, "opencl")
 
     targets = {
         "numpy reference": lambda: run_job(job, backend="numpy"),
         f"opencl:{runner.caps.name}": lambda: run_job(job, backend="opencl", device=runner.caps.name),
-        "  same device, smoothing " + ("by orb_blur" if runner.zero_copy else "by cv2 on the host"): with_other_blur,
+        flip_label: with_flipped,
         CV2_ORB: lambda: orb.detectAndCompute(img, None),
     }
     for fn in targets.values():
@@ -60,11 +67,13 @@ def main() -> int:
     times = {k: [] for k in targets}
     split: dict[str, list[float]] = {}
     names = list(targets)
+    rng = np.random.default_rng(0)
     for rnd in range(args.rounds):
-        # the order turns every round: a job right after another device job finds PoCL's worker
-        # threads awake, one after the numpy reference or cv2 does not (a bias of several ms here)
-        start = rnd % len(names)
-        for name in names[start:] + names[:start]:
+        # a new random order every round: a job right after another of the same runtime finds its
+        # worker threads awake (PoCL's, cv2's), several ms here, so with a fixed or rotating order
+        # the rows that follow a like one more often win; shuffled, every row has every predecessor
+        # equally often
+        for name in rng.permutation(names).tolist():
             fn = targets[name]
             t0 = time.perf_counter()
             r = fn()

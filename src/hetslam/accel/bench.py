@@ -90,7 +90,8 @@ def orb_bench_image(path: str | None = None) -> tuple[np.ndarray, str]:
 
 def orb_rows(img: np.ndarray, targets, repeats: int) -> list[dict]:
     """orb_extract on every device that serves it and cv2's ORB on the same image, interleaved
-    (one call of each per round, `repeats` rounds, medians), each with its ratio to cv2's."""
+    (one call of each per round in a random order, `repeats` rounds, medians), each with its ratio
+    to cv2's."""
     import cv2
 
     job = OrbJob(img)
@@ -107,8 +108,12 @@ def orb_rows(img: np.ndarray, targets, repeats: int) -> list[dict]:
                 fn()
         except AccelJobError as exc:
             errors[label] = str(exc)
+    rng = np.random.default_rng(0)
     for _ in range(repeats):
-        for label, fn in runs:
+        # a new random order every round: a job right after one of the same runtime (PoCL's or
+        # cv2's threads) finds its worker threads awake, so no row may follow a like one more often
+        for i in rng.permutation(len(runs)).tolist():
+            label, fn = runs[i]
             if label in errors:
                 continue
             t0 = time.perf_counter()
@@ -173,7 +178,7 @@ def run_benchmarks(repeats: int = 30, as_json: bool = False, matches: int = 2000
         return 0
     print(f"ransac_hf scene: {matches} matches, 20 % outliers, 1 px noise, 200 iterations, both models")
     print(f"orb_extract image: {what}, {img.shape[1]}x{img.shape[0]}, 2000 features, 8 levels, 1.2; "
-          f"interleaved with {CV2_ORB} ({repeats} rounds); ratio = median / cv2's median")
+          f"interleaved with {CV2_ORB} ({repeats} rounds, random order); ratio = median / cv2's median")
     print(f"{'job':18s} {'target':62s} {'median ms':>10s} {'p90 ms':>8s} {'kernel ms':>10s} {'ORB-SLAM2 ms':>13s} {'ratio':>6s}")
     for r in rows:
         if "error" in r:

@@ -164,7 +164,7 @@ def add_commands(subparsers) -> None:
     common(o)
     o.set_defaults(func=cmd_orb)
 
-        d = asub.add_parser("devices", help="list every backend's devices with capabilities, and the unusable ones with why")
+    d = asub.add_parser("devices", help="list every backend's devices with capabilities, and the unusable ones with why")
     d.add_argument("--json", action="store_true")
     d.add_argument("--reprobe", action="store_true", help="probe every OpenCL device again (ignore the cached verdicts)")
     d.set_defaults(func=cmd_devices)

@@ -1,0 +1,409 @@
+"""orb_extract on an OpenCL device: kernels/orb.cl plus the host's share (pyramid, quadtree).
+
+Per job: the host builds the pyramid with cv2.resize straight into the packed level buffer (the
+reference's resize, bit for bit; on a CPU device the buffer is the device's memory, no upload),
+then queues fast_scores, fast_strong, fast_weak (all levels, one launch each), the read of the
+corners and orb_blur, which runs while the host distributes the corners with the reference's
+quadtree (features/quadtree.py); then orb_describe for the kept keypoints and one read.
+On CPU devices in host memory the smoothing is cv2's filter on the host, while the FAST kernels
+run, instead of orb_blur (faster in the A/B, docs/accelerators.md). Keypoint
+order, angles (from the device's integer moments, with the reference's float64 formula), level-0
+positions and sizes are computed on the host exactly as features/orb_extractor.py does.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from hetslam.accel.errors import AccelJobError
+from hetslam.accel.jobs import OrbInputs, OrbResult
+from hetslam.accel.kernel_sources import kernel_text
+from hetslam.accel.orb_pattern import blur_kernel, orb_pattern
+
+CELL_WG = 32  # work-items per cell work-group in fast_weak (a cell is at most 59 px wide)
+BLUR_ROWS = 16  # rows per orb_blur work-item (6 extra row filters per BLUR_ROWS rows)
+FAST_BORDER = 3
+EDGE_THRESHOLD = 19
+CELL_SIZE = 30
+REGION_OFF = EDGE_THRESHOLD - FAST_BORDER
+PATCH_SIZE = 31
+SLACK = 64  # bytes after the last level: fast_scores' last vector may read 2 bytes past a row
+ORB_KERNELS = ("fast_scores", "fast_strong", "fast_weak", "orb_blur", "orb_describe")
+LV_FIELDS = ("IMG_OFF", "W", "H", "REG_W", "REG_H", "MAP_OFF", "MAP_STRIDE", "NCOLS", "NROWS", "WCELL", "HCELL",
+             "CELL_BASE", "ITEM_BASE", "BLUR_BASE", "WIDE_BASE")  # fmt: skip
+WIDE = 64  # pixels per fast_scores work-item on PoCL CPU devices (clang vectors of 64 bytes)
+
+
+def _float_literal(v: np.float32) -> str:
+    """The shortest decimal that reads back as this float32 (OpenCL C rounds 'f' literals correctly)."""
+    return f"{np.format_float_scientific(np.float32(v), unique=True)}f"
+
+
+def orb_defines(ini_th: int, min_th: int) -> dict:
+    """The compile-time constants both orb.cl and orb.cu take (thresholds, layout, blur taps)."""
+    k = blur_kernel()
+    d = {"MIN_TH": min_th, "INI_TH": ini_th, "CELL_WG": CELL_WG, "BLUR_ROWS": BLUR_ROWS, "LV_STRIDE": len(LV_FIELDS),
+         "BK0": _float_literal(k[0]), "BK1": _float_literal(k[1]), "BK2": _float_literal(k[2]),
+         "BK3": _float_literal(k[3])}  # fmt: skip
+    d.update({f"LV_{f}": i for i, f in enumerate(LV_FIELDS)})
+    return d
+
+
+def _defines(d: dict) -> str:
+    return "".join(f"#define {a} {b}\n" for a, b in d.items())
+
+
+def orb_program_source(ini_th: int, min_th: int, fp64: bool, texts: dict[str, str] | None = None, wide: bool = False) -> str:
+    """One OpenCL program: defines, orb_math.cl (the math orb.cu shares), orb.cl; `texts` may give
+    other versions of those files (benchmarks/ab_orb_kernels.py builds a git revision's)."""
+    texts = texts or {}
+    d = orb_defines(ini_th, min_th)
+    d.update({"ORB_FN": "inline", "ORB_GLOBAL": "__global", "ORB_CONST": "__constant", "ORB_RINT(x)": "convert_int_rte(x)",
+              "ORB_MUL(a, b)": "((a) * (b))", "ORB_ADD(a, b)": "((a) + (b))", "ORB_SUB(a, b)": "((a) - (b))",
+              "ORB_FMA(a, b, c)": "fma(a, b, c)", "ORB_U64": "ulong"})  # fmt: skip
+    head = "#pragma OPENCL FP_CONTRACT OFF\n"
+    if wide:
+        d["WIDE_SCORES"] = WIDE
+    if fp64:
+        d["HAVE_FP64"] = 1
+        head += "#pragma OPENCL EXTENSION cl_khr_fp64 : enable\n"
+    return _defines(d) + head + texts.get("orb_math.cl", kernel_text("orb_math.cl")) + "\n" + texts.get("orb.cl", kernel_text("orb.cl"))
+
+
+def orb_cuda_source(ini_th: int, min_th: int) -> str:
+    """The CUDA module (NVRTC via CuPy): defines, orb_math.cl, orb.cu."""
+    d = orb_defines(ini_th, min_th)
+    d.update({"ORB_FN": "__device__ inline", "ORB_GLOBAL": "", "ORB_CONST": "__constant__",
+              "ORB_RINT(x)": "__float2int_rn(x)", "ORB_MUL(a, b)": "__fmul_rn(a, b)", "ORB_ADD(a, b)": "__fadd_rn(a, b)",
+              "ORB_SUB(a, b)": "__fsub_rn(a, b)", "ORB_FMA(a, b, c)": "__fmaf_rn(a, b, c)", "HAVE_FP64": 1,
+              "ORB_U64": "unsigned long long"})  # fmt: skip
+    head = "typedef unsigned char uchar;\n#ifndef M_PI\n#define M_PI 3.14159265358979323846\n#endif\n"  # NVRTC has no M_PI
+    return (_defines(d) + head + kernel_text("orb_math.cl")
+            + "\n" + kernel_text("orb.cu"))  # fmt: skip
+
+
+@dataclass(frozen=True)
+class OrbLayout:
+    """Where every level lies in the packed buffers, for one image size and settings."""
+
+    sizes: tuple[tuple[int, int], ...]  # (width, height) per level
+    table: np.ndarray  # (levels, len(LV_FIELDS)) int32
+    img_bytes: int
+    map_bytes: int
+    n_cells: int
+    n_score_items: int  # 16-pixel chunks of the score map (fast_strong; fast_scores elsewhere)
+    n_wide_items: int  # WIDE-pixel chunks (fast_scores on PoCL CPU devices)
+    n_blur_items: int
+    budgets: np.ndarray  # features per level
+    scale_factors: np.ndarray
+
+
+@lru_cache(maxsize=16)
+def orb_layout(width: int, height: int, n_features: int, scale_factor: float, n_levels: int) -> OrbLayout:
+    from hetslam.features.pyramid import features_per_level, level_scales, level_sizes
+
+    scales, _, _ = level_scales(scale_factor, n_levels)
+    sizes = level_sizes(width, height, scales)
+    rows = []
+    img_off = map_off = cells = items = blur = wide = 0
+    for w, h in sizes:
+        rw, rh = w - 2 * REGION_OFF, h - 2 * REGION_OFF
+        stride = -(-rw // WIDE) * WIDE  # a multiple of both chunk widths
+        ncols, nrows = max(rw // CELL_SIZE, 1), max(rh // CELL_SIZE, 1)
+        wc, hc = -(-rw // ncols), -(-rh // nrows)
+        rows.append([img_off, w, h, rw, rh, map_off, stride, ncols, nrows, wc, hc, cells, items, blur, wide])
+        img_off += -(-(w * h) // 64) * 64  # each level 64-byte aligned
+        map_off += stride * rh
+        cells += ncols * nrows
+        items += rh * (stride // 16)
+        wide += rh * (stride // WIDE)
+        blur += -(-h // BLUR_ROWS) * -(-w // 16)
+    table = np.array(rows, dtype=np.int32)
+    table.setflags(write=False)
+    budgets = features_per_level(n_features, scale_factor, n_levels)
+    return OrbLayout(tuple(sizes), table, img_off + SLACK, map_off + SLACK, cells, items, wide, blur, budgets, scales)
+
+
+def moment_weights() -> np.ndarray:
+    """(16, 32) int16 for orb_describe: row |v| of the radius-15 circle as weights u = -15..16 where
+    |u| <= umax[|v|] (features/orientation.circle_umax), 0x7fff outside (a pixel not summed)."""
+    from hetslam.features.orientation import circle_umax
+
+    umax = circle_umax()
+    u = np.arange(-15, 17)
+    w = np.where(np.abs(u)[None, :] <= umax[:, None], u[None, :], 0x7FFF).astype(np.int16)
+    return np.ascontiguousarray(w)
+
+
+def pattern_vectors(pattern: np.ndarray) -> np.ndarray:
+    """(16 groups, 4 coordinates, 16 pairs) float32: the pattern laid out for 16-lane loads."""
+    p = pattern.astype(np.float32).reshape(16, 16, 4)
+    return np.ascontiguousarray(p.transpose(0, 2, 1))
+
+
+class OrbPipeline:
+    """One device's orb_extract program and buffers (made by DeviceRunner at the first orb job,
+    used under its lock)."""
+
+    def __init__(self, cl, ctx, queue, device, zero_copy: bool, fp64: bool, name: str, host_blur: bool | None = None,
+                 texts: dict[str, str] | None = None, wide: bool | None = None):  # fmt: skip
+        self.cl, self.ctx, self.queue, self.name = cl, ctx, queue, name
+        self.zero_copy, self.fp64 = zero_copy, fp64
+        # the smoothing for the descriptors: where the device computes in host memory (a CPU),
+        # cv2's filter on the host while the FAST kernels run (no transfer; job medians 38.8-53.8
+        # against 48.9-69.9 ms with orb_blur in three A/B runs, docs/accelerators.md), else orb_blur
+        self.host_blur = zero_copy if host_blur is None else bool(host_blur)
+        self.last_host_ms: dict[str, float] = {}
+        self.texts = texts
+        # PoCL on a CPU: fast_scores in clang vectors of 64 bytes, one work-item per work-group
+        # (AVX-512 registers; 3-8x faster than uchar16 here; PoCL's work-item vectorizer crashes on
+        # such vectors in larger work-groups). Elsewhere the portable uchar16 kernel.
+        self.wide = (device.type & cl.device_type.CPU) != 0 and "Portable Computing Language" in device.platform.name
+        if wide is not None:
+            self.wide = bool(wide)
+        self._programs: dict[tuple[int, int], dict] = {}
+        mf = cl.mem_flags
+        self.b_pattern = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pattern_vectors(orb_pattern()))
+        self.b_umax = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=moment_weights())
+        self._bufs: dict[str, tuple[int, object, np.ndarray | None]] = {}
+        self._lv: dict[tuple, object] = {}
+        self.key_guess = 4096  # corners read with the first read (grows to what jobs need)
+        self.last_kernel_ms: dict[str, float] = {}
+
+    def _kernels(self, ini: int, mn: int) -> dict:
+        """The program for one threshold pair (the thresholds are compile-time constants)."""
+        k = self._programs.get((ini, mn))
+        if k is None:
+            cl = self.cl
+            src = orb_program_source(ini, mn, self.fp64, self.texts, wide=self.wide)
+            try:
+                prg = cl.Program(self.ctx, src).build(options=["-cl-std=CL1.2"])
+            except cl.Error as exc:
+                raise AccelJobError(f"{self.name}: orb_extract program build failed: {exc}") from exc
+            k = {name: cl.Kernel(prg, name) for name in ORB_KERNELS}
+            i32 = np.int32
+            k["fast_scores"].set_scalar_arg_dtypes([None, None, i32, i32, None, None, i32, None])
+            k["fast_strong"].set_scalar_arg_dtypes([None, None, i32, i32, None, i32, None])
+            k["fast_weak"].set_scalar_arg_dtypes([None, None, None, i32, None, i32, None])
+            k["orb_blur"].set_scalar_arg_dtypes([None, None, i32, i32, None])
+            k["orb_describe"].set_scalar_arg_dtypes([None, None, None, None, i32, None, None, None])
+            if len(self._programs) > 4:
+                self._programs.clear()
+            self._programs[(ini, mn)] = k
+        return k
+
+    def _buffer(self, key: str, nbytes: int, host: bool = False):
+        """(device buffer, host array or None) of at least nbytes, grown never shrunk; host=True
+        gives a host array the buffer is made on (USE_HOST_PTR) where the device computes in host
+        memory, else a plain host array to copy to and from."""
+        have = self._bufs.get(key)
+        if have is None or have[0] < nbytes:
+            cl = self.cl
+            size = max(nbytes, 4096)
+            arr = None
+            if host:
+                from hetslam.accel.opencl_runtime import _page_aligned
+
+                arr = _page_aligned(size)
+                if self.zero_copy:
+                    buf = cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.USE_HOST_PTR, hostbuf=arr)
+                else:
+                    buf = cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY, size)
+            else:
+                buf = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, size)
+            have = (size, buf, arr)
+            self._bufs[key] = have
+        return have[1], have[2]
+
+    def _level_table(self, layout: OrbLayout):
+        key = id(layout)
+        b = self._lv.get(key)
+        if b is None:
+            if len(self._lv) > 16:
+                self._lv.clear()
+            b = self._lv[key] = (layout, self.cl.Buffer(self.ctx, self.cl.mem_flags.READ_ONLY | self.cl.mem_flags.COPY_HOST_PTR,
+                                                         hostbuf=np.ascontiguousarray(layout.table)))  # fmt: skip
+        return b[1]
+
+    def run(self, inputs: OrbInputs, backend: str) -> OrbResult:
+        cl, q = self.cl, self.queue
+        t0 = time.perf_counter()
+        img = inputs.image
+        h, w = img.shape
+        lay = orb_layout(w, h, inputs.n_features, inputs.scale_factor, inputs.n_levels)
+        kern = self._kernels(inputs.ini_th_fast, inputs.min_th_fast)
+        n_levels = len(lay.sizes)
+        b_lv = self._level_table(lay)
+        b_img, host_img = self._buffer("img", lay.img_bytes, host=True)
+        levels = _fill_pyramid(host_img, lay, img)
+        t_pyr = time.perf_counter()
+        b_map, _ = self._buffer("map", lay.map_bytes)
+        cap = max(lay.map_bytes // 4, 1024)  # strict local maxima: at most one pixel in four
+        b_keys, _ = self._buffer("keys", 8 * (cap + 1))  # [corner count (int), pad] then the corners
+        b_flags, _ = self._buffer("flags", 4 * lay.n_cells)
+        evs = []
+        if not self.zero_copy:
+            cl.enqueue_copy(q, b_img, host_img[: lay.img_bytes], is_blocking=False)
+        n_chunks = lay.n_wide_items if self.wide else lay.n_score_items
+        n_items = max(n_chunks, lay.n_cells)
+        kern["fast_scores"].set_args(b_img, b_lv, n_levels, n_chunks, b_map, b_flags, lay.n_cells, b_keys)
+        evs.append(cl.enqueue_nd_range_kernel(q, kern["fast_scores"], (_round_up(n_items, 64),), (1,) if self.wide else None))
+        kern["fast_strong"].set_args(b_map, b_lv, n_levels, lay.n_score_items, b_keys, cap, b_flags)
+        evs.append(cl.enqueue_nd_range_kernel(q, kern["fast_strong"], (_round_up(lay.n_score_items, 64),), None))
+        kern["fast_weak"].set_args(b_img, b_map, b_lv, n_levels, b_keys, cap, b_flags)
+        evs.append(cl.enqueue_nd_range_kernel(q, kern["fast_weak"], (lay.n_cells * CELL_WG,), (CELL_WG,)))
+        guess = min(self.key_guess, cap)
+        head = np.empty(guess + 1, np.uint64)  # the count and most jobs' corners, in one read
+        read = cl.enqueue_copy(q, head, b_keys, is_blocking=False)
+        if self.host_blur:  # cv2's own filter on the host while the device runs the FAST kernels
+            b_blur, host_blur = self._buffer("blur", lay.img_bytes, host=True)
+            _fill_blurred(host_blur, lay, levels)
+        else:
+            b_blur, _ = self._buffer("blur", lay.img_bytes)
+            kern["orb_blur"].set_args(b_img, b_lv, n_levels, lay.n_blur_items, b_blur)
+            evs.append(cl.enqueue_nd_range_kernel(q, kern["orb_blur"], (_round_up(lay.n_blur_items, 64),), None))
+        t_enq = time.perf_counter()
+        read.wait()
+        t_fast = time.perf_counter()
+        count = int(head[:1].view(np.int32)[0])
+        if count > cap:
+            q.finish()
+            raise AccelJobError(f"{self.name}: orb_extract found {count} corners, more than its buffer of {cap}")
+        if count > guess:
+            keys = np.empty(count + 1, np.uint64)
+            cl.enqueue_copy(q, keys, b_keys, is_blocking=True)
+            keys = keys[1:]
+        else:
+            keys = head[1 : count + 1]
+        self.key_guess = max(self.key_guess, int(count * 1.25) + 64)
+        kp_level, kp_x, kp_y, kp_resp = _distribute(np.sort(keys), lay)
+        t_qt = time.perf_counter()
+        n = len(kp_level)
+        if n == 0:
+            q.finish()
+            return _empty(backend)
+        b_kp, host_kp = self._buffer("kp", 12 * n, host=True)
+        kp = host_kp[: 12 * n].view(np.int32).reshape(n, 3)
+        kp[:, 0] = kp_level
+        kp[:, 1] = kp_x + REGION_OFF
+        kp[:, 2] = kp_y + REGION_OFF
+        if not self.zero_copy:
+            cl.enqueue_copy(q, b_kp, kp, is_blocking=False)
+        if not self.zero_copy and self.host_blur:
+            cl.enqueue_copy(q, b_blur, host_blur[: lay.img_bytes], is_blocking=False)
+        b_out, _ = self._buffer("out", 40 * n)  # per keypoint: 8 descriptor words, then 2 moments
+        kern["orb_describe"].set_args(b_img, b_blur, b_lv, b_kp, n, self.b_pattern, self.b_umax, b_out)
+        evs.append(cl.enqueue_nd_range_kernel(q, kern["orb_describe"], (_round_up(n, 16),), None))
+        out = np.empty((n, 10), np.int32)
+        cl.enqueue_copy(q, out, b_out, is_blocking=True)
+        t_desc = time.perf_counter()
+        per = [(e.get_profiling_info(cl.profiling_info.END) - e.get_profiling_info(cl.profiling_info.START)) * 1e-6 for e in evs]
+        names = [k for k in ORB_KERNELS if k != "orb_blur" or not self.host_blur]
+        self.last_kernel_ms = dict(zip(names, per))
+        res = assemble_result(out, kp, kp_resp, lay, (h, w), backend, float(sum(per)))
+        del levels
+        t_end = time.perf_counter()
+        self.last_host_ms = {"pyramid": t_pyr - t0, "enqueue (+ host blur)": t_enq - t_pyr, "wait for corners": t_fast - t_enq,
+                             "quadtree": t_qt - t_fast, "describe + read": t_desc - t_qt, "assemble": t_end - t_desc}  # fmt: skip
+        self.last_host_ms = {k: v * 1e3 for k, v in self.last_host_ms.items()}
+        return res
+
+
+
+def assemble_result(out: np.ndarray, kp: np.ndarray, response: np.ndarray, lay: OrbLayout, shape: tuple[int, int],
+                    backend: str, kernel_ms: float) -> OrbResult:  # fmt: skip
+    """OrbResult from orb_describe's rows (8 descriptor words, m10, m01 per keypoint) and the kept
+    keypoints kp (level, x, y in level pixels): angles from the integer moments and level-0
+    positions and sizes exactly as features/orb_extractor.py computes them."""
+    h, w = shape
+    level = kp[:, 0]
+    uv = np.empty((len(kp), 2))
+    for l in np.unique(level):  # features.pyramid.level_to_image, per level (ratios of the rounded sizes)
+        sel = level == l
+        lw, lh = lay.sizes[l]
+        uv[sel, 0] = (kp[sel, 1] + 0.5) * (w / lw) - 0.5
+        uv[sel, 1] = (kp[sel, 2] + 0.5) * (h / lh) - 0.5
+    octave = level.astype(np.int32)
+    return OrbResult(uv=uv, octave=octave, angle=_angles(out[:, 8:]), response=response.astype(np.float64),
+                     size=np.floor(PATCH_SIZE * lay.scale_factors[octave]), desc=np.ascontiguousarray(out[:, :8]).view(np.uint8),
+                     backend=backend, kernel_ms=kernel_ms)  # fmt: skip
+
+
+def _round_up(n: int, m: int) -> int:
+    return -(-n // m) * m
+
+
+def _fill_pyramid(host: np.ndarray, lay: OrbLayout, img: np.ndarray) -> list[np.ndarray]:
+    """cv2.resize each level from the one before (features/pyramid.build_pyramid), written in place
+    into the packed level buffer."""
+    levels = []
+    for l, (w, h) in enumerate(lay.sizes):
+        off = int(lay.table[l, 0])
+        view = host[off : off + w * h].reshape(h, w)
+        if l == 0:
+            view[:] = img
+        else:
+            cv2.resize(levels[-1], (w, h), dst=view, interpolation=cv2.INTER_LINEAR)
+        levels.append(view)
+    return levels
+
+
+def _fill_blurred(host: np.ndarray, lay: OrbLayout, levels: list[np.ndarray]) -> None:
+    """Every level smoothed as cv2.ORB.compute smooths it (orb_pattern.cv2_blur), in place into
+    the packed blurred-level buffer."""
+    k = _GAUSS7
+    for l, (w, h) in enumerate(lay.sizes):
+        off = int(lay.table[l, 0])
+        cv2.sepFilter2D(levels[l], -1, k, k, dst=host[off : off + w * h].reshape(h, w), borderType=cv2.BORDER_REFLECT_101)
+
+
+_GAUSS7 = cv2.getGaussianKernel(7, 2)
+
+
+def _distribute(keys: np.ndarray, lay: OrbLayout):
+    """Sorted corner keys (level, y, x, score packed) -> the kept keypoints of every level, in the
+    reference's order (level by level, row-major), via the reference's quadtree."""
+    from hetslam.features.quadtree import distribute_quadtree
+
+    level = (keys >> np.uint64(34)).astype(np.int64)
+    y = ((keys >> np.uint64(21)) & np.uint64(0x1FFF)).astype(np.int64)
+    x = ((keys >> np.uint64(8)) & np.uint64(0x1FFF)).astype(np.int64)
+    s = (keys & np.uint64(0xFF)).astype(np.float32)
+    bounds = np.searchsorted(level, np.arange(len(lay.sizes) + 1))
+    out_l, out_x, out_y, out_s = [], [], [], []
+    for l in range(len(lay.sizes)):
+        a, b = bounds[l], bounds[l + 1]
+        if a == b:
+            continue
+        lx, ly, ls = x[a:b], y[a:b], s[a:b]
+        rw, rh = int(lay.table[l, 3]), int(lay.table[l, 4])
+        keep = distribute_quadtree(lx, ly, ls, rw, rh, int(lay.budgets[l]))
+        if len(keep) == 0:
+            continue
+        keep = np.sort(keep)  # the keys are sorted by (y, x): index order is row-major order
+        out_l.append(np.full(len(keep), l, np.int64))
+        out_x.append(lx[keep])
+        out_y.append(ly[keep])
+        out_s.append(ls[keep])
+    if not out_l:
+        z = np.zeros(0, np.int64)
+        return z, z, z, np.zeros(0, np.float32)
+    return np.concatenate(out_l), np.concatenate(out_x), np.concatenate(out_y), np.concatenate(out_s)
+
+
+def _angles(moments: np.ndarray) -> np.ndarray:
+    """features/orientation.ic_angles' formula on the device's exact integer moments."""
+    m = moments.astype(np.float64)
+    angle = np.degrees(np.arctan2(m[:, 1], m[:, 0]))
+    angle = np.where(angle < 0.0, angle + 360.0, angle)
+    return np.where(angle >= 360.0, 0.0, angle)
+
+
+def _empty(backend: str) -> OrbResult:
+    return OrbResult(uv=np.zeros((0, 2)), octave=np.zeros(0, np.int32), angle=np.zeros(0), response=np.zeros(0),
+                     size=np.zeros(0), desc=np.zeros((0, 32), np.uint8), backend=backend, kernel_ms=0.0)  # fmt: skip

@@ -37,7 +37,7 @@ WHEEL=$(ls "$WORK"/dist/hetslam-*.whl)
 import sys, zipfile
 names = set(zipfile.ZipFile(sys.argv[1]).namelist())
 need = ["hetslam/settings/KITTI04-12.yaml", "hetslam/settings/Simulator.yaml", "hetslam/data/orb_vocab.hsv",
-        "hetslam/accel/kernels/normalize.cl", "hetslam/accel/kernels/ransac_hf.cu"]
+        "hetslam/accel/kernels/normalize.cl", "hetslam/accel/kernels/orb.cl", "hetslam/accel/kernels/ransac_hf.cu"]
 missing = [n for n in need if n not in names]
 sys.exit(f"not in {sys.argv[1]}: {missing}" if missing else 0)
 PY

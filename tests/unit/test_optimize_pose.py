@@ -107,3 +107,46 @@ def test_bad_input_is_named():
         optimize_pose(T_cw, Xw, uv, w, K_TUM1, outlier=np.zeros(3, bool))
     with pytest.raises(OptimizationError, match="inv_sigma2 positive"):
         optimize_pose(T_cw, Xw, uv, -w, K_TUM1)
+
+
+@pytest.mark.parametrize("seed", [11, 12, 13])
+def test_numpy_solver_reproduces_gtsam_levenberg_marquardt(seed):
+    """The default numpy LM is GTSAM's optimizer written out: same pose to rounding, same outliers."""
+    T_cw, Xw, uv, w, _ = frame_scene(m=500, seed=seed, outlier_ratio=0.25)
+    T0 = T_cw @ make_pose(so3_exp([0.02, -0.03, 0.01]), [0.1, -0.05, 0.08])
+    T_np, out_np, n_np = optimize_pose(T0, Xw, uv, w, K_TUM1, solver="numpy")
+    T_gt, out_gt, n_gt = optimize_pose(T0, Xw, uv, w, K_TUM1, solver="gtsam")
+    np.testing.assert_allclose(T_np, T_gt, atol=1e-10)
+    np.testing.assert_array_equal(out_np, out_gt)
+    assert n_np == n_gt
+
+
+def test_round_problem_matches_projection_residuals():
+    """The LM's fused residual / normal equations equal projection_residuals' (checked against GTSAM above)."""
+    from hetslam.optimize.pose import _RoundProblem
+
+    T_cw, Xw, uv, w, _ = frame_scene(m=60, seed=7, outlier_ratio=0.3)
+    T_wc = invert_pose(T_cw) @ make_pose(so3_exp([0.01, 0.0, -0.01]), [0.02, 0.0, 0.01])
+    sw = np.sqrt(w)
+    for robust in (False, True):
+        e, J = projection_residuals(T_wc, Xw, uv, sw, K_TUM1, robust, True)
+        prob = _RoundProblem(Xw, uv, sw, K_TUM1, robust)
+        H, g, e2, J2 = prob.linearize(T_wc)
+        np.testing.assert_allclose(e2, e, atol=1e-9)
+        np.testing.assert_allclose(J2, J, atol=1e-9)
+        np.testing.assert_allclose(H, J.T @ J, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(g, J.T @ e, rtol=1e-12, atol=1e-9)
+        assert prob.error(T_wc) == pytest.approx(0.5 * e @ e, rel=1e-12)
+
+
+def test_pose3_expmap_matches_gtsam():
+    from hetslam.optimize.pose import pose3_expmap
+
+    for xi in ([0.1, -0.2, 0.3, 1.0, 2.0, 3.0], [1e-7, 2e-7, -1e-7, 0.1, 0.2, 0.3], [0.0] * 6, [3.0, 0.1, 0.0, 0, 0, 1]):
+        np.testing.assert_allclose(pose3_expmap(np.array(xi)), gtsam.Pose3.Expmap(np.array(xi)).matrix(), atol=1e-14)
+
+
+def test_unknown_solver_is_named():
+    T_cw, Xw, uv, w, _ = frame_scene(m=10, seed=6)
+    with pytest.raises(OptimizationError, match="solver"):
+        optimize_pose(T_cw, Xw, uv, w, K_TUM1, solver="g2o")

@@ -81,3 +81,21 @@ def test_hamming_rejects_bad_descriptors():
         hamming_matrix(np.zeros((3, 16), np.uint8), np.zeros((3, 16), np.uint8))
     with pytest.raises(FeatureError):
         hamming_pairs(np.zeros((3, 32), np.int32), np.zeros((3, 32), np.int32))
+
+
+def test_in_area_on_column_and_band_edges_equals_brute_force():
+    """Keypoints on the grid's column / band boundaries and on the image border, queries around them."""
+    from hetslam.features.grid import BAND_HEIGHT, COLUMN_WIDTH
+
+    bounds = (0.0, 100.0, 0.0, 64.0)
+    xs = np.concatenate([np.arange(0, 101, COLUMN_WIDTH), [100.0, 99.999, 0.001]])
+    ys = np.concatenate([np.arange(0, 65, BAND_HEIGHT), [64.0, 63.999]])
+    uv = np.array([(x, y) for x in xs for y in ys], float)
+    octave = np.arange(len(uv)) % 3
+    grid = FeatureGrid(uv, octave, bounds)
+    rng = np.random.default_rng(1)
+    for x, y in uv[rng.choice(len(uv), 40, replace=False)]:
+        for r in (COLUMN_WIDTH, COLUMN_WIDTH + 1e-9, 0.5, 17.0, 200.0):
+            for lo, hi in ((-1, -1), (1, 1), (0, 2)):
+                want = _brute(uv, octave, x, y, r, lo, hi, bounds)
+                assert np.array_equal(grid.in_area(x, y, r, lo, hi), want), (x, y, r, lo, hi)

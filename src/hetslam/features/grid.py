@@ -1,8 +1,10 @@
 """Area queries over the keypoints of one image (ORB-SLAM2 Frame::GetFeaturesInArea).
 
-ORB-SLAM2 buckets keypoints in a 64x48 grid. Here keypoints are sorted by (row band, u): a query
-square then touches one contiguous run of the sorted array per band it overlaps, found with
-searchsorted, so many queries are answered together without a Python loop.
+ORB-SLAM2 buckets keypoints in a 64x48 grid. Here keypoints are sorted by (level, row band, u): a
+query square then touches one contiguous run of the sorted array per (level, band) it overlaps. The
+run's ends come from a table of where every COLUMN_WIDTH-px column of every (level, band) starts (built
+with one bincount), so many queries are answered together without a Python loop or a binary search;
+the run may start and end up to a column early / late, and the exact |u - x| < r test drops those.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import numpy as np
 from hetslam.features.errors import FeatureError
 
 BAND_HEIGHT = 16.0  # px; a radius-r query reads about (2r + BAND_HEIGHT) / height of the keypoints
+COLUMN_WIDTH = 8.0  # px; a query run reads up to 2 columns' keypoints beyond its square (then filtered)
 
 
 def _broadcast(name: str, value, m: int, dtype) -> np.ndarray:
@@ -56,6 +59,14 @@ class FeatureGrid:
         order = np.argsort(key, kind="stable")
         self._keys = key[order]
         self._index = inside[order]
+        # start of every (level, band, column) in the sorted order: sorted by (cell, u) is sorted by
+        # (cell, column), so a count per bin and a cumulative sum give the starts (the last entry = N)
+        self._n_cols = int(np.floor(self._width / COLUMN_WIDTH)) + 1
+        col = np.minimum(np.floor((uvu[inside, 0] - min_x) / COLUMN_WIDTH).astype(np.int64), self._n_cols - 1)
+        bins = (oct_in * self._n_bands + band.astype(np.int64)) * self._n_cols + col
+        n_bins = self._n_levels * self._n_bands * self._n_cols
+        self._col_start = np.zeros(n_bins + 1, np.int64)
+        np.cumsum(np.bincount(bins, minlength=n_bins), out=self._col_start[1:])
         # per-axis copies in sorted order: gathering from 1-D arrays is much cheaper than from (N,2)
         self._u = uvu[self._index, 0].copy()
         self._v = uvu[self._index, 1].copy()
@@ -90,10 +101,14 @@ class FeatureGrid:
         j = np.arange(len(q)) - np.repeat(np.cumsum(n_rows) - n_rows, n_rows)  # row within its query
         nbq = n_b[q]
         cell = (l0[q] + j // nbq) * self._n_bands + b0[q] + j % nbq
-        base = cell * self._stride
+        # columns of x - r and x + r, clipped to the image: every keypoint with u in [x - r, x + r]
+        # lies in a column between them
         xq, rq = x[q], r[q]
-        lo = np.searchsorted(self._keys, base + np.clip(xq - rq - min_x, 0.0, self._width), "left")
-        hi = np.searchsorted(self._keys, base + np.clip(xq + rq - min_x, 0.0, self._width), "right")
+        c0 = np.clip(np.floor((xq - rq - min_x) / COLUMN_WIDTH), 0, self._n_cols - 1).astype(np.int64)
+        c1 = np.clip(np.floor((xq + rq - min_x) / COLUMN_WIDTH), 0, self._n_cols - 1).astype(np.int64)
+        base = cell * self._n_cols
+        lo = self._col_start[base + c0]
+        hi = self._col_start[base + c1 + 1]
         cnt = hi - lo
         qq = np.repeat(q, cnt)
         pos = np.repeat(lo, cnt) + (np.arange(len(qq)) - np.repeat(np.cumsum(cnt) - cnt, cnt))

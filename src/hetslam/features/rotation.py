@@ -46,4 +46,6 @@ def rotation_consistent(angle_diff_deg: np.ndarray, orbslam2_bins: bool = True) 
         return np.zeros(0, bool)
     bins = rotation_bins(angle_diff_deg, orbslam2_bins)
     counts = np.bincount(bins, minlength=HISTO_LENGTH)
-    return np.isin(bins, three_maxima(counts))
+    kept = np.zeros(len(counts), bool)  # a bin lookup: np.isin costs more than the whole histogram here
+    kept[three_maxima(counts)] = True
+    return kept[bins]

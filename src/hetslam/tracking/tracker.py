@@ -7,8 +7,9 @@ mapper's changes, and new keyframes / the initial map leave through the `emit` c
 from __future__ import annotations
 
 import time
-from collections import Counter
+from collections import Counter, defaultdict
 from dataclasses import dataclass
+from itertools import chain
 from typing import Callable
 
 import cv2
@@ -126,9 +127,14 @@ class Tracker:
         self.pending_updates.append(upd)
 
     def _apply_updates(self) -> None:
+        if not self.pending_updates:
+            return
         for upd in self.pending_updates:
             self.map.apply_update(upd)
         self.pending_updates.clear()
+        # Re-read the points the mapper changed into the replica's point table now, as part of replaying
+        # its update: otherwise the frame's first gather (the motion-model search) pays for it.
+        self.map.point_arrays(np.zeros(0, np.int64))
 
     # ---- per frame ---------------------------------------------------------------------------
     def track(self, index: int, timestamp: float, image: np.ndarray) -> TrackResult:
@@ -260,8 +266,10 @@ class Tracker:
         last = self.last
         if last is None:
             return
-        for i in np.flatnonzero(last.point_ids >= 0):
-            last.point_ids[i] = self.map.resolve(int(last.point_ids[i]))
+        idx = np.flatnonzero(last.point_ids >= 0)
+        if len(idx):
+            resolve = self.map.resolve
+            last.point_ids[idx] = [resolve(i) for i in last.point_ids[idx].tolist()]
         if last.ref_kf in self.map.keyframes and last.T_cr is not None:
             last.T_cw = last.T_cr @ self.map.keyframes[last.ref_kf].T_cw
 
@@ -339,20 +347,23 @@ class Tracker:
 
     # ---- local map ---------------------------------------------------------------------------
     def _local_keyframes(self, frame: Frame) -> list[int]:
-        counts: Counter = Counter()
-        for pid in frame.point_ids[frame.point_ids >= 0]:
-            p = self.map.points.get(int(pid))
-            if p is not None:
-                counts.update(p.observations.keys())
+        points = self.map.points
+        pts = [points.get(pid) for pid in frame.point_ids[frame.point_ids >= 0].tolist()]
+        # one C-level count over all observations; insertion order (first sighting) as a loop of
+        # updates gives it, so most_common() breaks ties the same way
+        counts = Counter(chain.from_iterable(p.observations for p in pts if p is not None))
         if not counts:
             return []
         local = [k for k, _ in counts.most_common() if k in self.map.keyframes]
         self.ref_kf = local[0]
         chosen = set(local)
+        children = defaultdict(list)  # Map.children for every keyframe in one pass, same order
+        for c, par in self.map.parent.items():
+            children[par].append(c)
         for k in list(local):
             if len(chosen) >= self.cfg.max_local_keyframes:
                 break
-            extra = self.map.best_covisibles(k, 10) + self.map.children(k) + [self.map.parent.get(k, -1)]
+            extra = self.map.best_covisibles(k, 10) + children.get(k, []) + [self.map.parent.get(k, -1)]
             for e in extra:
                 if e in self.map.keyframes and e not in chosen:
                     chosen.add(e)
@@ -399,8 +410,9 @@ class Tracker:
         if ref is None:
             return True
         min_obs = 2 if n_kfs <= 2 else 3
-        ref_matches = sum(1 for pid in ref.tracked_points()
-                          if int(pid) in self.map.points and self.map.points[int(pid)].n_obs >= min_obs)
+        points = self.map.points
+        ref_matches = sum(1 for p in map(points.get, ref.tracked_points().tolist())
+                          if p is not None and len(p.observations) >= min_obs)
         n_in = len(frame.matched())
         idle = self.mapper_idle()
         c1a = frame.index >= self.last_kf_frame + self.cfg.fps

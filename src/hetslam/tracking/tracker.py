@@ -23,6 +23,7 @@ from hetslam.map import TRACKER, IdAllocator, InitialMap, Map, MapUpdate, NewKey
 from hetslam.map.entities import KeypointsView, grid_of
 from hetslam.optimize import optimize_pose
 from hetslam.tracking.frame import Frame
+from hetslam.tracking.id_sets import not_in_sorted, sorted_unique, sorted_unique_counts
 from hetslam.tracking.initial_map import InitialMapError, build_initial_map, keyframe_from_frame
 from hetslam.map.projection import project_points
 from hetslam.tracking.state import TrackingState, TrackResult
@@ -372,11 +373,11 @@ class Tracker:
 
     def _track_local_map(self, frame: Frame) -> tuple[bool, str]:
         local_kfs = self._local_keyframes(frame)
-        in_frame = np.unique(frame.point_ids[frame.point_ids >= 0])
+        in_frame = sorted_unique(frame.point_ids[frame.point_ids >= 0])
         self.visible_ids.append(in_frame)
         ids = np.concatenate([self.map.keyframes[k].point_ids for k in local_kfs] or [np.zeros(0, np.int64)])
-        ids = np.unique(ids[ids >= 0])
-        cand = ids[~np.isin(ids, in_frame, assume_unique=True)]
+        ids = sorted_unique(ids[ids >= 0])  # ascending: on equal distances the lower id wins a keypoint
+        cand = ids[not_in_sorted(ids, in_frame)]
         if len(cand):
             arr = self.map.point_arrays(cand)
             proj = project_points(arr["pos"], frame.T_cw, self.camera, self.pyramid, arr["normal"], arr["min_dist"],
@@ -457,5 +458,5 @@ def _counts(id_arrays: list[np.ndarray]) -> dict[int, int]:
     """How often each point id occurs over the arrays, as {id: count}."""
     if not id_arrays:
         return {}
-    ids, n = np.unique(np.concatenate(id_arrays), return_counts=True)
+    ids, n = sorted_unique_counts(np.concatenate(id_arrays))
     return dict(zip(ids.tolist(), n.tolist()))

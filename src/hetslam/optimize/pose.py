@@ -192,7 +192,9 @@ class _RoundProblem:
     """The residual of one round (fixed points and observations) with the per-point constants
     hoisted out of the LM loop, evaluated with as few numpy passes as possible: the error alone for
     trial steps, error plus normal equations for linearizations. Same residual, Jacobian and Huber
-    reformulation as projection_residuals (which the tests compare against GTSAM's own factor)."""
+    reformulation as projection_residuals (which the tests compare against GTSAM's own factor).
+    The projection of the last pose evaluated is kept: LM linearizes next at the step it just
+    accepted, whose error it has computed. Callers silence numpy's divide warnings (points at z = 0)."""
 
     def __init__(self, P, uv, sqrt_w, K, robust):
         self.PT = np.ascontiguousarray(P.T)  # (3,M): rows x, y, z
@@ -203,26 +205,46 @@ class _RoundProblem:
         self.nfsv = -self.fsv
         self.cu = (K[0, 2] - uv[:, 0]) * sqrt_w
         self.cv = (K[1, 2] - uv[:, 1]) * sqrt_w
+        self._last = (None, None)
+
+    def subset(self, keep: np.ndarray, robust: bool) -> "_RoundProblem":
+        sub = object.__new__(_RoundProblem)
+        sub.PT = self.PT[:, keep]
+        sub.m = sub.PT.shape[1]
+        sub.robust = robust
+        sub.fsu, sub.fsv, sub.nfsv = self.fsu[keep], self.fsv[keep], self.nfsv[keep]
+        sub.cu, sub.cv = self.cu[keep], self.cv[keep]
+        sub._last = (None, None)
+        return sub
 
     def _project(self, T_wc):
+        """(inv_z, xn, yn, eu, ev, s = eu^2 + ev^2, z) at T_wc, the whitened error before Huber."""
+        if self._last[0] is T_wc:
+            return self._last[1]
         R_cw = T_wc[:3, :3].T
         pc = R_cw @ self.PT
         pc += (-(R_cw @ T_wc[:3, 3]))[:, None]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv_z = 1.0 / pc[2]
+        inv_z = 1.0 / pc[2]
         xn = pc[0] * inv_z
         yn = pc[1] * inv_z
         eu = self.fsu * xn
         eu += self.cu
         ev = self.fsv * yn
         ev += self.cv
-        return inv_z, xn, yn, eu, ev
+        s = eu * eu
+        s += ev * ev
+        out = (inv_z, xn, yn, eu, ev, s, pc[2])
+        self._last = (T_wc, out)
+        return out
+
+    def chi2(self, T_wc):
+        """Per point chi2 = inv_sigma2 |proj - uv|^2 (inf where not finite) and depth."""
+        s, z = self._project(T_wc)[5:]
+        return np.where(np.isfinite(s), s, np.inf), z
 
     def error(self, T_wc) -> float:
         """0.5 |r|^2: the squared whitened error, Huber's 2 rho(n) = 2 delta n - delta^2 beyond delta."""
-        _, _, _, eu, ev = self._project(T_wc)
-        s = eu * eu
-        s += ev * ev
+        s = self._project(T_wc)[5]
         total = float(s.sum())
         if self.robust:
             sb = s[s > HUBER_DELTA * HUBER_DELTA]
@@ -233,7 +255,7 @@ class _RoundProblem:
     def linearize(self, T_wc):
         """(H = J^T J, g = J^T e, e (2M,), J (2M,6)) at T_wc; rows u_0..u_{M-1}, v_0..v_{M-1}."""
         m = self.m
-        inv_z, xn, yn, eu, ev = self._project(T_wc)
+        inv_z, xn, yn, eu, ev, n2 = self._project(T_wc)[:6]
         fsu, fsv = self.fsu, self.fsv
         Jt = np.empty((6, 2 * m))
         Ju, Jv = Jt[:, :m], Jt[:, m:]
@@ -261,8 +283,6 @@ class _RoundProblem:
         if self.robust:
             # Huber rows (huber_residuals' formulas, applied to the whole (6,M) blocks with per-row
             # scale factors instead of gathering the few big rows: inside delta t = 1, c = 0 leave a row as is)
-            n2 = eu * eu
-            n2 += ev * ev
             big = n2 > HUBER_DELTA * HUBER_DELTA
             if big.any():
                 n = np.sqrt(np.where(big, n2, 1.0))
@@ -284,6 +304,12 @@ class _RoundProblem:
 
 
 def lm_numpy(P, uv, sqrt_w, K, robust, T_wc0, iterations):
+    """lm_solve on the round of points P with observations uv (see there)."""
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return lm_solve(_RoundProblem(P, uv, sqrt_w, K, robust), T_wc0, iterations)
+
+
+def lm_solve(prob: "_RoundProblem", T_wc0, iterations):
     """GTSAM's LevenbergMarquardtOptimizer (default parameters) on the single pose variable.
 
     Mirrors NonlinearOptimizer::defaultOptimize and LevenbergMarquardtOptimizer::tryLambda: error is
@@ -293,7 +319,6 @@ def lm_numpy(P, uv, sqrt_w, K, robust, T_wc0, iterations):
     reaches 1e5; the loop stops after `iterations` accepted steps or when the error decrease is below
     1e-5 relative or absolute. Retraction: T_wc Exp(d) (GTSAM's Pose3 Expmap chart). The 6x6 damped
     system is positive definite for lambda > 0, so an LU solve gives GTSAM's Cholesky solution."""
-    prob = _RoundProblem(P, uv, sqrt_w, K, robust)
     eye6 = np.eye(6)
     T = np.asarray(T_wc0, np.float64)
     err = prob.error(T)
@@ -356,7 +381,6 @@ def optimize_pose(T_cw, points_w, uv, inv_sigma2, K, outlier=None, chi2_threshol
     """
     if solver not in SOLVERS:
         raise OptimizationError(f"optimize_pose: solver must be one of {SOLVERS}, got {solver!r}")
-    lm = lm_numpy if solver == "numpy" else _lm_gtsam
     T_cw, P, x, w, K, out = _check(T_cw, points_w, uv, inv_sigma2, K, outlier)
     m = len(P)
     if m < 3:
@@ -365,14 +389,27 @@ def optimize_pose(T_cw, points_w, uv, inv_sigma2, K, outlier=None, chi2_threshol
     T_wc0 = invert_pose(T_cw)
     T_wc = T_wc0
     robust = True
-    for it in range(rounds):
-        keep = ~out
-        if keep.sum() >= 3:
-            T_wc = lm(P[keep], x[keep], sqrt_w[keep], K, robust, T_wc0, iterations)
-        chi2, depth = reprojection_chi2(invert_pose(T_wc), P, x, w, K)
-        out = (chi2 > chi2_threshold) | (depth <= 0)
-        if it == ROBUST_ROUNDS - 1:
-            robust = False
-        if m < MIN_EDGES_FOR_MORE_ROUNDS:
-            break
+    last = None  # (inlier mask, kernel) of the last LM run
+    full = _RoundProblem(P, x, sqrt_w, K, True) if solver == "numpy" else None
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for it in range(rounds):
+            keep = ~out
+            if keep.sum() >= 3:
+                # A round whose inliers and kernel equal the last run's would repeat it exactly (same
+                # start pose, deterministic solver): its result is T_wc already. Often true of the third.
+                if last is None or last[1] != robust or not np.array_equal(last[0], keep):
+                    if full is not None:
+                        T_wc = lm_solve(full.subset(keep, robust), T_wc0, iterations)
+                    else:
+                        T_wc = _lm_gtsam(P[keep], x[keep], sqrt_w[keep], K, robust, T_wc0, iterations)
+                    last = (keep, robust)
+            if full is not None:
+                chi2, depth = full.chi2(T_wc)
+            else:
+                chi2, depth = reprojection_chi2(invert_pose(T_wc), P, x, w, K)
+            out = (chi2 > chi2_threshold) | (depth <= 0)
+            if it == ROBUST_ROUNDS - 1:
+                robust = False
+            if m < MIN_EDGES_FOR_MORE_ROUNDS:
+                break
     return invert_pose(T_wc), out, int(m - out.sum())

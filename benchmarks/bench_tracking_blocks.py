@@ -50,7 +50,8 @@ print(json.dumps({"tracked": s.tracked, "keyframes": s.keyframes, "map_points": 
 
 
 def export_tree(ref: str, dest: Path) -> Path:
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "src"], check=True, capture_output=True).stdout
+    """src/ and settings/ (the shipped settings are found next to src/) of ref under dest."""
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "src", "settings"], check=True, capture_output=True).stdout
     subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
     return dest / "src"
 

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import logging
 import time
-from collections import Counter
+from collections import Counter, defaultdict
 from dataclasses import dataclass
+from itertools import chain
 from typing import Callable
 
 import cv2
@@ -24,6 +25,7 @@ from hetslam.map.entities import KeypointsView, grid_of
 from hetslam.optimize import optimize_pose
 from hetslam.tracking.extraction import JobExtractor, choose_orb_backend, ransac_target
 from hetslam.tracking.frame import Frame
+from hetslam.tracking.id_sets import not_in_sorted, sorted_unique, sorted_unique_counts
 from hetslam.tracking.initial_map import InitialMapError, build_initial_map, keyframe_from_frame
 from hetslam.map.projection import project_points
 from hetslam.tracking.state import TrackingState, TrackResult
@@ -134,9 +136,14 @@ class Tracker:
         self.pending_updates.append(upd)
 
     def _apply_updates(self) -> None:
+        if not self.pending_updates:
+            return
         for upd in self.pending_updates:
             self.map.apply_update(upd)
         self.pending_updates.clear()
+        # Re-read the points the mapper changed into the replica's point table now, as part of replaying
+        # its update: otherwise the frame's first gather (the motion-model search) pays for it.
+        self.map.point_arrays(np.zeros(0, np.int64))
 
     # ---- per frame ---------------------------------------------------------------------------
     def track(self, index: int, timestamp: float, image: np.ndarray) -> TrackResult:
@@ -269,8 +276,10 @@ class Tracker:
         last = self.last
         if last is None:
             return
-        for i in np.flatnonzero(last.point_ids >= 0):
-            last.point_ids[i] = self.map.resolve(int(last.point_ids[i]))
+        idx = np.flatnonzero(last.point_ids >= 0)
+        if len(idx):
+            resolve = self.map.resolve
+            last.point_ids[idx] = [resolve(i) for i in last.point_ids[idx].tolist()]
         if last.ref_kf in self.map.keyframes and last.T_cr is not None:
             last.T_cw = last.T_cr @ self.map.keyframes[last.ref_kf].T_cw
 
@@ -348,20 +357,23 @@ class Tracker:
 
     # ---- local map ---------------------------------------------------------------------------
     def _local_keyframes(self, frame: Frame) -> list[int]:
-        counts: Counter = Counter()
-        for pid in frame.point_ids[frame.point_ids >= 0]:
-            p = self.map.points.get(int(pid))
-            if p is not None:
-                counts.update(p.observations.keys())
+        points = self.map.points
+        pts = [points.get(pid) for pid in frame.point_ids[frame.point_ids >= 0].tolist()]
+        # one C-level count over all observations; insertion order (first sighting) as a loop of
+        # updates gives it, so most_common() breaks ties the same way
+        counts = Counter(chain.from_iterable(p.observations for p in pts if p is not None))
         if not counts:
             return []
         local = [k for k, _ in counts.most_common() if k in self.map.keyframes]
         self.ref_kf = local[0]
         chosen = set(local)
+        children = defaultdict(list)  # Map.children for every keyframe in one pass, same order
+        for c, par in self.map.parent.items():
+            children[par].append(c)
         for k in list(local):
             if len(chosen) >= self.cfg.max_local_keyframes:
                 break
-            extra = self.map.best_covisibles(k, 10) + self.map.children(k) + [self.map.parent.get(k, -1)]
+            extra = self.map.best_covisibles(k, 10) + children.get(k, []) + [self.map.parent.get(k, -1)]
             for e in extra:
                 if e in self.map.keyframes and e not in chosen:
                     chosen.add(e)
@@ -370,11 +382,11 @@ class Tracker:
 
     def _track_local_map(self, frame: Frame) -> tuple[bool, str]:
         local_kfs = self._local_keyframes(frame)
-        in_frame = np.unique(frame.point_ids[frame.point_ids >= 0])
+        in_frame = sorted_unique(frame.point_ids[frame.point_ids >= 0])
         self.visible_ids.append(in_frame)
         ids = np.concatenate([self.map.keyframes[k].point_ids for k in local_kfs] or [np.zeros(0, np.int64)])
-        ids = np.unique(ids[ids >= 0])
-        cand = ids[~np.isin(ids, in_frame, assume_unique=True)]
+        ids = sorted_unique(ids[ids >= 0])  # ascending: on equal distances the lower id wins a keypoint
+        cand = ids[not_in_sorted(ids, in_frame)]
         if len(cand):
             arr = self.map.point_arrays(cand)
             proj = project_points(arr["pos"], frame.T_cw, self.camera, self.pyramid, arr["normal"], arr["min_dist"],
@@ -408,8 +420,9 @@ class Tracker:
         if ref is None:
             return True
         min_obs = 2 if n_kfs <= 2 else 3
-        ref_matches = sum(1 for pid in ref.tracked_points()
-                          if int(pid) in self.map.points and self.map.points[int(pid)].n_obs >= min_obs)
+        points = self.map.points
+        ref_matches = sum(1 for p in map(points.get, ref.tracked_points().tolist())
+                          if p is not None and len(p.observations) >= min_obs)
         n_in = len(frame.matched())
         idle = self.mapper_idle()
         c1a = frame.index >= self.last_kf_frame + self.cfg.fps
@@ -454,5 +467,5 @@ def _counts(id_arrays: list[np.ndarray]) -> dict[int, int]:
     """How often each point id occurs over the arrays, as {id: count}."""
     if not id_arrays:
         return {}
-    ids, n = np.unique(np.concatenate(id_arrays), return_counts=True)
+    ids, n = sorted_unique_counts(np.concatenate(id_arrays))
     return dict(zip(ids.tolist(), n.tolist()))

@@ -1,4 +1,4 @@
-"""Accelerator layer: one job contract (normalize, ransac_hf), backends numpy | opencl | fpga | cuda.
+"""Accelerator layer: one job contract (normalize, ransac_hf, orb_extract), backends numpy | opencl | fpga | cuda.
 
     from hetslam.accel import RansacJob, run_job
     res = run_job(RansacJob(x1, x2, iterations=200, sigma=1.0, seed=0), backend="numpy")
@@ -7,7 +7,7 @@
 from hetslam.accel.backends import BACKENDS, backend_devices, backend_unavailable_reason, list_devices, run_job
 from hetslam.accel.capabilities import DeviceCapabilities
 from hetslam.accel.errors import AccelJobError
-from hetslam.accel.jobs import NormalizeJob, NormalizeResult, RansacJob, RansacResult
+from hetslam.accel.jobs import NormalizeJob, NormalizeResult, OrbJob, OrbResult, RansacJob, RansacResult
 from hetslam.accel.sampling import sample_sets
 
 __all__ = [
@@ -16,6 +16,8 @@ __all__ = [
     "DeviceCapabilities",
     "NormalizeJob",
     "NormalizeResult",
+    "OrbJob",
+    "OrbResult",
     "RansacJob",
     "RansacResult",
     "backend_devices",

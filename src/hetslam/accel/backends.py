@@ -11,10 +11,10 @@ import platform
 
 from hetslam.accel.capabilities import DeviceCapabilities
 from hetslam.accel.errors import AccelJobError
-from hetslam.accel.jobs import NormalizeJob, RansacJob
+from hetslam.accel.jobs import NormalizeJob, OrbJob, RansacJob
 
 BACKENDS = ("numpy", "opencl", "fpga", "cuda")
-JOBS = ("normalize", "ransac_hf")
+JOBS = ("normalize", "ransac_hf", "orb_extract")
 
 
 def _numpy_devices() -> list[DeviceCapabilities]:
@@ -61,15 +61,17 @@ def list_devices(backends: tuple[str, ...] | list[str] = BACKENDS) -> list[Devic
 
 
 def run_job(job, backend: str = "numpy", device: str | None = None):
-    """Run a NormalizeJob or RansacJob on a backend (and a named device of it; default: its first)."""
+    """Run a NormalizeJob, RansacJob or OrbJob on a backend (and a named device of it; default: its first)."""
     if backend not in BACKENDS:
         raise AccelJobError(f"unknown accel backend {backend!r}; known: {', '.join(BACKENDS)}")
-    if not isinstance(job, (NormalizeJob, RansacJob)):
-        raise AccelJobError(f"not an accel job: {type(job).__name__} (expected NormalizeJob or RansacJob)")
+    if not isinstance(job, (NormalizeJob, RansacJob, OrbJob)):
+        raise AccelJobError(f"not an accel job: {type(job).__name__} (expected NormalizeJob, RansacJob or OrbJob)")
     if backend == "numpy":
         from hetslam.accel import reference
 
         if device not in (None, "numpy"):
             raise AccelJobError(f"numpy backend has one device, 'numpy'; got {device!r}")
-        return reference.normalize(job) if isinstance(job, NormalizeJob) else reference.ransac_hf(job)
+        if isinstance(job, NormalizeJob):
+            return reference.normalize(job)
+        return reference.ransac_hf(job) if isinstance(job, RansacJob) else reference.orb_extract(job)
     return _module(backend).run(job, device)

@@ -15,7 +15,7 @@ class DeviceCapabilities:
     global_mem_bytes: int
     local_mem_bytes: int
     max_work_group_size: int
-    jobs: tuple[str, ...]  # ops it serves: normalize, ransac_hf
+    jobs: tuple[str, ...]  # ops it serves: normalize, ransac_hf, orb_extract
     kernel_variant: str  # "reference" (numpy), "generic" (OpenCL source), "fpga" (attributed source / binary), "cuda"
     platform: str = ""
     driver: str = ""

@@ -10,7 +10,7 @@ import numpy as np
 
 from hetslam.accel.capabilities import DeviceCapabilities
 from hetslam.accel.errors import AccelJobError
-from hetslam.accel.jobs import NormalizeJob, NormalizeResult, RansacJob, validate_normalize, validate_ransac
+from hetslam.accel.jobs import NormalizeJob, NormalizeResult, OrbJob, RansacJob, validate_normalize, validate_orb, validate_ransac
 from hetslam.accel.kernel_sources import NORMALIZE_WG, cuda_program_source
 from hetslam.accel.reference import canonical_sets, result_from_device
 
@@ -150,9 +150,13 @@ def get_runner(device: str | None = None) -> CudaRunner:
 
 
 def run(job, device: str | None = None):
+    if isinstance(job, OrbJob):
+        validate_orb(job)  # a bad job gets the same error as on every backend, GPU or not
     r = get_runner(device)
     if isinstance(job, NormalizeJob):
         return r.normalize(job)
     if isinstance(job, RansacJob):
         return r.ransac(job)
+    if isinstance(job, OrbJob):
+        raise AccelJobError(f"{r.caps.name}: orb_extract is not served by this device (its capabilities do not list it)")
     raise AccelJobError(f"not an accel job: {type(job).__name__}")

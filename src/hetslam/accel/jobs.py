@@ -1,4 +1,4 @@
-"""The job contract: normalize and ransac_hf jobs, their results, and job validation.
+"""The job contract: normalize, ransac_hf and orb_extract jobs, their results, and job validation.
 
 Every job carries everything a stateless worker needs; every backend validates it the same way
 (`validate_*` below) so a bad job gives the same clear AccelJobError wherever it is sent.
@@ -313,3 +313,133 @@ def validate_ransac(job: RansacJob) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     inputs = validate_ransac_inputs(job)
     check_ransac_scene(inputs.x1, inputs.x2)
     return inputs.x1, inputs.x2, ransac_sets(inputs), inputs.sigma
+
+
+# --- orb_extract: ORB-SLAM2's ORB extractor as a job ---------------------------------------------
+
+ORB_EDGE = 19  # ORB-SLAM2's EDGE_THRESHOLD: no keypoint nearer the level border than this
+ORB_MIN_LEVEL_SIDE = 2 * ORB_EDGE + 1  # the smallest level side that still has a FAST region
+MAX_ORB_SIDE = 8192  # image side; keeps every level offset and corner index inside int32
+MAX_ORB_FEATURES = 100_000
+MAX_ORB_LEVELS = 32
+MAX_ORB_SCALE = 4.0
+
+
+@dataclass(frozen=True)
+class OrbJob:
+    """A uint8 gray image (H,W) and ORB-SLAM2's extractor settings (ORBextractor.nFeatures,
+    scaleFactor, nLevels, iniThFAST, minThFAST)."""
+
+    image: np.ndarray
+    n_features: int = 2000
+    scale_factor: float = 1.2
+    n_levels: int = 8
+    ini_th_fast: int = 20
+    min_th_fast: int = 7
+
+    op = "orb_extract"
+
+    def settings(self) -> tuple[int, float, int, int, int]:
+        return (self.n_features, self.scale_factor, self.n_levels, self.ini_th_fast, self.min_th_fast)
+
+
+@dataclass(frozen=True)
+class OrbResult:
+    """Keypoints in ORB-SLAM2's order (level by level, row-major within a level)."""
+
+    uv: np.ndarray  # (N,2) float64 level-0 pixels (features.pyramid.level_to_image)
+    octave: np.ndarray  # (N,) int32 pyramid level
+    angle: np.ndarray  # (N,) float64 degrees in [0, 360), intensity centroid
+    response: np.ndarray  # (N,) float64 FAST score
+    size: np.ndarray  # (N,) float64 patch diameter at level 0
+    desc: np.ndarray  # (N,32) uint8 rBRIEF
+    backend: str = "numpy"
+    kernel_ms: float | None = None  # device time from profiling events, where a backend has them
+
+    def __len__(self) -> int:
+        return len(self.uv)
+
+    def to_keypoints(self):
+        """The result as hetslam.features.Keypoints (what the tracker consumes)."""
+        from hetslam.features.keypoints import Keypoints  # features is a sibling layer, imported lazily
+
+        return Keypoints(uv=self.uv, octave=self.octave, angle=self.angle, response=self.response, size=self.size,
+                         desc=self.desc)  # fmt: skip
+
+    def to_dict(self) -> dict:
+        """JSON-ready: arrays as lists, descriptors as 64-digit hex strings."""
+        return {
+            "n": len(self.uv),
+            "uv": self.uv.tolist(),
+            "octave": self.octave.astype(int).tolist(),
+            "angle": self.angle.tolist(),
+            "response": self.response.tolist(),
+            "size": self.size.tolist(),
+            "desc": [bytes(d).hex() for d in self.desc],
+            "backend": self.backend,
+            "kernel_ms": self.kernel_ms,
+        }
+
+
+class OrbInputs(NamedTuple):
+    """An orb job's fields as validate_orb returns them."""
+
+    image: np.ndarray  # (H,W) uint8, C-contiguous
+    n_features: int
+    scale_factor: float
+    n_levels: int
+    ini_th_fast: int
+    min_th_fast: int
+
+    def settings(self) -> tuple[int, float, int, int, int]:
+        return (self.n_features, self.scale_factor, self.n_levels, self.ini_th_fast, self.min_th_fast)
+
+
+def _orb_int(name: str, v, lo: int, hi: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+        raise AccelJobError(f"orb job {name}: {v!r} is not an integer")
+    if not lo <= int(v) <= hi:
+        raise AccelJobError(f"orb job {name}: {int(v)}, expected {lo}..{hi}")
+    return int(v)
+
+
+def validate_orb(job: OrbJob) -> OrbInputs:
+    """-> the checked image and settings, or an AccelJobError naming the field: the image must be
+    a non-empty (H,W) uint8 array whose smallest pyramid level (cvRound(side / scale**(levels-1)))
+    is at least ORB_MIN_LEVEL_SIDE px each way; settings as ORB-SLAM2 allows them, within sane
+    bounds (0 < minThFAST <= iniThFAST < 256)."""
+    if not isinstance(job, OrbJob):
+        raise AccelJobError(f"expected an OrbJob, got {type(job).__name__}")
+    n_features = _orb_int("n_features", job.n_features, 1, MAX_ORB_FEATURES)
+    sf = job.scale_factor
+    if isinstance(sf, bool) or not isinstance(sf, (int, float, np.integer, np.floating)):
+        raise AccelJobError(f"orb job scale_factor: {sf!r} is not a number")
+    sf = float(sf)
+    if not (np.isfinite(sf) and 1.0 < sf <= MAX_ORB_SCALE):
+        raise AccelJobError(f"orb job scale_factor: {sf}, expected > 1 and <= {MAX_ORB_SCALE}")
+    n_levels = _orb_int("n_levels", job.n_levels, 1, MAX_ORB_LEVELS)
+    ini = _orb_int("ini_th_fast", job.ini_th_fast, 1, 255)
+    mn = _orb_int("min_th_fast", job.min_th_fast, 1, 255)
+    if mn > ini:
+        raise AccelJobError(f"orb job min_th_fast: {mn} > ini_th_fast {ini} (the fallback threshold must be the lower)")
+    img = job.image
+    if img is None:
+        raise AccelJobError("orb job image: missing (expected an (H,W) uint8 array)")
+    img = np.asarray(img)
+    if img.dtype != np.uint8:
+        raise AccelJobError(f"orb job image: dtype {img.dtype}, expected uint8 gray")
+    if img.ndim != 2:
+        raise AccelJobError(f"orb job image: shape {img.shape}, expected (H, W) gray")
+    h, w = img.shape
+    if h == 0 or w == 0:
+        raise AccelJobError(f"orb job image: empty ({h}x{w})")
+    if max(h, w) > MAX_ORB_SIDE:
+        raise AccelJobError(f"orb job image: {w}x{h}, at most {MAX_ORB_SIDE} px a side")
+    top = float(sf ** np.arange(n_levels, dtype=np.float64)[-1])  # as features.pyramid.level_scales
+    tw, th = int(np.floor(w / top + 0.5)), int(np.floor(h / top + 0.5))  # cvRound, as features.pyramid
+    if min(tw, th) < ORB_MIN_LEVEL_SIDE:
+        raise AccelJobError(
+            f"orb job image: {w}x{h} is too small for {n_levels} levels at scale {sf:g} (level {n_levels - 1} "
+            f"would be {tw}x{th}, at least {ORB_MIN_LEVEL_SIDE}x{ORB_MIN_LEVEL_SIDE} needed)"
+        )
+    return OrbInputs(np.ascontiguousarray(img), n_features, sf, n_levels, ini, mn)

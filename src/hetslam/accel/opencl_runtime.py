@@ -17,8 +17,8 @@ import numpy as np
 from hetslam.accel.capabilities import DeviceCapabilities
 from hetslam.accel.errors import AccelJobError
 from hetslam.accel.jobs import (
-    NormalizeJob, NormalizeResult, RansacInputs, RansacJob, check_ransac_scene, ransac_sets, validate_normalize,
-    validate_ransac_inputs,
+    NormalizeJob, NormalizeResult, OrbJob, RansacInputs, RansacJob, check_ransac_scene, ransac_sets, validate_normalize,
+    validate_orb, validate_ransac_inputs,
 )  # fmt: skip
 from hetslam.accel.kernel_sources import NORMALIZE_WG, opencl_program_source
 from hetslam.accel.reference import canonical_sets, result_from_device
@@ -415,4 +415,7 @@ def run_on(runner: DeviceRunner, job):
         return runner.normalize(job)
     if isinstance(job, RansacJob):
         return runner.ransac(job)
+    if isinstance(job, OrbJob):
+        validate_orb(job)  # a bad job gets the same error as on every backend
+        raise AccelJobError(f"{runner.caps.name}: orb_extract is not served by this device (its capabilities do not list it)")
     raise AccelJobError(f"not an accel job: {type(job).__name__}")

@@ -1,4 +1,5 @@
-"""numpy reference of the map-initialization block, following ORB-SLAM2's Initializer exactly.
+"""numpy references: the map-initialization block, following ORB-SLAM2's Initializer exactly, and
+orb_extract, hetslam.features.ORBExtractor as a job (orb_extract at the end of this file).
 
 Vectorized: every iteration's 8-point sample is solved in one batched SVD, and hypotheses are
 scored against all matches in chunks of SCORE_CHUNK so the temporaries stay in cache.
@@ -7,9 +8,14 @@ Every other backend is checked against this one.
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
-from hetslam.accel.jobs import NormalizeJob, NormalizeResult, RansacJob, RansacResult, validate_normalize, validate_ransac
+from hetslam.accel.jobs import (
+    NormalizeJob, NormalizeResult, OrbJob, OrbResult, RansacJob, RansacResult, validate_normalize, validate_orb,
+    validate_ransac,
+)  # fmt: skip
 
 TH_H = 5.991  # chi-square 95 %, 2 dof: CheckHomography's test and score
 TH_F = 3.841  # chi-square 95 %, 1 dof: CheckFundamental's inlier test
@@ -261,3 +267,30 @@ def result_from_device(x1, sets, out: np.ndarray, masks: np.ndarray, backend: st
         best_iter_f=bf, scores_f=out[it : 2 * it], counts_f=counts[it:], rh=rh, model="H" if rh > RH_THRESHOLD else "F",
         backend=backend, kernel_ms=kernel_ms, sample_sets=sets,
     )  # fmt: skip
+
+
+_EXTRACTORS = threading.local()  # per thread: cv2's detector objects are not shared between threads
+
+
+def orb_extractor(settings: tuple[int, float, int, int, int]):
+    """The ORBExtractor for (n_features, scale_factor, n_levels, ini_th_fast, min_th_fast), made once
+    per thread and settings (it holds the level tables and cv2's FAST and ORB objects)."""
+    from hetslam.features.orb_extractor import ORBExtractor
+
+    cache = getattr(_EXTRACTORS, "cache", None)
+    if cache is None:
+        cache = _EXTRACTORS.cache = {}
+    ex = cache.get(settings)
+    if ex is None:
+        if len(cache) > 8:
+            cache.clear()
+        ex = cache[settings] = ORBExtractor(*settings)
+    return ex
+
+
+def orb_extract(job: OrbJob) -> OrbResult:
+    """ORB-SLAM2's extractor as hetslam.features implements it: the reference every backend matches."""
+    inputs = validate_orb(job)
+    kp = orb_extractor(inputs.settings()).extract(inputs.image)
+    return OrbResult(uv=kp.uv, octave=kp.octave.astype(np.int32), angle=kp.angle, response=kp.response, size=kp.size,
+                     desc=kp.desc, backend="numpy")  # fmt: skip

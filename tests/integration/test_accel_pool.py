@@ -225,3 +225,86 @@ def test_sigterm_finishes_in_flight_jobs_and_exits_cleanly(tmp_path):
         session.close()
         worker.stop()
         router.stop()
+
+
+# -- orb_extract: a KITTI frame through router + worker, against the in-process reference -------------
+def _kitti_frame(kitti07, index: int = 0) -> np.ndarray:
+    import cv2
+
+    path = sorted((kitti07 / "rgb").glob("*.png"))[index]
+    return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+
+
+def _same_keypoints(a, b) -> bool:
+    return all(getattr(a, n).dtype == getattr(b, n).dtype and np.array_equal(getattr(a, n), getattr(b, n))
+               for n in am.ORB_RESULT_ARRAYS)  # fmt: skip
+
+
+def test_orb_extract_of_a_kitti_frame_equals_the_reference_bitwise(topology, kitti07):
+    from hetslam.accel import OrbJob
+
+    _, session, pool, _ = topology
+    for wid in ("wa", "wb"):  # a session's first large message goes over TCP while Zenoh makes its SHM pool
+        payload, encoding = am.pack_job(NormalizeJob(*two_view_scene(2000, seed=2)[:2]), "warm-up")
+        assert _raw_query(session, keys.job(wid, "normalize"), bytes(payload), encoding).ok is not None
+    before = {c.worker_id: (c.stats.served_by_op.get("orb_extract", 0), c.stats.served_shm) for c in query_capabilities(session)}
+    for index, settings in ((0, {}), (40, dict(n_features=1000, n_levels=6, ini_th_fast=25, min_th_fast=9))):
+        job = OrbJob(_kitti_frame(kitti07, index), **settings)
+        got, want = pool.run_job(job), run_job(job)
+        assert got.backend == "numpy" and len(got) > 500
+        assert _same_keypoints(got, want), f"frame {index}: remote keypoints differ from the in-process reference"
+        assert all(getattr(got, n).flags.writeable for n in am.ORB_RESULT_ARRAYS)
+    caps = {c.worker_id: c for c in query_capabilities(session)}
+    served = {w: caps[w].stats.served_by_op.get("orb_extract", 0) - before[w][0] for w in caps}
+    assert sum(served.values()) == 2 and all("orb_extract" in c.ops for c in caps.values())
+    # the frame (450 kB) went through Zenoh's shared memory: client, router and worker share a host
+    shm = {w: caps[w].stats.served_shm - before[w][1] for w in caps}
+    assert all(shm[w] >= served[w] for w in caps), (served, shm)
+
+
+def test_bad_orb_job_is_named_as_in_process(topology, kitti07):
+    from hetslam.accel import OrbJob
+
+    _, _, pool, _ = topology
+    img = _kitti_frame(kitti07)
+    for bad, field in ((img.astype(np.float32), "dtype float32"), (img[:60, :60], "too small for 8 levels"),
+                       (np.dstack([img, img]), "shape")):  # fmt: skip
+        with pytest.raises(AccelJobError) as local:
+            run_job(OrbJob(bad))
+        with pytest.raises(AccelJobError, match=r"worker w[ab]: orb job image: .*" + field) as remote:
+            pool.run_job(OrbJob(bad))
+        assert str(remote.value).split(": ", 1)[1] == str(local.value)
+    with pytest.raises(AccelJobError, match="orb job min_th_fast: 30 > ini_th_fast 20"):
+        pool.run_job(OrbJob(img, min_th_fast=30))
+    with pytest.raises(AccelJobError, match="orb job n_features: 2000.5 is not an integer"):
+        pool.run_job(OrbJob(img, n_features=2000.5))  # no uint32 wire form: named before it is sent
+
+
+def test_orb_extract_falls_back_to_the_local_reference(tmp_path, kitti07):
+    from hetslam.accel import OrbJob
+
+    router, endpoint = start_router(tmp_path)
+    session = client_session(endpoint)
+    try:
+        with WorkerPool(session, timeout_s=1.0) as pool:
+            job = OrbJob(_kitti_frame(kitti07, 10), n_features=800)
+            assert _same_keypoints(pool.run_job(job), run_job(job))
+            assert pool.stats()["local_fallbacks"] == 1
+    finally:
+        session.close()
+        router.stop()
+
+
+def test_packed_payload_views_and_plain_v1_jobs_agree(topology):
+    # the same job as a v1 (plain protobuf) query and a v2 (packed) query: the worker answers each
+    # in its own version, with the same numbers
+    _, session, _, _ = topology
+    job = _job(4)
+    plain = _raw_query(session, keys.job("wb", "ransac_hf"), am.job_to_proto(job, "v1").SerializeToString(),
+                       codec.encoding_of(accel_pb2.AccelJob))  # fmt: skip
+    payload, encoding = am.pack_job(job, "v2")
+    packed_reply = _raw_query(session, keys.job("wb", "ransac_hf"), bytes(payload), encoding)
+    assert str(plain.ok.encoding).endswith("hetslam.AccelResult/v1") and str(packed_reply.ok.encoding).endswith("/v2")
+    a = am.result_from_proto(codec.decode(plain.ok.payload, plain.ok.encoding, accel_pb2.AccelResult))
+    msg, b = am.unpack_result(packed_reply.ok.payload, packed_reply.ok.encoding)
+    assert msg.job_id == "v2" and _same(a, b) and np.array_equal(a.scores_h, b.scores_h) and a.rh == b.rh

@@ -68,7 +68,7 @@ def test_bad_shapes_pass_the_wire_and_are_rejected_by_the_job_contract(scene):
 
 
 def test_empty_and_partial_jobs_are_malformed():
-    with pytest.raises(MalformedMessageError, match="neither normalize nor ransac_hf"):
+    with pytest.raises(MalformedMessageError, match="no job set"):
         am.job_from_proto(accel_pb2.AccelJob())
     with pytest.raises(MalformedMessageError, match="x2 missing"):
         msg = accel_pb2.AccelJob()

@@ -2,6 +2,8 @@
 
 Arrays travel as C-order little-endian bytes with their shape and dtype, so a (2000,2) float64
 array is 32000 bytes plus a few of header, and decoding is one np.frombuffer (no per-element work).
+In a packed payload (hetslam.transport.packed) an Array holds an offset instead of its bytes;
+`array_from_proto(..., source=)` then gives a view of the received payload.
 """
 
 from __future__ import annotations
@@ -21,15 +23,26 @@ _DTYPES = {
     common_pb2.Array.BOOL: np.dtype("?"),
 }
 _CODES_BY_KIND = {(dt.kind, dt.itemsize): code for code, dt in _DTYPES.items()}
+WIRE_DTYPE_CODES = _DTYPES  # wire code -> numpy dtype (little-endian)
 
 
-def array_to_proto(a: np.ndarray, out: common_pb2.Array | None = None) -> common_pb2.Array:
-    """Any float64/float32/int32/int64/uint8/bool array -> hetslam.Array (others are refused)."""
-    arr = np.asarray(a)
+def wire_dtype_of(arr: np.ndarray) -> tuple[int, np.dtype]:
+    """-> (wire code, little-endian numpy dtype) of an array's dtype; MalformedMessageError if none."""
     code = _CODES_BY_KIND.get((arr.dtype.kind, arr.dtype.itemsize))
     if code is None:
         raise MalformedMessageError(f"array of dtype {arr.dtype} has no wire form (float64, float32, int32, int64, uint8, bool)")
+    return code, _DTYPES[code]
+
+
+def array_to_proto(a: np.ndarray, out: common_pb2.Array | None = None, sink=None) -> common_pb2.Array:
+    """Any float64/float32/int32/int64/uint8/bool array -> hetslam.Array (others are refused).
+    With a packed.ArraySink the bytes go to the sink and the Array gets their offset."""
     msg = common_pb2.Array() if out is None else out
+    if sink is not None:
+        sink.put(a, msg)
+        return msg
+    arr = np.asarray(a)
+    code, _ = wire_dtype_of(arr)
     msg.dtype = code
     msg.shape[:] = arr.shape
     msg.data = np.ascontiguousarray(arr, dtype=_DTYPES[code]).tobytes()
@@ -41,12 +54,20 @@ def array_from_proto(
     name: str,
     dtype: str | np.dtype | None = None,
     shape: tuple[int | None, ...] | None = None,
+    source=None,
 ) -> np.ndarray:
     """hetslam.Array -> a writable numpy array, checked against an expected dtype and shape.
 
     `shape` may hold None for a free dimension, e.g. (None, 2). Every mismatch is a
-    MalformedMessageError naming the field `name`.
+    MalformedMessageError naming the field `name`. With a packed.ArraySource, an Array that has an
+    offset is a view of the payload (writable when the source is), one with inline data is copied.
     """
+    if source is not None and msg.HasField("offset"):
+        if msg.data:
+            raise MalformedMessageError(f"{name}: has both inline data and a packed offset")
+        arr = source.view(msg, name)
+        _check_expected(arr, name, dtype, shape)
+        return arr if dtype is None or arr.dtype == dtype else arr.astype(dtype)
     wire_dtype = _DTYPES.get(msg.dtype)
     if wire_dtype is None:
         raise MalformedMessageError(f"{name}: dtype code {msg.dtype} is unspecified or unknown")
@@ -58,14 +79,22 @@ def array_from_proto(
         raise MalformedMessageError(
             f"{name}: {len(msg.data)} bytes of data for shape {dims} {wire_dtype.name} ({n * wire_dtype.itemsize} expected)"
         )
-    if shape is not None:
-        if len(dims) != len(shape) or any(want is not None and want != got for want, got in zip(shape, dims)):
-            want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
-            raise MalformedMessageError(f"{name}: shape {dims}, expected {want}")
-    arr = np.frombuffer(msg.data, dtype=wire_dtype).reshape(dims).copy()
+    arr = np.frombuffer(msg.data, dtype=wire_dtype).reshape(dims)
+    _check_expected(arr, name, None, shape)
+    arr = arr.copy()
     if dtype is not None:
         arr = arr.astype(np.dtype(dtype), copy=False)
     return arr
+
+
+def _check_expected(arr: np.ndarray, name: str, dtype, shape) -> None:
+    if dtype is not None and np.dtype(dtype).kind != arr.dtype.kind:
+        raise MalformedMessageError(f"{name}: dtype {arr.dtype.name}, expected {np.dtype(dtype).name}")
+    if shape is not None:
+        dims = arr.shape
+        if len(dims) != len(shape) or any(want is not None and want != got for want, got in zip(shape, dims)):
+            want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+            raise MalformedMessageError(f"{name}: shape {dims}, expected {want}")
 
 
 def optional_array(parent, field: str, name: str, **expect) -> np.ndarray | None:

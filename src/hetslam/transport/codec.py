@@ -33,6 +33,11 @@ def encoding_of(msg_type: type[Message]) -> str:
     return f"{PROTOBUF_MIME};{schema_of(msg_type)}"
 
 
+def encoding_of_version(msg_type: type[Message], version: int) -> str:
+    """The encoding of a message type at a given version (packed AccelJob: 'hetslam.AccelJob/v2')."""
+    return f"{PROTOBUF_MIME};{msg_type.DESCRIPTOR.full_name}/v{version}"
+
+
 def zenoh_encoding(msg_type: type[Message]):
     """The same as a zenoh.Encoding (zenoh is imported only here, so codecs work without it)."""
     import zenoh
@@ -71,14 +76,7 @@ def decode(payload, encoding, expected: type[Message]) -> Message:
     """
     want_name = expected.DESCRIPTOR.full_name
     want_version = schema_version(expected)
-    mime, name, version = parse_encoding(encoding)
-    if mime != PROTOBUF_MIME:
-        raise WrongSchemaError(f"expected {want_name}/v{want_version} as {PROTOBUF_MIME}, got encoding {str(encoding)!r}")
-    if name != want_name:
-        raise WrongSchemaError(f"expected message {want_name}, got {name or 'no schema name'} (encoding {str(encoding)!r})")
-    if version != want_version:
-        got = "no version" if version is None else f"v{version}"
-        raise WrongVersionError(f"{want_name}: schema {got}, this build speaks v{want_version}")
+    check_encoding(encoding, expected, want_version)
     data = _as_bytes(payload)
     msg = expected()
     try:
@@ -86,6 +84,29 @@ def decode(payload, encoding, expected: type[Message]) -> Message:
     except (DecodeError, ValueError, RuntimeError) as exc:  # RuntimeError: upb's recursion limit
         raise MalformedMessageError(f"{want_name}/v{want_version}: {len(data)} bytes do not parse ({exc})") from None
     return msg
+
+
+def check_encoding(encoding, expected: type[Message], *versions: int) -> int:
+    """The encoding names `expected` at one of `versions` -> that version; else WrongSchemaError
+    (not protobuf, another type) or WrongVersionError."""
+    want_name = expected.DESCRIPTOR.full_name
+    mime, name, version = parse_encoding(encoding)
+    speaks = " or ".join(f"v{v}" for v in versions)
+    if mime != PROTOBUF_MIME:
+        raise WrongSchemaError(f"expected {want_name}/{speaks} as {PROTOBUF_MIME}, got encoding {str(encoding)!r}")
+    if name != want_name:
+        raise WrongSchemaError(f"expected message {want_name}, got {name or 'no schema name'} (encoding {str(encoding)!r})")
+    if version not in versions:
+        got = "no version" if version is None else f"v{version}"
+        raise WrongVersionError(f"{want_name}: schema {got}, this build speaks {speaks}")
+    return version
+
+
+def payload_bytes(payload) -> bytes | bytearray:
+    """A payload's bytes: bytes and bytearray as they are (no copy), zenoh.ZBytes copied out once."""
+    if isinstance(payload, (bytes, bytearray)):
+        return payload
+    return _as_bytes(payload)
 
 
 def decode_one_of(payload, encoding, expected: tuple[type[Message], ...]) -> Message:

@@ -19,7 +19,7 @@ from hetslam.transport.errors import BadKeyError
 
 ROOT = "hetslam"
 RUN_STREAMS = ("frames", "keyframes", "map", "poses", "status")
-OPS = ("normalize", "ransac_hf")
+OPS = ("normalize", "ransac_hf", "orb_extract")
 
 # A chunk is a non-empty key segment without Zenoh's wildcard/verbatim characters or separators.
 _SEGMENT_RE = re.compile(r"^[A-Za-z0-9_.\-:+=@]+$")

@@ -13,6 +13,12 @@ Failure: zero replies (the worker died mid-job or is not routable yet), a Zenoh 
 retryable error reply (BUSY, INTERNAL, SHUTTING_DOWN, WRONG_VERSION) -> the next worker, up to
 max_attempts; with no worker left the job runs in-process (numpy) unless fallback is off.
 A BAD_JOB reply raises AccelJobError at once: every worker validates the same way.
+
+The path of a job (docs/protocol.md, "Accelerator jobs"): the job is packed once (AccelJob v2, its
+arrays copied once into one buffer; a KITTI frame's 450 kB go through Zenoh's shared memory on one
+host), sent with consolidation NONE so the reply is handed over the moment it arrives (Zenoh's
+default holds replies until the query's final message), and its result arrays are views of one
+copy of the reply. A v1-only worker answers WRONG_VERSION: the next worker is tried.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ import itertools
 import logging
 import threading
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 from hetslam.accel import AccelJobError
 from hetslam.transport import accel_messages as am
@@ -57,6 +63,13 @@ class _Worker:
     worker_id: str
     devices: dict  # slug -> backend
     load: WorkerLoad
+    job_keys: dict = field(default_factory=dict)  # op -> its job key, made once
+
+    def job_key(self, op: str) -> str:
+        key = self.job_keys.get(op)
+        if key is None:
+            key = self.job_keys[op] = keys.job(self.worker_id, op)
+        return key
 
     def device_types(self) -> set[str]:
         return {slug.rstrip("0123456789") for slug in self.devices}
@@ -95,8 +108,9 @@ class WorkerPool:
         self.retries = 0
         self._ids = itertools.count()
         self._closed = False
-        self._sub = session.liveliness().declare_subscriber(keys.WORKER_TOKENS, self._on_token, history=True)
         self._zenoh = zenoh
+        self._no_consolidation = zenoh.ConsolidationMode.NONE
+        self._sub = session.liveliness().declare_subscriber(keys.WORKER_TOKENS, self._on_token, history=True)
 
     # -- discovery ----------------------------------------------------------------------------
     def _on_token(self, sample) -> None:
@@ -153,7 +167,7 @@ class WorkerPool:
             return best
 
     def run_job(self, job, backend: str | None = None, device: str | None = None):
-        """Run a NormalizeJob or RansacJob on one worker; -> NormalizeResult | RansacResult.
+        """Run a NormalizeJob, RansacJob or OrbJob on one worker; -> NormalizeResult | RansacResult | OrbResult.
 
         backend / device: preferences passed to the worker ("cpu" | "gpu" | "fpga" may be given as
         device to pick a device type); they never exclude a worker.
@@ -164,8 +178,7 @@ class WorkerPool:
         job_id = f"{id(self):x}-{next(self._ids)}"
         device_type = device if device in ("cpu", "gpu", "fpga") else self.device_type
         want_backend = backend or self.backend
-        msg = am.job_to_proto(job, job_id=job_id, device_type=device_type, backend=want_backend)
-        payload, encoding = codec.encode(msg)
+        payload, encoding = am.pack_job(job, job_id=job_id, device_type=device_type, backend=want_backend)
         tried: set[str] = set()
         for attempt in range(self.max_attempts):
             w = self._choose(tried, device_type, want_backend)
@@ -193,12 +206,13 @@ class WorkerPool:
         t0 = time.perf_counter()
         outcome = "lost"
         try:
-            replies = self._session.get(keys.job(w.worker_id, op), payload=payload, encoding=encoding, timeout=self.timeout_s)
+            replies = self._session.get(w.job_key(op), payload=payload, encoding=encoding, timeout=self.timeout_s,
+                                        consolidation=self._no_consolidation)  # fmt: skip
             for reply in replies:
-                if reply.ok is not None:
+                ok = reply.ok
+                if ok is not None:
                     try:
-                        res_msg = codec.decode(reply.ok.payload, reply.ok.encoding, accel_pb2.AccelResult)
-                        result = am.result_from_proto(res_msg)
+                        _, result = am.unpack_result(ok.payload, ok.encoding)
                     except WireError as exc:
                         log.warning("worker %s sent an undecodable result for %s: %s", w.worker_id, job_id, exc)
                         outcome = "error"

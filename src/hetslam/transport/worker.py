@@ -1,8 +1,14 @@
-"""The accelerator worker: a stateless process that serves normalize / ransac_hf jobs over Zenoh.
+"""The accelerator worker: a stateless process that serves normalize / ransac_hf / orb_extract jobs
+over Zenoh.
 
 Start-up order (FACTS.md): queryables first (jobs per op, capabilities), then one liveliness token
 per device — a pool that sees a token can send at once. Zenoh runs query callbacks one at a time,
-so the callback only decodes and admits a job; a bounded thread pool runs it and replies.
+on its network thread here, so the callback only admits a job; a bounded thread pool decodes, runs
+it and replies.
+A job comes packed (AccelJob v2: its arrays are read as views of the payload, no copy) or plain
+(v1, older pools) and is answered in the same version. The reply goes out, then the query is ended
+at once (its final message), and only then are counters and logs updated: the pool's get returns
+on the reply, and nothing after it is on the job's path.
 Stop (SIGTERM): tokens go first (pools stop routing here), in-flight jobs finish and reply, then
 the queryables and the session close.
 
@@ -51,6 +57,10 @@ class WorkerConfig(BaseModel):
     log_level: str = "INFO"
 
 
+class _WrongOp(Exception):
+    code = "WRONG_OP"
+
+
 @dataclass
 class ServedDevice:
     caps: object  # hetslam.accel.DeviceCapabilities
@@ -66,6 +76,7 @@ class JobCounters:
     rejected_busy: int = 0
     served_by_op: dict = field(default_factory=dict)
     failed_by_code: dict = field(default_factory=dict)
+    served_shm: int = 0  # jobs whose payload came in Zenoh shared memory
 
 
 def discover_devices(backends: list[str], names: list[str]) -> list[ServedDevice]:
@@ -104,6 +115,7 @@ class AccelWorker:
         self.log = logger or logging.getLogger("hetslam.accel-worker")
         self.devices = discover_devices(config.backends, config.devices)
         self.ops = sorted({op for d in self.devices for op in d.caps.jobs} & set(keys.OPS))
+        self._op_of_key = {keys.job(self.worker_id, op): op for op in self.ops}
         self.started_at = time.time()
         self.status = "starting"
         self._counters = JobCounters()
@@ -115,9 +127,15 @@ class AccelWorker:
 
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
+        from zenoh.handlers import Callback
+
         self._session = open_session(self.config.mode, self.config.connect, self.config.listen)
+        # Job callbacks run directly on Zenoh's network thread (indirect=False; zenoh-python's default
+        # hands each query to a Python thread of its own first): _on_job only counts and submits, so
+        # the job reaches an executor thread with one thread hand-off instead of two.
         for op in self.ops:
-            self._queryables.append(self._session.declare_queryable(keys.job(self.worker_id, op), self._on_job))
+            on_job = Callback(self._on_job, indirect=False)
+            self._queryables.append(self._session.declare_queryable(keys.job(self.worker_id, op), on_job))
         self._queryables.append(self._session.declare_queryable(keys.caps(self.worker_id), self._on_caps))
         # tokens after the queryables: a token means "you can send jobs here now"
         for d in self.devices:
@@ -151,7 +169,7 @@ class AccelWorker:
             return {
                 "served": c.served, "failed": c.failed, "in_flight": c.in_flight, "rejected_busy": c.rejected_busy,
                 "mean_job_ms": c.total_ms / c.served if c.served else 0.0,
-                "served_by_op": dict(c.served_by_op), "failed_by_code": dict(c.failed_by_code),
+                "served_by_op": dict(c.served_by_op), "failed_by_code": dict(c.failed_by_code), "served_shm": c.served_shm,
             }  # fmt: skip
 
     def capabilities(self) -> accel_pb2.WorkerCapabilities:
@@ -162,11 +180,15 @@ class AccelWorker:
             status=self.status,
             stats=accel_pb2.WorkerStats(served=s["served"], failed=s["failed"], mean_job_ms=s["mean_job_ms"],
                                         in_flight=s["in_flight"], rejected_busy=s["rejected_busy"],
-                                        served_by_op=s["served_by_op"], failed_by_code=s["failed_by_code"]),
+                                        served_by_op=s["served_by_op"], failed_by_code=s["failed_by_code"],
+                                        served_shm=s["served_shm"]),
         )  # fmt: skip
         msg.devices.extend(am.device_to_proto(d.caps, d.slug) for d in self.devices)
-        for t in (accel_pb2.AccelJob, accel_pb2.AccelResult, accel_pb2.AccelError, accel_pb2.WorkerCapabilities):
+        for t in (accel_pb2.AccelError, accel_pb2.WorkerCapabilities):
             msg.schemas[t.DESCRIPTOR.name] = codec.schema_of(t)
+        for t in (accel_pb2.AccelJob, accel_pb2.AccelResult):  # packed first (what it prefers), then plain
+            name = t.DESCRIPTOR.full_name
+            msg.schemas[t.DESCRIPTOR.name] = f"{name}/v{am.PACKED_VERSION} {name}/v{am.PLAIN_VERSION}"
         return msg
 
     # -- queries ------------------------------------------------------------------------------
@@ -184,21 +206,10 @@ class AccelWorker:
         query.reply_err(payload, encoding=encoding)
 
     def _on_job(self, query) -> None:
-        """Runs on Zenoh's callback thread: decode, check, admit; never compute here."""
-        job_id = ""
-        try:
-            _, op = keys.parse_job_key(query.key_expr)
-            msg = codec.decode(query.payload, query.encoding, accel_pb2.AccelJob)
-            job_id = msg.job_id
-            if am.job_op(msg) != op:
-                self._fail(query, "WRONG_OP", f"job is {am.job_op(msg)} but was sent to the {op} key", job_id)
-                return
-            job = am.job_from_proto(msg)
-        except WireError as exc:
-            self._fail(query, exc.code, str(exc), job_id)
-            return
+        """Runs on Zenoh's network thread (a direct callback, see start()): admit and hand over, no
+        decoding; a job that is not admitted is decoded here only to name its job id in the error."""
         if self.status != "serving":
-            self._fail(query, "SHUTTING_DOWN", f"worker {self.worker_id} is {self.status}", job_id)
+            self._reject(query, "SHUTTING_DOWN", f"worker {self.worker_id} is {self.status}")
             return
         with self._lock:
             admitted = self._counters.in_flight < self.config.queue_limit
@@ -207,28 +218,57 @@ class AccelWorker:
             else:
                 self._counters.rejected_busy += 1
         if not admitted:
-            self._fail(query, "BUSY", f"worker {self.worker_id} has {self.config.queue_limit} jobs in flight", job_id)
+            self._reject(query, "BUSY", f"worker {self.worker_id} has {self.config.queue_limit} jobs in flight")
             return
         try:
-            self._executor.submit(self._run, query, job_id, op, job, msg.device_type, msg.backend)
+            self._executor.submit(self._serve, query)
         except RuntimeError:  # executor shut down between the status check and here
             with self._lock:
                 self._counters.in_flight -= 1
-            self._fail(query, "SHUTTING_DOWN", f"worker {self.worker_id} is stopping", job_id)
+            self._reject(query, "SHUTTING_DOWN", f"worker {self.worker_id} is stopping")
 
-    def pick_device(self, device_type: str = "", backend: str = "") -> ServedDevice:
-        """The first device matching both preferences, else one matching either, else the first."""
+    def _reject(self, query, code: str, message: str) -> None:
+        try:
+            job_id = am.unpack_job(query.payload, query.encoding)[0].job_id
+        except WireError:
+            job_id = ""
+        self._fail(query, code, message, job_id)
+
+    def _serve(self, query) -> None:
+        """On an executor thread: decode and check the job, then run it (its in_flight is counted)."""
+        job_id = ""
+        try:
+            key = str(query.key_expr)
+            op = self._op_of_key.get(key) or keys.parse_job_key(key)[1]
+            payload = query.payload
+            msg, job, version = am.unpack_job(payload, query.encoding)
+            job_id = msg.job_id
+            if am.job_op(msg) != op:
+                raise _WrongOp(f"job is {am.job_op(msg)} but was sent to the {op} key")
+        except (WireError, _WrongOp) as exc:
+            with self._lock:
+                self._counters.in_flight -= 1
+            self._fail(query, getattr(exc, "code", "WRONG_OP"), str(exc), job_id)
+            query.drop()
+            return
+        self._run(query, job_id, op, job, msg.device_type, msg.backend, version, _in_shared_memory(payload))
+
+    def pick_device(self, device_type: str = "", backend: str = "", op: str = "") -> ServedDevice:
+        """Among the devices that serve `op` (all when op is ""): the first matching both
+        preferences, else one matching either, else the first."""
+        serving = [d for d in self.devices if not op or op in d.caps.jobs] or self.devices
         for want in ((device_type, backend), (device_type, ""), ("", backend)):
-            for d in self.devices:
+            for d in serving:
                 if (not want[0] or d.caps.type == want[0]) and (not want[1] or d.caps.backend == want[1]):
                     return d
-        return self.devices[0]
+        return serving[0]
 
-    def _run(self, query, job_id: str, op: str, job, device_type: str, backend: str) -> None:
+    def _run(self, query, job_id: str, op: str, job, device_type: str, backend: str, version: int, shm: bool) -> None:
         from hetslam.accel import AccelJobError, run_job
 
+        dropped = False
         try:
-            dev = self.pick_device(device_type, backend)
+            dev = self.pick_device(device_type, backend, op)
             t0 = time.perf_counter()
             try:
                 result = run_job(job, backend=dev.caps.backend, device=dev.caps.name)
@@ -240,23 +280,36 @@ class AccelWorker:
                 self._fail(query, "INTERNAL", f"{dev.caps.backend}:{dev.caps.name} failed: {type(exc).__name__}: {exc}", job_id)
                 return
             ms = (time.perf_counter() - t0) * 1e3
-            payload, encoding = codec.encode(am.result_to_proto(result, job_id, self.worker_id, f"{dev.caps.backend}:{dev.caps.name}", ms))
+            payload, encoding = am.pack_result(result, job_id, self.worker_id, f"{dev.caps.backend}:{dev.caps.name}", ms, version)
             query.reply(query.key_expr, payload, encoding=encoding)
+            query.drop()  # ends the query now: its final message follows the reply, before any bookkeeping
+            dropped = True
             with self._lock:
                 c = self._counters
                 c.served += 1
                 c.total_ms += ms
                 c.served_by_op[op] = c.served_by_op.get(op, 0) + 1
+                c.served_shm += shm
             log_event(self.log, "job served", logging.DEBUG, job_id=job_id, op=op, device=dev.slug, ms=round(ms, 3))
         finally:
             with self._lock:
                 self._counters.in_flight -= 1
-            query.drop()  # ends the query: the sender's get returns now, not at its timeout
+            if not dropped:
+                query.drop()  # ends the query: the sender's get returns now, not at its timeout
+
+
+def _in_shared_memory(payload) -> bool:
+    """Whether a payload came in Zenoh shared memory (same host, SHM enabled on every hop)."""
+    as_shm = getattr(payload, "as_shm", None)  # zenoh's unstable API: absent -> we cannot tell
+    try:
+        return as_shm is not None and as_shm() is not None
+    except Exception:  # noqa: BLE001 - an unstable API failing must not fail the job
+        return False
 
 
 # -- process entry -----------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="accel-worker", description="hetslam accelerator worker (normalize, ransac_hf over Zenoh)")
+    p = argparse.ArgumentParser(prog="accel-worker", description="hetslam accelerator worker (normalize, ransac_hf, orb_extract over Zenoh)")
     p.add_argument("--config", help="YAML config file (overridden by HETSLAM_WORKER_* env, overridden by these flags)")
     p.add_argument("--worker-id")
     p.add_argument("--mode", choices=["client", "peer"])

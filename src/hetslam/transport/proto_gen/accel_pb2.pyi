@@ -32,19 +32,37 @@ class RansacJob(_message.Message):
     seed: int
     def __init__(self, x1: _Optional[_Union[_common_pb2.Array, _Mapping]] = ..., x2: _Optional[_Union[_common_pb2.Array, _Mapping]] = ..., iterations: _Optional[int] = ..., sigma: _Optional[float] = ..., sample_sets: _Optional[_Union[_common_pb2.Array, _Mapping]] = ..., seed: _Optional[int] = ...) -> None: ...
 
+class OrbJob(_message.Message):
+    __slots__ = ("image", "n_features", "scale_factor", "n_levels", "ini_th_fast", "min_th_fast")
+    IMAGE_FIELD_NUMBER: _ClassVar[int]
+    N_FEATURES_FIELD_NUMBER: _ClassVar[int]
+    SCALE_FACTOR_FIELD_NUMBER: _ClassVar[int]
+    N_LEVELS_FIELD_NUMBER: _ClassVar[int]
+    INI_TH_FAST_FIELD_NUMBER: _ClassVar[int]
+    MIN_TH_FAST_FIELD_NUMBER: _ClassVar[int]
+    image: _common_pb2.Array
+    n_features: int
+    scale_factor: float
+    n_levels: int
+    ini_th_fast: int
+    min_th_fast: int
+    def __init__(self, image: _Optional[_Union[_common_pb2.Array, _Mapping]] = ..., n_features: _Optional[int] = ..., scale_factor: _Optional[float] = ..., n_levels: _Optional[int] = ..., ini_th_fast: _Optional[int] = ..., min_th_fast: _Optional[int] = ...) -> None: ...
+
 class AccelJob(_message.Message):
-    __slots__ = ("job_id", "normalize", "ransac_hf", "device_type", "backend")
+    __slots__ = ("job_id", "normalize", "ransac_hf", "orb_extract", "device_type", "backend")
     JOB_ID_FIELD_NUMBER: _ClassVar[int]
     NORMALIZE_FIELD_NUMBER: _ClassVar[int]
     RANSAC_HF_FIELD_NUMBER: _ClassVar[int]
+    ORB_EXTRACT_FIELD_NUMBER: _ClassVar[int]
     DEVICE_TYPE_FIELD_NUMBER: _ClassVar[int]
     BACKEND_FIELD_NUMBER: _ClassVar[int]
     job_id: str
     normalize: NormalizeJob
     ransac_hf: RansacJob
+    orb_extract: OrbJob
     device_type: str
     backend: str
-    def __init__(self, job_id: _Optional[str] = ..., normalize: _Optional[_Union[NormalizeJob, _Mapping]] = ..., ransac_hf: _Optional[_Union[RansacJob, _Mapping]] = ..., device_type: _Optional[str] = ..., backend: _Optional[str] = ...) -> None: ...
+    def __init__(self, job_id: _Optional[str] = ..., normalize: _Optional[_Union[NormalizeJob, _Mapping]] = ..., ransac_hf: _Optional[_Union[RansacJob, _Mapping]] = ..., orb_extract: _Optional[_Union[OrbJob, _Mapping]] = ..., device_type: _Optional[str] = ..., backend: _Optional[str] = ...) -> None: ...
 
 class NormalizeResult(_message.Message):
     __slots__ = ("points1n", "points2n", "T1", "T2")
@@ -92,8 +110,24 @@ class RansacResult(_message.Message):
     sample_sets: _common_pb2.Array
     def __init__(self, H21: _Optional[_Union[_common_pb2.Array, _Mapping]] = ..., score_h: _Optional[float] = ..., inliers_h: _Optional[_Union[_common_pb2.Array, _Mapping]] = ..., best_iter_h: _Optional[int] = ..., scores_h: _Optional[_Union[_common_pb2.Array, _Mapping]] = ..., counts_h: _Optional[_Union[_common_pb2.Array, _Mapping]] = ..., F21: _Optional[_Union[_common_pb2.Array, _Mapping]] = ..., score_f: _Optional[float] = ..., inliers_f: _Optional[_Union[_common_pb2.Array, _Mapping]] = ..., best_iter_f: _Optional[int] = ..., scores_f: _Optional[_Union[_common_pb2.Array, _Mapping]] = ..., counts_f: _Optional[_Union[_common_pb2.Array, _Mapping]] = ..., rh: _Optional[float] = ..., model: _Optional[str] = ..., sample_sets: _Optional[_Union[_common_pb2.Array, _Mapping]] = ...) -> None: ...
 
+class OrbResult(_message.Message):
+    __slots__ = ("uv", "octave", "angle", "response", "size", "desc")
+    UV_FIELD_NUMBER: _ClassVar[int]
+    OCTAVE_FIELD_NUMBER: _ClassVar[int]
+    ANGLE_FIELD_NUMBER: _ClassVar[int]
+    RESPONSE_FIELD_NUMBER: _ClassVar[int]
+    SIZE_FIELD_NUMBER: _ClassVar[int]
+    DESC_FIELD_NUMBER: _ClassVar[int]
+    uv: _common_pb2.Array
+    octave: _common_pb2.Array
+    angle: _common_pb2.Array
+    response: _common_pb2.Array
+    size: _common_pb2.Array
+    desc: _common_pb2.Array
+    def __init__(self, uv: _Optional[_Union[_common_pb2.Array, _Mapping]] = ..., octave: _Optional[_Union[_common_pb2.Array, _Mapping]] = ..., angle: _Optional[_Union[_common_pb2.Array, _Mapping]] = ..., response: _Optional[_Union[_common_pb2.Array, _Mapping]] = ..., size: _Optional[_Union[_common_pb2.Array, _Mapping]] = ..., desc: _Optional[_Union[_common_pb2.Array, _Mapping]] = ...) -> None: ...
+
 class AccelResult(_message.Message):
-    __slots__ = ("job_id", "worker_id", "backend", "device", "compute_ms", "kernel_ms", "normalize", "ransac_hf")
+    __slots__ = ("job_id", "worker_id", "backend", "device", "compute_ms", "kernel_ms", "normalize", "ransac_hf", "orb_extract")
     JOB_ID_FIELD_NUMBER: _ClassVar[int]
     WORKER_ID_FIELD_NUMBER: _ClassVar[int]
     BACKEND_FIELD_NUMBER: _ClassVar[int]
@@ -102,6 +136,7 @@ class AccelResult(_message.Message):
     KERNEL_MS_FIELD_NUMBER: _ClassVar[int]
     NORMALIZE_FIELD_NUMBER: _ClassVar[int]
     RANSAC_HF_FIELD_NUMBER: _ClassVar[int]
+    ORB_EXTRACT_FIELD_NUMBER: _ClassVar[int]
     job_id: str
     worker_id: str
     backend: str
@@ -110,7 +145,8 @@ class AccelResult(_message.Message):
     kernel_ms: float
     normalize: NormalizeResult
     ransac_hf: RansacResult
-    def __init__(self, job_id: _Optional[str] = ..., worker_id: _Optional[str] = ..., backend: _Optional[str] = ..., device: _Optional[str] = ..., compute_ms: _Optional[float] = ..., kernel_ms: _Optional[float] = ..., normalize: _Optional[_Union[NormalizeResult, _Mapping]] = ..., ransac_hf: _Optional[_Union[RansacResult, _Mapping]] = ...) -> None: ...
+    orb_extract: OrbResult
+    def __init__(self, job_id: _Optional[str] = ..., worker_id: _Optional[str] = ..., backend: _Optional[str] = ..., device: _Optional[str] = ..., compute_ms: _Optional[float] = ..., kernel_ms: _Optional[float] = ..., normalize: _Optional[_Union[NormalizeResult, _Mapping]] = ..., ransac_hf: _Optional[_Union[RansacResult, _Mapping]] = ..., orb_extract: _Optional[_Union[OrbResult, _Mapping]] = ...) -> None: ...
 
 class AccelError(_message.Message):
     __slots__ = ("code", "message", "job_id", "worker_id")
@@ -173,7 +209,7 @@ class Device(_message.Message):
     def __init__(self, backend: _Optional[str] = ..., name: _Optional[str] = ..., type: _Optional[str] = ..., slug: _Optional[str] = ..., vendor: _Optional[str] = ..., compute_units: _Optional[int] = ..., global_mem_bytes: _Optional[int] = ..., local_mem_bytes: _Optional[int] = ..., max_work_group_size: _Optional[int] = ..., jobs: _Optional[_Iterable[str]] = ..., kernel_variant: _Optional[str] = ..., platform: _Optional[str] = ..., driver: _Optional[str] = ...) -> None: ...
 
 class WorkerStats(_message.Message):
-    __slots__ = ("served", "failed", "mean_job_ms", "in_flight", "rejected_busy", "served_by_op", "failed_by_code")
+    __slots__ = ("served", "failed", "mean_job_ms", "in_flight", "rejected_busy", "served_by_op", "failed_by_code", "served_shm")
     class ServedByOpEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -195,6 +231,7 @@ class WorkerStats(_message.Message):
     REJECTED_BUSY_FIELD_NUMBER: _ClassVar[int]
     SERVED_BY_OP_FIELD_NUMBER: _ClassVar[int]
     FAILED_BY_CODE_FIELD_NUMBER: _ClassVar[int]
+    SERVED_SHM_FIELD_NUMBER: _ClassVar[int]
     served: int
     failed: int
     mean_job_ms: float
@@ -202,7 +239,8 @@ class WorkerStats(_message.Message):
     rejected_busy: int
     served_by_op: _containers.ScalarMap[str, int]
     failed_by_code: _containers.ScalarMap[str, int]
-    def __init__(self, served: _Optional[int] = ..., failed: _Optional[int] = ..., mean_job_ms: _Optional[float] = ..., in_flight: _Optional[int] = ..., rejected_busy: _Optional[int] = ..., served_by_op: _Optional[_Mapping[str, int]] = ..., failed_by_code: _Optional[_Mapping[str, int]] = ...) -> None: ...
+    served_shm: int
+    def __init__(self, served: _Optional[int] = ..., failed: _Optional[int] = ..., mean_job_ms: _Optional[float] = ..., in_flight: _Optional[int] = ..., rejected_busy: _Optional[int] = ..., served_by_op: _Optional[_Mapping[str, int]] = ..., failed_by_code: _Optional[_Mapping[str, int]] = ..., served_shm: _Optional[int] = ...) -> None: ...
 
 class WorkerCapabilities(_message.Message):
     __slots__ = ("worker_id", "host", "pid", "devices", "ops", "concurrency", "queue_limit", "stats", "started_at", "status", "schemas")

@@ -24,7 +24,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x14hetslam/common.proto\x12\x07hetslam\"\xae\x01\n\x05\x41rray\x12#\n\x05\x64type\x18\x01 \x01(\x0e\x32\x14.hetslam.Array.DType\x12\r\n\x05shape\x18\x02 \x03(\x04\x12\x0c\n\x04\x64\x61ta\x18\x03 \x01(\x0c\"c\n\x05\x44Type\x12\x15\n\x11\x44TYPE_UNSPECIFIED\x10\x00\x12\x0b\n\x07\x46LOAT64\x10\x01\x12\x0b\n\x07\x46LOAT32\x10\x02\x12\t\n\x05INT32\x10\x03\x12\t\n\x05INT64\x10\x04\x12\t\n\x05UINT8\x10\x05\x12\x08\n\x04\x42OOL\x10\x06\"\x14\n\x07Matrix4\x12\t\n\x01m\x18\x01 \x03(\x01\"e\n\x0fQuatTranslation\x12\n\n\x02qx\x18\x01 \x01(\x01\x12\n\n\x02qy\x18\x02 \x01(\x01\x12\n\n\x02qz\x18\x03 \x01(\x01\x12\n\n\x02qw\x18\x04 \x01(\x01\x12\n\n\x02tx\x18\x05 \x01(\x01\x12\n\n\x02ty\x18\x06 \x01(\x01\x12\n\n\x02tz\x18\x07 \x01(\x01\"a\n\tTransform\x12\"\n\x06matrix\x18\x01 \x01(\x0b\x32\x10.hetslam.Matrix4H\x00\x12(\n\x04quat\x18\x02 \x01(\x0b\x32\x18.hetslam.QuatTranslationH\x00\x42\x06\n\x04\x66ormb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x14hetslam/common.proto\x12\x07hetslam\"\xce\x01\n\x05\x41rray\x12#\n\x05\x64type\x18\x01 \x01(\x0e\x32\x14.hetslam.Array.DType\x12\r\n\x05shape\x18\x02 \x03(\x04\x12\x0c\n\x04\x64\x61ta\x18\x03 \x01(\x0c\x12\x13\n\x06offset\x18\x04 \x01(\x04H\x00\x88\x01\x01\"c\n\x05\x44Type\x12\x15\n\x11\x44TYPE_UNSPECIFIED\x10\x00\x12\x0b\n\x07\x46LOAT64\x10\x01\x12\x0b\n\x07\x46LOAT32\x10\x02\x12\t\n\x05INT32\x10\x03\x12\t\n\x05INT64\x10\x04\x12\t\n\x05UINT8\x10\x05\x12\x08\n\x04\x42OOL\x10\x06\x42\t\n\x07_offset\"5\n\x06Packed\x12\x0e\n\x06header\x18\x01 \x01(\x0c\x12\x0e\n\x06\x61rrays\x18\x02 \x01(\x0c\x12\x0b\n\x03pad\x18\x03 \x01(\x0c\"\x14\n\x07Matrix4\x12\t\n\x01m\x18\x01 \x03(\x01\"e\n\x0fQuatTranslation\x12\n\n\x02qx\x18\x01 \x01(\x01\x12\n\n\x02qy\x18\x02 \x01(\x01\x12\n\n\x02qz\x18\x03 \x01(\x01\x12\n\n\x02qw\x18\x04 \x01(\x01\x12\n\n\x02tx\x18\x05 \x01(\x01\x12\n\n\x02ty\x18\x06 \x01(\x01\x12\n\n\x02tz\x18\x07 \x01(\x01\"a\n\tTransform\x12\"\n\x06matrix\x18\x01 \x01(\x0b\x32\x10.hetslam.Matrix4H\x00\x12(\n\x04quat\x18\x02 \x01(\x0b\x32\x18.hetslam.QuatTranslationH\x00\x42\x06\n\x04\x66ormb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -32,13 +32,15 @@ _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'hetslam.transport.proto_gen
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_ARRAY']._serialized_start=34
-  _globals['_ARRAY']._serialized_end=208
-  _globals['_ARRAY_DTYPE']._serialized_start=109
-  _globals['_ARRAY_DTYPE']._serialized_end=208
-  _globals['_MATRIX4']._serialized_start=210
-  _globals['_MATRIX4']._serialized_end=230
-  _globals['_QUATTRANSLATION']._serialized_start=232
-  _globals['_QUATTRANSLATION']._serialized_end=333
-  _globals['_TRANSFORM']._serialized_start=335
-  _globals['_TRANSFORM']._serialized_end=432
+  _globals['_ARRAY']._serialized_end=240
+  _globals['_ARRAY_DTYPE']._serialized_start=130
+  _globals['_ARRAY_DTYPE']._serialized_end=229
+  _globals['_PACKED']._serialized_start=242
+  _globals['_PACKED']._serialized_end=295
+  _globals['_MATRIX4']._serialized_start=297
+  _globals['_MATRIX4']._serialized_end=317
+  _globals['_QUATTRANSLATION']._serialized_start=319
+  _globals['_QUATTRANSLATION']._serialized_end=420
+  _globals['_TRANSFORM']._serialized_start=422
+  _globals['_TRANSFORM']._serialized_end=519
 # @@protoc_insertion_point(module_scope)

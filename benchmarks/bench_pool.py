@@ -1,37 +1,51 @@
-"""Job round trip through the worker pool (router + one worker process on loopback) against the
-same job in-process. Prints a table; never a timed test.
+"""Accel jobs through the worker pool (client -> router -> one worker, loopback) against the same
+job in-process, old code and new code side by side in one run, with a bare Zenoh round trip of the
+same payload sizes as the floor. Prints tables; never a timed test.
 
-    python benchmarks/bench_pool.py [--matches 2000] [--iterations 200] [--repeats 30] [--backend numpy]
+    python benchmarks/bench_pool.py [--backend opencl] [--old-rev 9380552] [--rounds 5] [--reps 15]
+
+Each code version gets its own router + worker + client driver (subprocesses, PYTHONPATH = that
+version's src/; the old one is `git archive` of --old-rev). Rounds alternate the versions and, in
+each, the ops; a driver runs every op as pairs (in-process job, pool job) so drift hits both alike.
+overhead = median over all pairs of (pool - in-process). The floor: a bare queryable that answers
+with as many bytes as the op's result, asked with as many bytes as the op's job, with no compute
+("bare") and after computing (a busy loop) as long as the job's in-process median ("bare+wait": the
+idle threads of all three processes go to sleep meanwhile, and waking them is part of any remote job). The yardstick,
+measured in every round: cv2.ORB_create(2000, 1.2, 8).detectAndCompute on the KITTI frame.
+orb_extract (new code only: the old tree has no such job) also runs with Zenoh's shared memory
+turned off on all three processes, and the bare round trip of its sizes with the frame written
+into an explicit zenoh.shm buffer, to show what shared memory gives a 1226x370 frame.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import socket
 import statistics
 import subprocess
 import sys
+import tarfile
+import tempfile
 import time
+from pathlib import Path
 
-import numpy as np
-
-from hetslam.accel import NormalizeJob, RansacJob, run_job
-from hetslam.accel.scenes import two_view_scene
-from hetslam.transport import accel_messages as am
-from hetslam.transport import codec
-from hetslam.transport.pool import WorkerPool
-from hetslam.transport.session import open_session
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_FRAME = "/work/shared/datasets/kitti07-000-159/rgb"
+SHM_OFF = '{transport: {shared_memory: {enabled: false}}}'
+OPS = ("normalize", "ransac_hf", "orb_extract")
 
 
+# -- helpers shared by every process -----------------------------------------------------------------
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
-def _wait_port(port: int, timeout_s: float = 20.0) -> None:
+def _wait_port(port: int, timeout_s: float = 30.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         try:
@@ -42,74 +56,328 @@ def _wait_port(port: int, timeout_s: float = 20.0) -> None:
     raise SystemExit(f"router did not listen on {port}")
 
 
-def _ms(fn) -> float:
-    t0 = time.perf_counter()
-    fn()
-    return (time.perf_counter() - t0) * 1e3
+def _frame_path(arg: str) -> Path:
+    p = Path(arg)
+    return sorted(p.glob("*.png"))[0] if p.is_dir() else p
 
 
-def _interleaved(fa, fb, repeats: int) -> tuple[list[float], list[float]]:
-    """Alternate a and b so a busy shared machine's drift hits both alike."""
-    fa(), fb()  # warm-up (the first message goes over TCP while the shared-memory pool is made, FACTS.md)
-    a, b = [], []
-    for _ in range(repeats):
-        a.append(_ms(fa))
-        b.append(_ms(fb))
-    return a, b
+def _jobs(frame: Path) -> dict:
+    """The benchmark's jobs, built the same way by every code version (old trees lack OrbJob)."""
+    import cv2
+
+    import hetslam.accel as accel
+    from hetslam.accel.scenes import two_view_scene
+
+    x1, x2, _ = two_view_scene(2000, outliers=0.2, seed=1)
+    jobs = {"normalize": accel.NormalizeJob(x1, x2), "ransac_hf": accel.RansacJob(x1, x2, iterations=200, sigma=1.0, seed=0)}
+    if hasattr(accel, "OrbJob"):
+        jobs["orb_extract"] = accel.OrbJob(cv2.imread(str(frame), cv2.IMREAD_GRAYSCALE))
+    return jobs
+
+
+def _ms(t0: int) -> float:
+    return (time.perf_counter_ns() - t0) / 1e6
+
+
+# -- driver: one client of one code version, commands on stdin, answers on stdout --------------------
+def driver(endpoint: str, backend: str, frame: Path) -> int:
+    from hetslam.accel import run_job
+    from hetslam.transport.pool import WorkerPool
+    from hetslam.transport.session import open_session
+
+    jobs = _jobs(frame)
+    session = open_session("client", [endpoint])
+    pool = WorkerPool(session, timeout_s=30.0, fallback=False)
+    if pool.wait_for_workers(1, 60.0) < 1:
+        raise SystemExit("worker did not come up")
+    served = set(pool.workers().get("bench", {}))
+    local_backend = {op: backend for op in jobs}
+    if "orb_extract" in jobs:
+        from hetslam.accel import list_devices
+
+        # in-process on the backend the worker runs it on: the first device that serves it
+        local_backend["orb_extract"] = next(d.backend for d in list_devices((backend, "numpy")) if "orb_extract" in d.jobs)
+    sizes = {}
+    if "orb_extract" in jobs:  # only the new code packs; its sizes are the bare floor's
+        from hetslam.transport import accel_messages as am
+
+        for op, job in jobs.items():
+            res = run_job(job, backend=local_backend[op])
+            sizes[op] = (len(am.pack_job(job, "bench-0")[0]), len(am.pack_result(res, "bench-0", "bench", "x", 1.0)[0]))
+    print(json.dumps({"ops": sorted(jobs), "sizes": sizes, "devices": sorted(served)}), flush=True)
+    for line in sys.stdin:
+        cmd = json.loads(line)
+        if cmd.get("quit"):
+            break
+        op, reps = cmd["op"], cmd["reps"]
+        job = jobs[op]
+        local, remote = [], []
+        run_job(job, backend=local_backend[op]), pool.run_job(job)  # warm-up
+        for _ in range(reps):
+            t0 = time.perf_counter_ns()
+            run_job(job, backend=local_backend[op])
+            local.append(_ms(t0))
+            t0 = time.perf_counter_ns()
+            pool.run_job(job)
+            remote.append(_ms(t0))
+        print(json.dumps({"local": local, "pool": remote}), flush=True)
+    pool.close()
+    session.close()
+    return 0
+
+
+# -- bare Zenoh: a queryable answering N bytes, and its client ----------------------------------------
+def bare_server(endpoint: str) -> int:
+    """Answers hetslam-bench/bare/<reply bytes>/<wait ms> with that many bytes after that wait,
+    from a second thread as the worker does."""
+    import queue
+    import threading
+
+    from hetslam.transport.session import open_session
+
+    session = open_session("client", [endpoint])
+    todo: queue.SimpleQueue = queue.SimpleQueue()
+
+    def serve() -> None:
+        replies: dict[int, bytes] = {}
+        while True:
+            query = todo.get()
+            _, _, n, wait_ms = str(query.key_expr).split("/")
+            if query.payload is not None:
+                query.payload.to_bytes()  # as a worker reads its job
+            if float(wait_ms) > 0:  # busy, as a computing worker is (a sleep would overshoot by its timer slack)
+                end = time.perf_counter() + float(wait_ms) / 1e3
+                while time.perf_counter() < end:
+                    pass
+            reply = replies.get(int(n)) or replies.setdefault(int(n), bytes(int(n)))
+            query.reply(query.key_expr, reply)
+            query.drop()
+
+    threading.Thread(target=serve, daemon=True).start()
+    q = session.declare_queryable("hetslam-bench/bare/*/*", todo.put)
+    token = session.liveliness().declare_token("hetslam-bench/bare-up")
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    stop.wait()
+    token.undeclare()
+    q.undeclare()
+    session.close()
+    return 0
+
+
+def bare_client(endpoint: str) -> int:
+    import zenoh
+    from zenoh import shm
+
+    from hetslam.transport.session import open_session
+
+    session = open_session("client", [endpoint])
+    deadline = time.monotonic() + 30
+    while not list(session.liveliness().get("hetslam-bench/bare-up", timeout=1.0)):
+        if time.monotonic() > deadline:
+            raise SystemExit("bare server did not come up")
+    provider = None
+    none = zenoh.ConsolidationMode.NONE
+    print(json.dumps({"ready": True}), flush=True)
+    for line in sys.stdin:
+        cmd = json.loads(line)
+        if cmd.get("quit"):
+            break
+        req, rep, wait_ms, reps = cmd["req"], cmd["rep"], cmd["wait_ms"], cmd["reps"]
+        data, key = bytes(req), f"hetslam-bench/bare/{rep}/{wait_ms:.3f}"
+        if cmd.get("explicit_shm") and provider is None:
+            provider = shm.ShmProvider.default_backend(64 << 20)
+        out = []
+        for i in range(reps + 1):
+            t0 = time.perf_counter_ns()
+            if cmd.get("explicit_shm"):
+                buf = provider.alloc(req, shm.BlockOn(shm.GarbageCollect()))
+                buf[:] = data  # the API takes bytes: one copy into the segment, as the transport's own
+                payload = zenoh.ZBytes(buf)
+            else:
+                payload = data
+            for reply in session.get(key, payload=payload, timeout=10.0, consolidation=none):
+                reply.ok.payload.to_bytes()
+                break
+            if i:  # the first is a warm-up
+                out.append(_ms(t0) - wait_ms)
+        print(json.dumps({"t": out}), flush=True)
+    session.close()
+    return 0
+
+
+# -- orchestration --------------------------------------------------------------------------------------
+class Topology:
+    """router + worker (+ bare server) + driver of one code version, all subprocesses."""
+
+    def __init__(self, name: str, src: Path, backend: str, frame: Path, zenoh_config: str | None, bare: bool):
+        self.name = name
+        self.env = dict(os.environ, PYTHONPATH=str(src))
+        if zenoh_config:
+            self.env["HETSLAM_ZENOH_CONFIG"] = zenoh_config
+        port = _free_port()
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        py, me = sys.executable, str(Path(__file__).resolve())
+        quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=self.env)
+        self.procs = [subprocess.Popen([py, "-m", "hetslam.transport.router", "--listen", self.endpoint], **quiet)]
+        _wait_port(port)
+        self.procs.append(subprocess.Popen([py, "-m", "hetslam.transport.worker", "--connect", self.endpoint, "--worker-id", "bench",
+                                            "--backends", f"{backend},numpy" if backend != "numpy" else "numpy"], **quiet))  # fmt: skip
+        pipes = dict(stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=self.env, text=True)
+        self.driver = subprocess.Popen([py, me, "--as", "driver", "--endpoint", self.endpoint, "--backend", backend,
+                                        "--frame", str(frame)], **pipes)  # fmt: skip
+        self.procs.append(self.driver)
+        self.bare = None
+        if bare:
+            self.procs.append(subprocess.Popen([py, me, "--as", "bare-server", "--endpoint", self.endpoint], **quiet))
+            self.bare = subprocess.Popen([py, me, "--as", "bare-client", "--endpoint", self.endpoint], **pipes)
+            self.procs.append(self.bare)
+        self.info = self._read(self.driver)
+        if self.bare:
+            self._read(self.bare)
+
+    @staticmethod
+    def _read(proc) -> dict:
+        line = proc.stdout.readline()
+        if not line:
+            raise SystemExit(f"a benchmark subprocess ended early (exit {proc.poll()})")
+        return json.loads(line)
+
+    def ask(self, proc, **cmd) -> dict:
+        proc.stdin.write(json.dumps(cmd) + "\n")
+        proc.stdin.flush()
+        return self._read(proc)
+
+    def close(self) -> None:
+        for p in (self.driver, self.bare):
+            if p is not None and p.poll() is None:
+                p.stdin.write(json.dumps({"quit": True}) + "\n")
+                p.stdin.flush()
+                p.wait(20)
+        for p in reversed(self.procs):
+            if p.poll() is None:
+                os.kill(p.pid, signal.SIGTERM)
+                try:
+                    p.wait(15)
+                except subprocess.TimeoutExpired:
+                    os.kill(p.pid, signal.SIGKILL)
+                    p.wait(5)
+
+
+def export_tree(rev: str, dest: Path) -> Path:
+    """`git archive <rev> src` unpacked under dest -> the old src/ directory."""
+    archive = dest / "old.tar"
+    with open(archive, "wb") as f:
+        subprocess.run(["git", "-C", str(REPO), "archive", rev, "src"], stdout=f, check=True)
+    with tarfile.open(archive) as t:
+        t.extractall(dest, filter="data")
+    return dest / "src"
+
+
+def yardstick_ms(frame: Path, reps: int) -> list[float]:
+    import cv2
+
+    img = cv2.imread(str(frame), cv2.IMREAD_GRAYSCALE)
+    orb = cv2.ORB_create(2000, 1.2, 8)
+    orb.detectAndCompute(img, None)
+    out = []
+    for _ in range(reps):
+        t0 = time.perf_counter_ns()
+        orb.detectAndCompute(img, None)
+        out.append(_ms(t0))
+    return out
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--matches", type=int, default=2000)
-    p.add_argument("--iterations", type=int, default=200)
-    p.add_argument("--repeats", type=int, default=30)
-    p.add_argument("--backend", default="numpy", help="backend the worker serves and the in-process run uses")
+    p.add_argument("--backend", default="opencl", help="backend the worker serves and the in-process run uses")
+    p.add_argument("--old-rev", default="9380552", help="git revision of the 'old' code (default: the start of this work)")
+    p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--reps", type=int, default=15, help="pairs per op per round and version")
+    p.add_argument("--frame", default=DEFAULT_FRAME, help="KITTI image (or a directory: its first PNG)")
+    p.add_argument("--no-shm-off", action="store_true", help="skip the topology with shared memory turned off")
+    p.add_argument("--as", dest="role", default="main", help=argparse.SUPPRESS)
+    p.add_argument("--endpoint", help=argparse.SUPPRESS)
     args = p.parse_args()
+    frame = _frame_path(args.frame)
+    if args.role == "driver":
+        return driver(args.endpoint, args.backend, frame)
+    if args.role == "bare-server":
+        return bare_server(args.endpoint)
+    if args.role == "bare-client":
+        return bare_client(args.endpoint)
 
-    x1, x2, _ = two_view_scene(args.matches, outliers=0.2, seed=1)
-    jobs = {
-        f"ransac_hf {args.matches} matches x {args.iterations} it": RansacJob(x1, x2, iterations=args.iterations, sigma=1.0, seed=0),
-        f"normalize 2 x {args.matches} points": NormalizeJob(x1, x2),
-    }
-    port = _free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    py = sys.executable
-    quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    router = subprocess.Popen([py, "-m", "hetslam.transport.router", "--listen", endpoint], **quiet)
-    worker = None
+    tmp = Path(tempfile.mkdtemp(prefix="bench-pool-"))
+    old_src = export_tree(args.old_rev, tmp)
+    shm_off_cfg = tmp / "shm-off.json5"
+    shm_off_cfg.write_text(SHM_OFF)
+    tops: list[Topology] = []
     try:
-        _wait_port(port)
-        worker = subprocess.Popen([py, "-m", "hetslam.transport.worker", "--connect", endpoint, "--worker-id", "bench",
-                                   "--backends", args.backend], **quiet)  # fmt: skip
-        session = open_session("client", [endpoint])
-        pool = WorkerPool(session, timeout_s=30.0, fallback=False)
-        if pool.wait_for_workers(1, 60.0) < 1:
-            raise SystemExit("worker did not come up")
-        rows = []
-        for name, job in jobs.items():
-            local, remote = _interleaved(lambda: run_job(job, backend=args.backend), lambda: pool.run_job(job), args.repeats)
-            enc = [_ms(lambda: codec.encode(am.job_to_proto(job))) for _ in range(args.repeats)]
-            size = len(codec.encode(am.job_to_proto(job))[0])
-            med_l, med_r = statistics.median(local), statistics.median(remote)
-            overhead = statistics.median([r - l for l, r in zip(local, remote)])
-            rows.append((name, med_l, med_r, overhead, min(local), min(remote), statistics.median(enc), size))
-        worker_ms = pool.stats()["workers"]["bench"]["mean_ms"]
-        pool.close()
-        session.close()
+        tops.append(Topology("new", REPO / "src", args.backend, frame, None, bare=True))
+        tops.append(Topology("old", old_src, args.backend, frame, None, bare=False))
+        if not args.no_shm_off:
+            tops.append(Topology("new, SHM off", REPO / "src", args.backend, frame, str(shm_off_cfg), bare=True))
+        new = tops[0]
+        sizes = new.info["sizes"]
+        samples: dict = {}  # (version, op) -> {"local": [...], "pool": [...]}
+        bare: dict = {}  # (label, op) -> [...]
+        yard: list[float] = []
+        for rnd in range(args.rounds):
+            order = tops if rnd % 2 == 0 else tops[::-1]
+            for top in order:
+                for op in (OPS if rnd % 2 == 0 else OPS[::-1]):
+                    if op not in top.info["ops"] or (top.name == "new, SHM off" and op != "orb_extract"):
+                        continue
+                    got = top.ask(top.driver, op=op, reps=args.reps)
+                    d = samples.setdefault((top.name, op), {"local": [], "pool": []})
+                    d["local"] += got["local"]
+                    d["pool"] += got["pool"]
+            for op in OPS:
+                req, rep = sizes[op]
+                wait = statistics.median(samples[("new", op)]["local"])
+                runs = [("bare", new, 0.0, False), ("bare+wait", new, wait, False)]
+                if op == "orb_extract":
+                    runs.append(("bare, explicit SHM", new, 0.0, True))
+                    if len(tops) > 2:
+                        runs.append(("bare, SHM off", tops[2], 0.0, False))
+                for label, top, w, explicit in runs:
+                    got = top.ask(top.bare, req=req, rep=rep, wait_ms=w, reps=args.reps, explicit_shm=explicit)
+                    bare.setdefault((label, op), []).extend(got["t"])
+            yard += yardstick_ms(frame, 10)
     finally:
-        for proc in (worker, router):
-            if proc is not None and proc.poll() is None:
-                os.kill(proc.pid, signal.SIGTERM)
-                proc.wait(15)
-    print(f"backend {args.backend}, {args.repeats} repeats, medians; worker + router on loopback (client -> router -> worker)")
-    print(f"{'job':<34} {'in-process':>11} {'pool':>9} {'overhead':>9} {'min in-proc':>12} {'min pool':>9} {'encode':>7} {'job bytes':>10}")
-    for name, l, r, o, ml, mr, e, s in rows:
-        print(f"{name:<34} {l:>11.3f} {r:>9.3f} {o:>9.3f} {ml:>12.3f} {mr:>9.3f} {e:>7.3f} {s:>10d}")
-    print("(ms; overhead = median of per-pair differences pool - in-process)")
-    print(f"(pool mean round trip over all jobs: {worker_ms:.3f} ms)")
+        for top in tops:
+            top.close()
+
+    med = statistics.median
+    y = med(yard)
+    print(f"backend {args.backend}; client -> router -> worker on loopback; {args.rounds} rounds x {args.reps} pairs per op "
+          f"and version, interleaved; medians in ms")  # fmt: skip
+    print(f"old = {args.old_rev} (exported tree), new = working tree; yardstick cv2.ORB_create(2000, 1.2, 8)."
+          f"detectAndCompute on {frame.name} {y:.3f} ms")  # fmt: skip
+    print()
+    print(f"{'op':<12} {'version':<13} {'in-process':>10} {'pool':>8} {'overhead':>9} {'ovh/yard':>8} {'job B':>7} {'result B':>8}")
+    for op in OPS:
+        for version in ("old", "new", "new, SHM off"):
+            d = samples.get((version, op))
+            if d is None:
+                continue
+            ovh = med([r - lo for lo, r in zip(d["local"], d["pool"])])
+            req, rep = sizes[op]
+            print(f"{op:<12} {version:<13} {med(d['local']):>10.3f} {med(d['pool']):>8.3f} {ovh:>9.3f} {ovh / y:>8.3f} "
+                  f"{req:>7d} {rep:>8d}")  # fmt: skip
+        old, new_ = samples.get(("old", op)), samples.get(("new", op))
+        if old and new_:
+            o = med([r - lo for lo, r in zip(old["local"], old["pool"])])
+            n = med([r - lo for lo, r in zip(new_["local"], new_["pool"])])
+            print(f"{'':<12} new/old overhead {n / o:.2f}")
+    print()
+    print("bare Zenoh round trip, same sizes (new job/result bytes; 'bare+wait': the server waits the op's in-process median "
+          "first, that wait subtracted)")  # fmt: skip
+    print(f"{'op':<12} {'floor':<20} {'round trip':>10} {'/yard':>7}")
+    for (label, op), t in bare.items():
+        print(f"{op:<12} {label:<20} {med(t):>10.3f} {med(t) / y:>7.3f}")
     return 0
 
 
 if __name__ == "__main__":
-    np.seterr(all="ignore")
     sys.exit(main())

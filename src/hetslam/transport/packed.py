@@ -15,6 +15,8 @@ The encoding names the header's type and the packed version, e.g.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from google.protobuf.message import DecodeError, Message
 
@@ -25,6 +27,8 @@ from hetslam.transport.errors import MalformedMessageError
 ALIGN = 8
 PACKED_VERSION = 2  # the schema version of a packed AccelJob / AccelResult (v1: plain protobuf)
 _TAG_HEADER, _TAG_ARRAYS, _TAG_PAD = 0x0A, 0x12, 0x1A  # fields 1, 2, 3, wire type 2 (length-delimited)
+_ZEROS = bytes(ALIGN)
+_CODE_OF_NATIVE = {dt: code for code, dt in WIRE_DTYPE_CODES.items()}  # dtype -> wire code, for the fast path
 
 
 class ArraySink:
@@ -34,42 +38,39 @@ class ArraySink:
     __slots__ = ("_arrays", "size")
 
     def __init__(self):
-        self._arrays: list[tuple[int, np.ndarray]] = []
+        self._arrays: list[np.ndarray] = []  # in offset order, each padded to ALIGN bytes
         self.size = 0
 
     def put(self, a, out) -> None:
-        arr = np.asarray(a)
-        code, dt = wire_dtype_of(arr)
-        if arr.dtype != dt or not arr.flags.c_contiguous:
+        arr = a if type(a) is np.ndarray else np.asarray(a)
+        code = _CODE_OF_NATIVE.get(arr.dtype)
+        if code is None or not arr.flags.c_contiguous:
+            code, dt = wire_dtype_of(arr)
             arr = np.ascontiguousarray(arr, dtype=dt)
         out.dtype = code
         out.shape[:] = arr.shape
         out.offset = self.size
-        self._arrays.append((self.size, arr))
+        self._arrays.append(arr)
         self.size += -(-arr.nbytes // ALIGN) * ALIGN
 
-    def pack(self, header: Message) -> bytearray:
-        """-> the payload: header, pad, arrays (one copy of each array)."""
+    def pack(self, header: Message) -> bytes:
+        """-> the payload: header, pad, arrays (one copy of each array, by one bytes.join)."""
         h = header.SerializeToString()
-        head = bytes((_TAG_HEADER,)) + _varint(len(h)) + h
+        parts = [bytes((_TAG_HEADER,)), _varint(len(h)), h]
+        start = 1 + len(parts[1]) + len(h)
         arrays_tag = bytes((_TAG_ARRAYS,)) + _varint(self.size)
-        start = len(head) + len(arrays_tag)
-        pad = b""
-        if start % ALIGN:
-            k = (-(start + 2)) % ALIGN  # a pad field of k zeros takes 2 + k bytes (k < 128: one-byte length)
-            pad = bytes((_TAG_PAD, k)) + bytes(k)
-            start += 2 + k
-        out = bytearray(start + self.size)
-        out[: len(head)] = head
-        out[len(head) : len(head) + len(pad)] = pad
-        out[start - len(arrays_tag) : start] = arrays_tag
-        for off, arr in self._arrays:
-            if arr.nbytes:
-                out[start + off : start + off + arr.nbytes] = memoryview(arr).cast("B")
-        return out
+        if (start + len(arrays_tag)) % ALIGN:
+            k = (-(start + len(arrays_tag) + 2)) % ALIGN  # a pad field of k zeros takes 2 + k bytes (k < 128)
+            parts.append(bytes((_TAG_PAD, k)) + bytes(k))
+        parts.append(arrays_tag)
+        for arr in self._arrays:
+            parts.append(memoryview(arr).cast("B"))
+            if arr.nbytes % ALIGN:
+                parts.append(_ZEROS[: ALIGN - arr.nbytes % ALIGN])
+        return b"".join(parts)
 
 
-def encode(header: Message, sink: ArraySink) -> tuple[bytearray, str]:
+def encode(header: Message, sink: ArraySink) -> tuple[bytes, str]:
     """-> (payload, encoding) of a packed message; pass both to get / reply / put."""
     return sink.pack(header), codec.encoding_of_version(type(header), PACKED_VERSION)
 
@@ -88,13 +89,10 @@ class ArraySource:
         if dt is None:
             raise MalformedMessageError(f"{name}: dtype code {msg.dtype} is unspecified or unknown")
         dims = tuple(msg.shape)
-        n = 1
-        for d in dims:
-            n *= d
-        off, nbytes = msg.offset, n * dt.itemsize
+        off, nbytes = msg.offset, math.prod(dims) * dt.itemsize
         if off % ALIGN or off + nbytes > self.size:
             raise MalformedMessageError(f"{name}: {nbytes} bytes at offset {off} do not lie in the {self.size} bytes of packed arrays")
-        return np.frombuffer(self.buf, dtype=dt, count=n, offset=self.start + off).reshape(dims)
+        return np.ndarray(dims, dt, self.buf, self.start + off)
 
 
 def decode(payload, encoding, expected: type[Message], writable: bool = False) -> tuple[Message, ArraySource]:

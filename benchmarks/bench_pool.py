@@ -7,7 +7,8 @@ same payload sizes as the floor. Prints tables; never a timed test.
 Each code version gets its own router + worker + client driver (subprocesses, PYTHONPATH = that
 version's src/; the old one is `git archive` of --old-rev). Rounds alternate the versions and, in
 each, the ops; a driver runs every op as pairs (in-process job, pool job) so drift hits both alike.
-overhead = median over all pairs of (pool - in-process). The floor: a bare queryable that answers
+overhead = median over all pairs of (pool - in-process); p25 = their lower quartile (less hit by
+other processes' bursts on a shared machine). The floor: a bare queryable that answers
 with as many bytes as the op's result, asked with as many bytes as the op's job, with no compute
 ("bare") and after computing (a busy loop) as long as the job's in-process median ("bare+wait": the
 idle threads of all three processes go to sleep meanwhile, and waking them is part of any remote job). The yardstick,
@@ -75,6 +76,12 @@ def _jobs(frame: Path) -> dict:
     return jobs
 
 
+def _cpu_ms(pid: int) -> float:
+    """User + system CPU of a process (all its threads) so far, from /proc (clock ticks)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) * 1e3 / os.sysconf("SC_CLK_TCK")
+
+
 def _ms(t0: int) -> float:
     return (time.perf_counter_ns() - t0) / 1e6
 
@@ -111,16 +118,18 @@ def driver(endpoint: str, backend: str, frame: Path) -> int:
             break
         op, reps = cmd["op"], cmd["reps"]
         job = jobs[op]
-        local, remote = [], []
+        local, remote, cpu_local, cpu_pool = [], [], 0, 0
         run_job(job, backend=local_backend[op]), pool.run_job(job)  # warm-up
         for _ in range(reps):
-            t0 = time.perf_counter_ns()
+            c0, t0 = time.process_time_ns(), time.perf_counter_ns()
             run_job(job, backend=local_backend[op])
             local.append(_ms(t0))
-            t0 = time.perf_counter_ns()
+            c1, t0 = time.process_time_ns(), time.perf_counter_ns()
             pool.run_job(job)
             remote.append(_ms(t0))
-        print(json.dumps({"local": local, "pool": remote}), flush=True)
+            cpu_pool += time.process_time_ns() - c1
+            cpu_local += c1 - c0
+        print(json.dumps({"local": local, "pool": remote, "cpu_local": cpu_local / 1e6, "cpu_pool": cpu_pool / 1e6}), flush=True)
     pool.close()
     session.close()
     return 0
@@ -244,9 +253,13 @@ class Topology:
         return json.loads(line)
 
     def ask(self, proc, **cmd) -> dict:
+        """One command; the answer has cpu_router / cpu_worker: their CPU ms meanwhile (/proc, 10 ms ticks)."""
+        before = [_cpu_ms(p.pid) for p in self.procs[:2]]
         proc.stdin.write(json.dumps(cmd) + "\n")
         proc.stdin.flush()
-        return self._read(proc)
+        out = self._read(proc)
+        out["cpu_router"], out["cpu_worker"] = (_cpu_ms(p.pid) - b for p, b in zip(self.procs[:2], before))
+        return out
 
     def close(self) -> None:
         for p in (self.driver, self.bare):
@@ -296,6 +309,8 @@ def main() -> int:
     p.add_argument("--reps", type=int, default=15, help="pairs per op per round and version")
     p.add_argument("--frame", default=DEFAULT_FRAME, help="KITTI image (or a directory: its first PNG)")
     p.add_argument("--no-shm-off", action="store_true", help="skip the topology with shared memory turned off")
+    p.add_argument("--also", action="append", default=[], metavar="NAME=SRC",
+                   help="one more code version to compare: a src/ directory (repeatable)")
     p.add_argument("--as", dest="role", default="main", help=argparse.SUPPRESS)
     p.add_argument("--endpoint", help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -317,6 +332,9 @@ def main() -> int:
         tops.append(Topology("old", old_src, args.backend, frame, None, bare=False))
         if not args.no_shm_off:
             tops.append(Topology("new, SHM off", REPO / "src", args.backend, frame, str(shm_off_cfg), bare=True))
+        for spec in args.also:
+            name, _, src = spec.partition("=")
+            tops.append(Topology(name, Path(src), args.backend, frame, None, bare=False))
         new = tops[0]
         sizes = new.info["sizes"]
         samples: dict = {}  # (version, op) -> {"local": [...], "pool": [...]}
@@ -329,16 +347,19 @@ def main() -> int:
                     if op not in top.info["ops"] or (top.name == "new, SHM off" and op != "orb_extract"):
                         continue
                     got = top.ask(top.driver, op=op, reps=args.reps)
-                    d = samples.setdefault((top.name, op), {"local": [], "pool": []})
+                    d = samples.setdefault((top.name, op), {"local": [], "pool": [], "cpu": [0.0, 0.0, 0.0, 0.0, 0]})
                     d["local"] += got["local"]
                     d["pool"] += got["pool"]
+                    for i, k in enumerate(("cpu_local", "cpu_pool", "cpu_router", "cpu_worker")):
+                        d["cpu"][i] += got[k]
+                    d["cpu"][4] += args.reps
             for op in OPS:
                 req, rep = sizes[op]
                 wait = statistics.median(samples[("new", op)]["local"])
                 runs = [("bare", new, 0.0, False), ("bare+wait", new, wait, False)]
                 if op == "orb_extract":
                     runs.append(("bare, explicit SHM", new, 0.0, True))
-                    if len(tops) > 2:
+                    if not args.no_shm_off:
                         runs.append(("bare, SHM off", tops[2], 0.0, False))
                 for label, top, w, explicit in runs:
                     got = top.ask(top.bare, req=req, rep=rep, wait_ms=w, reps=args.reps, explicit_shm=explicit)
@@ -349,33 +370,49 @@ def main() -> int:
             top.close()
 
     med = statistics.median
+
+    def p25(v: list[float]) -> float:
+        return statistics.quantiles(v, n=4)[0]
+
     y = med(yard)
     print(f"backend {args.backend}; client -> router -> worker on loopback; {args.rounds} rounds x {args.reps} pairs per op "
           f"and version, interleaved; medians in ms")  # fmt: skip
     print(f"old = {args.old_rev} (exported tree), new = working tree; yardstick cv2.ORB_create(2000, 1.2, 8)."
           f"detectAndCompute on {frame.name} {y:.3f} ms")  # fmt: skip
     print()
-    print(f"{'op':<12} {'version':<13} {'in-process':>10} {'pool':>8} {'overhead':>9} {'ovh/yard':>8} {'job B':>7} {'result B':>8}")
+    print(f"load average at the end {os.getloadavg()[0]:.2f} (2 cores)")
+    print()
+    print(f"{'op':<12} {'version':<13} {'in-process':>10} {'pool':>8} {'overhead':>9} {'p25 ovh':>8} {'ovh/yard':>8} {'job B':>7} {'result B':>8}")
     for op in OPS:
-        for version in ("old", "new", "new, SHM off"):
+        for version in ("old", "new", "new, SHM off", *(a.partition("=")[0] for a in args.also)):
             d = samples.get((version, op))
             if d is None:
                 continue
-            ovh = med([r - lo for lo, r in zip(d["local"], d["pool"])])
+            diffs = [r - lo for lo, r in zip(d["local"], d["pool"])]
+            ovh = med(diffs)
             req, rep = sizes[op]
-            print(f"{op:<12} {version:<13} {med(d['local']):>10.3f} {med(d['pool']):>8.3f} {ovh:>9.3f} {ovh / y:>8.3f} "
-                  f"{req:>7d} {rep:>8d}")  # fmt: skip
+            print(f"{op:<12} {version:<13} {med(d['local']):>10.3f} {med(d['pool']):>8.3f} {ovh:>9.3f} {p25(diffs):>8.3f} "
+                  f"{ovh / y:>8.3f} {req:>7d} {rep:>8d}")  # fmt: skip
         old, new_ = samples.get(("old", op)), samples.get(("new", op))
         if old and new_:
+            print(f"{'':<12} new/old in-process {med(new_['local']) / med(old['local']):.2f} (the same code: the noise)")
             o = med([r - lo for lo, r in zip(old["local"], old["pool"])])
             n = med([r - lo for lo, r in zip(new_["local"], new_["pool"])])
             print(f"{'':<12} new/old overhead {n / o:.2f}")
     print()
+    print("CPU per pool job (ms, all threads of each process; worker includes the job itself; in-process = the driver's "
+          "own run of the job, for comparison)")  # fmt: skip
+    print(f"{'op':<12} {'version':<13} {'in-process':>10} {'client':>8} {'router':>8} {'worker':>8} {'total-job':>9}")
+    for (version, op), d in samples.items():
+        loc, cli, rou, wor, n = d["cpu"]
+        loc, cli, rou, wor = (v / n for v in (loc, cli, rou, wor))
+        print(f"{op:<12} {version:<13} {loc:>10.3f} {cli:>8.3f} {rou:>8.3f} {wor:>8.3f} {cli + rou + wor - loc:>9.3f}")
+    print()
     print("bare Zenoh round trip, same sizes (new job/result bytes; 'bare+wait': the server waits the op's in-process median "
           "first, that wait subtracted)")  # fmt: skip
-    print(f"{'op':<12} {'floor':<20} {'round trip':>10} {'/yard':>7}")
+    print(f"{'op':<12} {'floor':<20} {'round trip':>10} {'p25':>7} {'/yard':>7}")
     for (label, op), t in bare.items():
-        print(f"{op:<12} {label:<20} {med(t):>10.3f} {med(t) / y:>7.3f}")
+        print(f"{op:<12} {label:<20} {med(t):>10.3f} {p25(t):>7.3f} {med(t) / y:>7.3f}")
     return 0
 
 

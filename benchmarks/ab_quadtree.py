@@ -1,6 +1,7 @@
 """A/B of features/quadtree.py: a git revision's distribute_quadtree against the working tree's on
-the FAST corners of KITTI 07 frames (all 8 levels), alternating with the order swapped every round,
-outputs asserted identical, cv2's ORB on frame 0 as the yardstick in the same rounds.
+the FAST corners of KITTI 07 frame 0 (all 8 levels, one call per level), and the working tree's
+distribute_quadtree_levels (all levels in one call), in a new random order every round, outputs
+asserted identical, cv2's ORB on frame 0 as the yardstick in the same rounds.
 
     PYTHONPATH=src .venv/bin/python benchmarks/ab_quadtree.py REV [--rounds 60]
 """
@@ -44,18 +45,28 @@ def main() -> int:
         inputs.append((x, y, r, w, h, int(ex.features_per_level[level])))
     for a in inputs:
         assert np.array_equal(old.distribute_quadtree(*a), new.distribute_quadtree(*a))
+    # all levels in one call (the working tree's distribute_quadtree_levels, where it has one)
+    level = np.concatenate([np.full(len(a[0]), l) for l, a in enumerate(inputs)])
+    batch = (level, *(np.concatenate([a[k] for a in inputs]) for k in range(3)), [a[3:5] for a in inputs], [a[5] for a in inputs])
+    starts = np.concatenate(([0], np.cumsum([len(a[0]) for a in inputs])))
+    per_level = np.concatenate([old.distribute_quadtree(*a) + starts[l] for l, a in enumerate(inputs)])
     orb = cv2.ORB_create(2000, 1.2, 8)
-    sides = {f"A {args.rev}": old.distribute_quadtree, "B working tree": new.distribute_quadtree}
-    t = {k: [] for k in [*sides, CV2_ORB]}
+
+    def each_level(mod):
+        return lambda: [mod.distribute_quadtree(*a) for a in inputs]
+
+    sides = {f"A {args.rev}, per level": each_level(old), "B working tree, per level": each_level(new)}
+    if hasattr(new, "distribute_quadtree_levels"):
+        assert np.array_equal(new.distribute_quadtree_levels(*batch), per_level)
+        sides["C working tree, all levels in one call"] = lambda: new.distribute_quadtree_levels(*batch)
+    sides[CV2_ORB] = lambda: orb.detectAndCompute(img, None)
+    t = {k: [] for k in sides}
+    rng = np.random.default_rng(0)
     for rnd in range(args.rounds):
-        for name in list(sides)[:: 1 if rnd % 2 == 0 else -1]:
+        for name in rng.permutation(list(sides)).tolist():  # a new random order every round
             t0 = time.perf_counter()
-            for a in inputs:
-                sides[name](*a)
+            sides[name]()
             t[name].append((time.perf_counter() - t0) * 1e3)
-        t0 = time.perf_counter()
-        orb.detectAndCompute(img, None)
-        t[CV2_ORB].append((time.perf_counter() - t0) * 1e3)
     cv2_med = float(np.median(t[CV2_ORB]))
     print(f"{what}: the 8 levels' quadtrees ({sum(len(a[0]) for a in inputs)} corners), {args.rounds} rounds")
     for name, ts in t.items():

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from hetslam.features.quadtree import distribute_quadtree
+from hetslam.features.quadtree import distribute_quadtree, distribute_quadtree_levels
 
 
 def _divide(node, x, y):
@@ -68,6 +68,7 @@ def reference_octtree(x, y, response, width, height, n_wanted):
 @pytest.mark.parametrize("seed, n, width, height, wanted", [
     (0, 3000, 1194, 338, 434), (1, 800, 990, 276, 362), (2, 300, 310, 71, 122),
     (3, 120, 500, 200, 300), (4, 2000, 400, 400, 50), (5, 50, 1194, 338, 434), (6, 5000, 1194, 338, 1000),
+    (9, 1500, 2000, 300, 500), (10, 1500, 1500, 300, 200),  # 7 and 5 strips (strip codes 3, 4 xor to 3 bits)
 ])
 def test_matches_literal_distribute_octtree(seed, n, width, height, wanted):
     rng = np.random.default_rng(seed)
@@ -115,3 +116,27 @@ def test_fewer_corners_than_wanted_keeps_all_and_empty_input():
     assert sorted(distribute_quadtree(x, y, np.ones(3), 200, 50, 10).tolist()) == [0, 1, 2]
     assert len(distribute_quadtree(np.zeros(0, int), np.zeros(0, int), np.zeros(0), 200, 50, 10)) == 0
     assert len(distribute_quadtree(x, y, np.ones(3), 200, 50, 0)) == 0
+
+
+def test_all_levels_in_one_call_equal_one_call_per_level():
+    """distribute_quadtree_levels: each level's kept corners and their order as distribute_quadtree
+    gives them, whatever the input order; a level without budget, one with one corner, one empty."""
+    rng = np.random.default_rng(11)
+    sizes = [(1194, 338), (994, 281), (828, 234), (690, 195), (575, 162)]
+    budgets = [434, 362, 0, 251, 209]
+    counts = [3000, 1500, 400, 1, 0]
+    parts, expect, start = [], [], 0
+    for l, ((w, h), want, n) in enumerate(zip(sizes, budgets, counts)):
+        flat = rng.choice(w * h, size=n, replace=False)
+        x, y = flat % w, flat // w
+        r = rng.integers(7, 120, n).astype(np.float32)  # FAST-like integer scores, with ties
+        parts.append((np.full(n, l), x, y, r))
+        expect.append(distribute_quadtree(x, y, r, w, h, want) + start)
+        start += n
+    level, x, y, r = (np.concatenate(c) for c in zip(*parts))
+    expect = np.concatenate(expect)
+    assert np.array_equal(distribute_quadtree_levels(level, x, y, r, sizes, budgets), expect)
+    perm = rng.permutation(len(level))
+    got = perm[distribute_quadtree_levels(level[perm], x[perm], y[perm], r[perm], sizes, budgets)]
+    assert np.array_equal(np.sort(got), np.sort(expect))
+    assert len(distribute_quadtree_levels(level[:0], x[:0], y[:0], r[:0], sizes, budgets)) == 0

@@ -151,7 +151,8 @@ class OrbPipeline:
     used under its lock)."""
 
     def __init__(self, cl, ctx, queue, device, zero_copy: bool, fp64: bool, name: str, host_blur: bool | None = None,
-                 texts: dict[str, str] | None = None, wide: bool | None = None):  # fmt: skip
+                 texts: dict[str, str] | None = None, wide: bool | None = None,
+                 batch_quadtree: bool | None = None):  # fmt: skip
         self.cl, self.ctx, self.queue, self.name = cl, ctx, queue, name
         self.zero_copy, self.fp64 = zero_copy, fp64
         # the smoothing for the descriptors: where the device computes in host memory (a CPU),
@@ -166,6 +167,9 @@ class OrbPipeline:
         self.wide = (device.type & cl.device_type.CPU) != 0 and "Portable Computing Language" in device.platform.name
         if wide is not None:
             self.wide = bool(wide)
+        # all levels' quadtrees in one pass of array code (faster in the A/B, docs/accelerators.md);
+        # False: one call per level, as before (kept for the A/B)
+        self.batch_quadtree = True if batch_quadtree is None else bool(batch_quadtree)
         self._programs: dict[tuple[int, int], dict] = {}
         mf = cl.mem_flags
         self.b_pattern = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pattern_vectors(orb_pattern()))
@@ -281,7 +285,7 @@ class OrbPipeline:
         else:
             keys = head[1 : count + 1]
         self.key_guess = max(self.key_guess, int(count * 1.25) + 64)
-        kp_level, kp_x, kp_y, kp_resp = _distribute(np.sort(keys), lay)
+        kp_level, kp_x, kp_y, kp_resp = _distribute(np.sort(keys), lay, per_level=not self.batch_quadtree)
         t_qt = time.perf_counter()
         n = len(kp_level)
         if n == 0:
@@ -365,15 +369,23 @@ def _fill_blurred(host: np.ndarray, lay: OrbLayout, levels: list[np.ndarray]) ->
 _GAUSS7 = cv2.getGaussianKernel(7, 2)
 
 
-def _distribute(keys: np.ndarray, lay: OrbLayout):
+def _distribute(keys: np.ndarray, lay: OrbLayout, per_level: bool = False):
     """Sorted corner keys (level, y, x, score packed) -> the kept keypoints of every level, in the
-    reference's order (level by level, row-major), via the reference's quadtree."""
-    from hetslam.features.quadtree import distribute_quadtree
-
+    reference's order (level by level, row-major), via the reference's quadtree: all levels in one
+    pass of features/quadtree.distribute_quadtree_levels, or (per_level, the earlier way kept for
+    benchmarks/bench_orb_extract.py --flip batch_quadtree) one distribute_quadtree call per level."""
     level = (keys >> np.uint64(34)).astype(np.int64)
     y = ((keys >> np.uint64(21)) & np.uint64(0x1FFF)).astype(np.int64)
     x = ((keys >> np.uint64(8)) & np.uint64(0x1FFF)).astype(np.int64)
     s = (keys & np.uint64(0xFF)).astype(np.float32)
+    if not per_level:
+        from hetslam.features.quadtree import distribute_quadtree_levels
+
+        # the keys are sorted by (level, y, x): sorted indices are the reference's order
+        keep = np.sort(distribute_quadtree_levels(level, x, y, s, [tuple(r) for r in lay.table[:, 3:5].tolist()], lay.budgets))
+        return level[keep], x[keep], y[keep], s[keep]
+    from hetslam.features.quadtree import distribute_quadtree
+
     bounds = np.searchsorted(level, np.arange(len(lay.sizes) + 1))
     out_l, out_x, out_y, out_s = [], [], [], []
     for l in range(len(lay.sizes)):

@@ -49,6 +49,22 @@ def _path_tables(width: int, height: int) -> tuple[np.ndarray, np.ndarray, int]:
     return x_part, y_part, depth
 
 
+@lru_cache(maxsize=16)
+def _level_tables(sizes: tuple[tuple[int, int], ...]):
+    """_path_tables of every level laid end to end (x tables, their offsets, y tables, offsets),
+    each level's depth, and the bit at which the level goes above the path code in one sort key
+    (codes are < n_ini * 4**depth)."""
+    tables = [_path_tables(w, h) for w, h in sizes]
+    depths = np.array([t[2] for t in tables], np.int64)
+    shift = max(((w // max(h, 1) + 1) * 4 ** int(t[2])).bit_length() for (w, h), t in zip(sizes, tables))
+    x_off = np.concatenate(([0], np.cumsum([len(t[0]) for t in tables]))).astype(np.int64)
+    y_off = np.concatenate(([0], np.cumsum([len(t[1]) for t in tables]))).astype(np.int64)
+    out = (np.concatenate([t[0] for t in tables]), x_off, np.concatenate([t[1] for t in tables]), y_off, depths, shift)
+    for a in out[:5]:
+        a.setflags(write=False)
+    return out
+
+
 def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """[start, stop) of the runs of True in a 1-D bool array."""
     edges = np.diff(np.concatenate(([0], mask.view(np.int8), [0])))
@@ -62,36 +78,96 @@ def distribute_quadtree(x: np.ndarray, y: np.ndarray, response: np.ndarray, widt
     x, y: integer corner positions in [0,width) x [0,height), all distinct. The result may hold a few
     more than n_wanted (ORB-SLAM2 stops splitting once it has n_wanted nodes) or fewer when there are
     not enough corners."""
-    n = len(x)
-    if n == 0 or n_wanted <= 0:
-        return np.zeros(0, np.int64)
     x = np.asarray(x, np.int64)
-    y = np.asarray(y, np.int64)
-    x_part, y_part, depth = _path_tables(int(width), int(height))
-    code = x_part[x] + y_part[y]
+    return distribute_quadtree_levels(np.zeros(len(x), np.int64), x, y, response, [(int(width), int(height))], [n_wanted])
+
+
+def distribute_quadtree_levels(level: np.ndarray, x: np.ndarray, y: np.ndarray, response: np.ndarray,
+                               sizes, n_wanted) -> np.ndarray:
+    """distribute_quadtree of every pyramid level in one pass: corner i lies on level[i], whose
+    region is sizes[level] = (width, height) and whose budget is n_wanted[level]. Returns the kept
+    indices level by level (each level's in the order distribute_quadtree gives them).
+
+    Why one pass: the per-corner work (path codes, the sort, where neighbours part, the strongest
+    corner per node) is the same array code for all levels at once, with level boundaries acting as
+    boundaries between strips; only ORB-SLAM2's round loop (a few scalar tests per depth, and the
+    biggest-first splitting of the last round) runs per level, on that level's slice."""
+    n_wanted = np.asarray(n_wanted, np.int64)
+    level = np.asarray(level, np.int64)
+    n = len(level)
+    if n == 0:
+        return np.zeros(0, np.int64)
+    x_all, x_off, y_all, y_off, depths, shift = _level_tables(tuple((int(w), int(h)) for w, h in sizes))
+    code = x_all[x_off[level] + np.asarray(x, np.int64)] + y_all[y_off[level] + np.asarray(y, np.int64)]
+    code += level << shift
     response = np.asarray(response, np.float64)
-    order = np.argsort(code)  # corners by path: every node is a run (codes are distinct: any sort)
+    order = np.argsort(code)  # corners by level, then path: every node is a run (codes are distinct: any sort)
     code = code[order]
-    # shared[i]: deepest level at which sorted corners i and i+1 are still in one node (-1: two strips).
+    lv = level[order]
+    bounds = np.searchsorted(lv, np.arange(len(sizes) + 1))
+    # shared[i]: deepest depth at which sorted corners i and i+1 are still in one node (-1: two
+    # strips or two levels).
     diff = code[1:] ^ code[:-1]
     bits = np.frexp(diff.astype(np.float64))[1]  # bit length of the xor (exact, codes are < 2**53)
-    shared = np.where(diff == 0, depth, depth - (bits + 1) // 2)
+    d = depths[lv[:-1]]
+    shared = np.maximum(np.where(diff == 0, d, d - (bits + 1) // 2), -1)
+    cross = lv[1:] != lv[:-1]
+    shared[cross] = -1
 
-    # Over all depths r at once: nodes[r] = number of nodes at depth r; multi[r] = how many of them
-    # hold more than one corner (runs of shared >= r, counted at the corner where each run starts).
-    nodes = 1 + np.cumsum(np.bincount(shared + 1, minlength=depth + 2))[: depth + 2]
+    # Over all depths r at once, per level: nodes[l, r] = number of nodes at depth r; multi[l, r] = how
+    # many of them hold more than one corner (runs of shared >= r, counted at the corner where each
+    # run starts).
+    width = int(depths.max()) + 2
+    n_lv = len(sizes)
+    inside = ~cross
+    pair_lv = lv[:-1]
+    nodes = 1 + np.cumsum(np.bincount(pair_lv[inside] * width + shared[inside] + 1, minlength=n_lv * width)
+                          .reshape(n_lv, width), axis=1)  # fmt: skip
     prev = np.concatenate(([-1], shared[:-1]))
     lo, hi = prev + 1, shared + 1  # a run of shared >= r starts at i for r in [lo, hi)
     run_start = lo < hi
-    multi = np.cumsum(np.bincount(lo[run_start], minlength=depth + 2)[: depth + 2]
-                      - np.bincount(hi[run_start], minlength=depth + 2)[: depth + 2])
+    base = pair_lv[run_start] * width
+    multi = np.cumsum((np.bincount(base + lo[run_start], minlength=n_lv * width)
+                       - np.bincount(base + hi[run_start], minlength=n_lv * width)).reshape(n_lv, width), axis=1)  # fmt: skip
+
+    final_depth = np.zeros(n, np.int64)  # per sorted corner: depth of the node it ends in
+    for l in range(n_lv):
+        a, b = int(bounds[l]), int(bounds[l + 1])
+        if b - a > 1 and n_wanted[l] > 0:
+            _final_depths(shared[a : b - 1], nodes[l].tolist(), multi[l].tolist(), int(n_wanted[l]), final_depth[a:b])
+
+    # Node boundaries between neighbours in path order, then the strongest corner of every node
+    # (the first one on ties, as ORB-SLAM2's strict '>').
+    first = np.ones(n, bool)
+    first[1:] = shared < np.minimum(final_depth[1:], final_depth[:-1])
+    r_sorted = response[order]
+    if r_sorted.min() >= 0 and r_sorted.max() < 256 and np.array_equal(r_sorted, np.floor(r_sorted)):
+        # FAST scores are small integers: per node the largest (score, -position) in one reduction
+        idx = np.arange(n, dtype=np.int64)
+        key = r_sorted.astype(np.int64) * n + (n - 1 - idx)
+        best = n - 1 - np.maximum.reduceat(key, np.flatnonzero(first)) % n
+    else:
+        node = np.cumsum(first) - 1
+        best = np.lexsort((-r_sorted, node))
+        head = np.ones(n, bool)
+        head[1:] = node[best][1:] != node[best][:-1]
+        best = best[head]
+    if (n_wanted <= 0).any():  # a level without budget keeps nothing
+        best = best[n_wanted[lv[best]] > 0]
+    return order[best]
+
+
+def _final_depths(shared: np.ndarray, nodes: list, multi: list, n_wanted: int, final_depth: np.ndarray) -> None:
+    """ORB-SLAM2's rounds for one level: writes into final_depth (its n corners, in path order) the
+    depth of the node each corner ends in. shared: the level's n - 1 neighbour depths; nodes, multi:
+    node counts per depth, all and with more than one corner."""
+    n = len(final_depth)
 
     def groups(r: int) -> tuple[np.ndarray, np.ndarray]:
         """Nodes at depth r with more than one corner, as [start, stop) into the sorted corners."""
         start, stop = _runs(shared >= r)
         return start, stop + 1
 
-    final_depth = np.zeros(n, np.int64)  # per sorted corner: depth of the node it ends in
     r = 0
     while multi[r] > 0:
         r += 1
@@ -118,20 +194,3 @@ def distribute_quadtree(x: np.ndarray, y: np.ndarray, response: np.ndarray, widt
                 r += 1
                 start, stop = groups(r)
             break
-
-    # Node boundaries between neighbours in path order, then the strongest corner of every node
-    # (the first one on ties, as ORB-SLAM2's strict '>').
-    first = np.ones(n, bool)
-    first[1:] = shared < np.minimum(final_depth[1:], final_depth[:-1])
-    node = np.cumsum(first) - 1
-    r_sorted = response[order]
-    if r_sorted.min() >= 0 and r_sorted.max() < 256 and np.array_equal(r_sorted, np.floor(r_sorted)):
-        # FAST scores are small integers: per node the largest (score, -position) in one reduction
-        idx = np.arange(n, dtype=np.int64)
-        key = r_sorted.astype(np.int64) * n + (n - 1 - idx)
-        best = n - 1 - np.maximum.reduceat(key, np.flatnonzero(first)) % n
-        return order[best]
-    best = np.lexsort((-r_sorted, node))
-    head = np.ones(n, bool)
-    head[1:] = node[best][1:] != node[best][:-1]
-    return order[best[head]]

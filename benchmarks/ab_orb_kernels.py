@@ -50,8 +50,11 @@ def main() -> int:
     def make(texts):
         # a revision without the wide fast_scores kernel runs the uchar16 one
         wide = None if texts is None or "WIDE_SCORES" in texts["orb.cl"] else False
+        # both sides with the same host path: level 0 queued early where the revision's fast_weak
+        # takes its cell from the global id (launches with an offset)
+        early = texts is None or "get_global_id(0) / CELL_WG" in texts["orb.cl"]
         return OrbPipeline(cl, r.ctx, r.queue, r.device, zero_copy=r.zero_copy, fp64=has_fp64(r.device),
-                           name=r.caps.name, texts=texts, wide=wide)  # fmt: skip
+                           name=r.caps.name, texts=texts, wide=wide, early_level0=early)  # fmt: skip
 
     sides = {f"A {args.rev}": make(git_texts(args.rev)), "B working tree": make(None)}
     orb = cv2.ORB_create(2000, 1.2, 8)

@@ -129,11 +129,14 @@ def test_pattern_probe_and_descriptor_model():
 
 
 @pytest.mark.skipif(backend_unavailable_reason("opencl") is not None, reason=f"opencl: {backend_unavailable_reason('opencl')}")
-@pytest.mark.parametrize("zero_copy, host_blur, wide", [(False, False, False), (True, False, True), (True, True, False)])
-def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur, wide):
+@pytest.mark.parametrize("zero_copy, host_blur, wide, split", [(False, False, False, True), (True, False, True, True),
+                                                               (True, True, False, True), (True, True, True, False)])
+def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur, wide, split):
     """The paths a job can take (uploads as on a GPU, or host memory; the orb_blur kernel, or cv2's
-    filter on the host; the portable uchar16 fast_scores, or PoCL's 64-byte one) give the
-    reference's keypoints on this device."""
+    filter on the host; the portable uchar16 fast_scores, or PoCL's 64-byte one; level 0's FAST
+    kernels queued before the other levels are resized and all levels' quadtrees in one call, or
+    one launch per kernel and one quadtree call per level) give the reference's keypoints on this
+    device."""
     from hetslam.accel.jobs import validate_orb
     from hetslam.accel.opencl_backend import get_runner
     from hetslam.accel.opencl_orb import OrbPipeline, orb_program_source
@@ -141,13 +144,14 @@ def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur, wide):
 
     r = get_runner()
     pipe = OrbPipeline(cl, r.ctx, r.queue, r.device, zero_copy=zero_copy, fp64=has_fp64(r.device), name=r.caps.name,
-                       host_blur=host_blur, wide=wide)  # fmt: skip
+                       host_blur=host_blur, wide=wide, early_level0=split, batch_quadtree=split)  # fmt: skip
     for img in _kitti_frames(kitti07, (20, 100)):
         job = OrbJob(img)
         with r.lock:
             got = pipe.run(validate_orb(job), "opencl")
         assert_orb_contract(run_job(job, backend="numpy"), got)
         assert ("orb_blur" in pipe.last_kernel_ms) == (not host_blur)
+        assert pipe.early_level0 == split and pipe.batch_quadtree == split
         assert pipe.wide == wide and ("#define WIDE_SCORES" in orb_program_source(20, 7, True, wide=wide)) == wide
 
 

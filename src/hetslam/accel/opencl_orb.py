@@ -152,7 +152,7 @@ class OrbPipeline:
 
     def __init__(self, cl, ctx, queue, device, zero_copy: bool, fp64: bool, name: str, host_blur: bool | None = None,
                  texts: dict[str, str] | None = None, wide: bool | None = None,
-                 batch_quadtree: bool | None = None):  # fmt: skip
+                 batch_quadtree: bool | None = None, early_level0: bool | None = None):  # fmt: skip
         self.cl, self.ctx, self.queue, self.name = cl, ctx, queue, name
         self.zero_copy, self.fp64 = zero_copy, fp64
         # the smoothing for the descriptors: where the device computes in host memory (a CPU),
@@ -170,6 +170,9 @@ class OrbPipeline:
         # all levels' quadtrees in one pass of array code (faster in the A/B, docs/accelerators.md);
         # False: one call per level, as before (kept for the A/B)
         self.batch_quadtree = True if batch_quadtree is None else bool(batch_quadtree)
+        # level 0's FAST kernels queued before the host resizes the other levels; a revision's
+        # kernels (texts, benchmarks/ab_orb_kernels.py) may predate fast_weak's cell from the global id
+        self.early_level0 = (texts is None) if early_level0 is None else bool(early_level0)
         self._programs: dict[tuple[int, int], dict] = {}
         mf = cl.mem_flags
         self.b_pattern = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pattern_vectors(orb_pattern()))
@@ -244,23 +247,54 @@ class OrbPipeline:
         n_levels = len(lay.sizes)
         b_lv = self._level_table(lay)
         b_img, host_img = self._buffer("img", lay.img_bytes, host=True)
-        levels = _fill_pyramid(host_img, lay, img)
-        t_pyr = time.perf_counter()
         b_map, _ = self._buffer("map", lay.map_bytes)
         cap = max(lay.map_bytes // 4, 1024)  # strict local maxima: at most one pixel in four
         b_keys, _ = self._buffer("keys", 8 * (cap + 1))  # [corner count (int), pad] then the corners
         b_flags, _ = self._buffer("flags", 4 * lay.n_cells)
-        evs = []
-        if not self.zero_copy:
-            cl.enqueue_copy(q, b_img, host_img[: lay.img_bytes], is_blocking=False)
         n_chunks = lay.n_wide_items if self.wide else lay.n_score_items
-        n_items = max(n_chunks, lay.n_cells)
+        score_base = LV_FIELDS.index("WIDE_BASE" if self.wide else "ITEM_BASE")
+        # Level 0 is the input image: its FAST kernels can run while the host resizes the other
+        # levels (each level's corners depend on that level alone). The first launch of fast_scores
+        # also clears the cell flags and the count, so it must cover the first n_cells work-items.
+        split = self.early_level0 and n_levels > 1 and int(lay.table[1, score_base]) >= lay.n_cells
+        evs: list[tuple[str, object]] = []
+        levels = _fill_pyramid(host_img, lay, img, stop=1 if split else None)
+        l0_bytes = int(lay.table[1, 0]) if split else lay.img_bytes
+        if not self.zero_copy:
+            cl.enqueue_copy(q, b_img, host_img[:l0_bytes], is_blocking=False)
         kern["fast_scores"].set_args(b_img, b_lv, n_levels, n_chunks, b_map, b_flags, lay.n_cells, b_keys)
-        evs.append(cl.enqueue_nd_range_kernel(q, kern["fast_scores"], (_round_up(n_items, 64),), (1,) if self.wide else None))
         kern["fast_strong"].set_args(b_map, b_lv, n_levels, lay.n_score_items, b_keys, cap, b_flags)
-        evs.append(cl.enqueue_nd_range_kernel(q, kern["fast_strong"], (_round_up(lay.n_score_items, 64),), None))
         kern["fast_weak"].set_args(b_img, b_map, b_lv, n_levels, b_keys, cap, b_flags)
-        evs.append(cl.enqueue_nd_range_kernel(q, kern["fast_weak"], (lay.n_cells * CELL_WG,), (CELL_WG,)))
+
+        def enqueue_fast(a: int, b: int) -> None:
+            """fast_scores, fast_strong, fast_weak for levels [a, b) (global offsets: the kernels
+            find their level and cell from the global id)."""
+            def item_range(field: int, total: int) -> tuple[int, int]:
+                return int(lay.table[a, field]), (int(lay.table[b, field]) if b < n_levels else total)
+
+            lo, hi = item_range(score_base, n_chunks)
+            kern["fast_scores"].set_arg(3, np.int32(hi))
+            size = _round_up((max(hi, lay.n_cells) if a == 0 else hi) - lo, 64)
+            evs.append(("fast_scores", cl.enqueue_nd_range_kernel(q, kern["fast_scores"], (size,), (1,) if self.wide else None,
+                                                                  global_work_offset=(lo,) if lo else None)))  # fmt: skip
+            lo, hi = item_range(LV_FIELDS.index("ITEM_BASE"), lay.n_score_items)
+            kern["fast_strong"].set_arg(3, np.int32(hi))
+            evs.append(("fast_strong", cl.enqueue_nd_range_kernel(q, kern["fast_strong"], (_round_up(hi - lo, 64),), None,
+                                                                  global_work_offset=(lo,) if lo else None)))  # fmt: skip
+            lo, hi = item_range(LV_FIELDS.index("CELL_BASE"), lay.n_cells)
+            evs.append(("fast_weak", cl.enqueue_nd_range_kernel(q, kern["fast_weak"], ((hi - lo) * CELL_WG,), (CELL_WG,),
+                                                                global_work_offset=(lo * CELL_WG,) if lo else None)))  # fmt: skip
+
+        if split:
+            enqueue_fast(0, 1)
+            levels = _fill_pyramid(host_img, lay, img, levels=levels)
+            if not self.zero_copy:
+                cl.enqueue_copy(q, b_img, host_img[l0_bytes : lay.img_bytes], dst_offset=l0_bytes, is_blocking=False)
+            t_pyr = time.perf_counter()
+            enqueue_fast(1, n_levels)
+        else:
+            t_pyr = time.perf_counter()
+            enqueue_fast(0, n_levels)
         guess = min(self.key_guess, cap)
         head = np.empty(guess + 1, np.uint64)  # the count and most jobs' corners, in one read
         read = cl.enqueue_copy(q, head, b_keys, is_blocking=False)
@@ -270,7 +304,7 @@ class OrbPipeline:
         else:
             b_blur, _ = self._buffer("blur", lay.img_bytes)
             kern["orb_blur"].set_args(b_img, b_lv, n_levels, lay.n_blur_items, b_blur)
-            evs.append(cl.enqueue_nd_range_kernel(q, kern["orb_blur"], (_round_up(lay.n_blur_items, 64),), None))
+            evs.append(("orb_blur", cl.enqueue_nd_range_kernel(q, kern["orb_blur"], (_round_up(lay.n_blur_items, 64),), None)))
         t_enq = time.perf_counter()
         read.wait()
         t_fast = time.perf_counter()
@@ -302,14 +336,15 @@ class OrbPipeline:
             cl.enqueue_copy(q, b_blur, host_blur[: lay.img_bytes], is_blocking=False)
         b_out, _ = self._buffer("out", 40 * n)  # per keypoint: 8 descriptor words, then 2 moments
         kern["orb_describe"].set_args(b_img, b_blur, b_lv, b_kp, n, self.b_pattern, self.b_umax, b_out)
-        evs.append(cl.enqueue_nd_range_kernel(q, kern["orb_describe"], (_round_up(n, 16),), None))
+        evs.append(("orb_describe", cl.enqueue_nd_range_kernel(q, kern["orb_describe"], (_round_up(n, 16),), None)))
         out = np.empty((n, 10), np.int32)
         cl.enqueue_copy(q, out, b_out, is_blocking=True)
         t_desc = time.perf_counter()
-        per = [(e.get_profiling_info(cl.profiling_info.END) - e.get_profiling_info(cl.profiling_info.START)) * 1e-6 for e in evs]
-        names = [k for k in ORB_KERNELS if k != "orb_blur" or not self.host_blur]
-        self.last_kernel_ms = dict(zip(names, per))
-        res = assemble_result(out, kp, kp_resp, lay, (h, w), backend, float(sum(per)))
+        self.last_kernel_ms = {}
+        for name, e in evs:  # summed over the launches of one kernel
+            ms = (e.get_profiling_info(cl.profiling_info.END) - e.get_profiling_info(cl.profiling_info.START)) * 1e-6
+            self.last_kernel_ms[name] = self.last_kernel_ms.get(name, 0.0) + ms
+        res = assemble_result(out, kp, kp_resp, lay, (h, w), backend, float(sum(self.last_kernel_ms.values())))
         del levels
         t_end = time.perf_counter()
         self.last_host_ms = {"pyramid": t_pyr - t0, "enqueue (+ host blur)": t_enq - t_pyr, "wait for corners": t_fast - t_enq,
@@ -342,11 +377,13 @@ def _round_up(n: int, m: int) -> int:
     return -(-n // m) * m
 
 
-def _fill_pyramid(host: np.ndarray, lay: OrbLayout, img: np.ndarray) -> list[np.ndarray]:
+def _fill_pyramid(host: np.ndarray, lay: OrbLayout, img: np.ndarray, stop: int | None = None,
+                  levels: list[np.ndarray] | None = None) -> list[np.ndarray]:
     """cv2.resize each level from the one before (features/pyramid.build_pyramid), written in place
-    into the packed level buffer."""
-    levels = []
-    for l, (w, h) in enumerate(lay.sizes):
+    into the packed level buffer: the levels after those already in `levels`, up to `stop`."""
+    levels = [] if levels is None else levels
+    for l in range(len(levels), len(lay.sizes) if stop is None else stop):
+        w, h = lay.sizes[l]
         off = int(lay.table[l, 0])
         view = host[off : off + w * h].reshape(h, w)
         if l == 0:

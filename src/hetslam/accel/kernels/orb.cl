@@ -178,7 +178,7 @@ __kernel void fast_scores(__global const uchar *restrict img, __global const int
 // region pixels, w = ceil(reg_w / n_cols) (likewise h), and is w + 6 by h + 6 px, clipped to the
 // region; FAST fires 3 px inside it, so the cell owns region pixels [3 + j w, 3 + j w + valid_w - 6).
 #define CELL_GEOMETRY                                                                \
-    int c = get_group_id(0);                                                         \
+    int c = get_global_id(0) / CELL_WG; /* not the group id: launches with an offset */ \
     int l = level_of(lv, n_levels, LV_CELL_BASE, c);                                 \
     int cl_ = c - LV(l, LV_CELL_BASE);                                               \
     int ncols = LV(l, LV_NCOLS);                                                     \

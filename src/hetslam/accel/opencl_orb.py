@@ -361,12 +361,9 @@ def assemble_result(out: np.ndarray, kp: np.ndarray, response: np.ndarray, lay: 
     positions and sizes exactly as features/orb_extractor.py computes them."""
     h, w = shape
     level = kp[:, 0]
-    uv = np.empty((len(kp), 2))
-    for l in np.unique(level):  # features.pyramid.level_to_image, per level (ratios of the rounded sizes)
-        sel = level == l
-        lw, lh = lay.sizes[l]
-        uv[sel, 0] = (kp[sel, 1] + 0.5) * (w / lw) - 0.5
-        uv[sel, 1] = (kp[sel, 2] + 0.5) * (h / lh) - 0.5
+    # features.pyramid.level_to_image (ratios of the rounded sizes), every level in one expression
+    ratio = np.array([(w / lw, h / lh) for lw, lh in lay.sizes])[level]
+    uv = (kp[:, 1:3] + 0.5) * ratio - 0.5
     octave = level.astype(np.int32)
     return OrbResult(uv=uv, octave=octave, angle=_angles(out[:, 8:]), response=response.astype(np.float64),
                      size=np.floor(PATCH_SIZE * lay.scale_factors[octave]), desc=np.ascontiguousarray(out[:, :8]).view(np.uint8),

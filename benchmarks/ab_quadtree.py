@@ -1,6 +1,6 @@
 """A/B of features/quadtree.py: a git revision's distribute_quadtree against the working tree's on
 the FAST corners of KITTI 07 frame 0 (all 8 levels, one call per level), and the working tree's
-distribute_quadtree_levels (all levels in one call), in a new random order every round, outputs
+distribute_quadtree_levels (all levels in one call; the revision's too where it has one), in a new random order every round, outputs
 asserted identical, cv2's ORB on frame 0 as the yardstick in the same rounds.
 
     PYTHONPATH=src .venv/bin/python benchmarks/ab_quadtree.py REV [--rounds 60]
@@ -59,6 +59,9 @@ def main() -> int:
     if hasattr(new, "distribute_quadtree_levels"):
         assert np.array_equal(new.distribute_quadtree_levels(*batch), per_level)
         sides["C working tree, all levels in one call"] = lambda: new.distribute_quadtree_levels(*batch)
+    if hasattr(old, "distribute_quadtree_levels"):
+        assert np.array_equal(old.distribute_quadtree_levels(*batch), per_level)
+        sides[f"D {args.rev}, all levels in one call"] = lambda: old.distribute_quadtree_levels(*batch)
     sides[CV2_ORB] = lambda: orb.detectAndCompute(img, None)
     t = {k: [] for k in sides}
     rng = np.random.default_rng(0)

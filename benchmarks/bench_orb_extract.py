@@ -4,7 +4,8 @@
 
 One round runs each target once, in a new random order every round (numpy reference, opencl on
 its first device or --device, the
-same device with one choice flipped (--flip: host_blur, wide, batch_quadtree, early_level0),
+same device with the choices named by --flip flipped (host_blur, wide, batch_quadtree,
+early_level0; with "--flip batch_quadtree early_level0" the row is the host path before both),
 cv2.ORB_create(2000, 1.2, 8).detectAndCompute with cv2's default threads and with one thread as
 the tracker runs it, and with --cv2-one-thread-opencl the opencl job with cv2 at one thread);
 medians over the rounds, and each target's median as a ratio to cv2's in the same run, both
@@ -58,8 +59,8 @@ def main() -> int:
     p.add_argument("--image", default=None)
     p.add_argument("--device", default=None)
     p.add_argument("--n-features", type=int, default=2000)
-    p.add_argument("--flip", choices=["host_blur", "wide", "batch_quadtree", "early_level0"], default="host_blur",
-                   help="the OrbPipeline choice the extra opencl row flips against the default")
+    p.add_argument("--flip", nargs="+", choices=["host_blur", "wide", "batch_quadtree", "early_level0"], default=["host_blur"],
+                   help="the OrbPipeline choices the extra opencl row flips against the default")
     p.add_argument("--cv2-one-thread-opencl", action="store_true",
                    help="also the opencl job with cv2 at one thread (its host cv2 calls: pyramid, smoothing)")
     args = p.parse_args()
@@ -68,15 +69,15 @@ def main() -> int:
     job = OrbJob(img, n_features=args.n_features)
     runner = get_runner(args.device)
     orb = cv2.ORB_create(2000, 1.2, 8)
-    # the same device with one of OrbPipeline's choices flipped against its default (--flip)
+    # the same device with some of OrbPipeline's choices flipped against their defaults (--flip)
     default = OrbPipeline(cl, runner.ctx, runner.queue, runner.device, zero_copy=runner.zero_copy,
                           fp64=has_fp64(runner.device), name=runner.caps.name)  # fmt: skip
     flipped = {"host_blur": not default.host_blur, "wide": not default.wide, "batch_quadtree": not default.batch_quadtree,
                "early_level0": not default.early_level0}
     flipped_pipe = OrbPipeline(cl, runner.ctx, runner.queue, runner.device, zero_copy=runner.zero_copy,
                            fp64=has_fp64(runner.device), name=runner.caps.name,
-                           **({args.flip: flipped[args.flip]} if args.flip in flipped else {}))  # fmt: skip
-    flip_label = f"  same device, {args.flip} = {getattr(flipped_pipe, args.flip)}"
+                           **{f: flipped[f] for f in args.flip})  # fmt: skip
+    flip_label = "  same device, " + ", ".join(f"{f} = {getattr(flipped_pipe, f)}" for f in args.flip)
     inputs = validate_orb(job)
 
     def with_flipped():

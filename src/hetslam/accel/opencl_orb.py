@@ -1,10 +1,12 @@
 """orb_extract on an OpenCL device: kernels/orb.cl plus the host's share (pyramid, quadtree).
 
-Per job: the host builds the pyramid with cv2.resize straight into the packed level buffer (the
-reference's resize, bit for bit; on a CPU device the buffer is the device's memory, no upload),
-then queues fast_scores, fast_strong, fast_weak (all levels, one launch each), the read of the
-corners and orb_blur, which runs while the host distributes the corners with the reference's
-quadtree (features/quadtree.py); then orb_describe for the kept keypoints and one read.
+Per job: the host copies the image into the packed level buffer as level 0 and queues level 0's
+fast_scores, fast_strong and fast_weak, builds the other levels with cv2.resize straight into the
+buffer (the reference's resize, bit for bit; on a CPU device the buffer is the device's memory, no
+upload) and queues the same kernels for them (one launch each for all of them), then the read of
+the corners and orb_blur, which runs while the host distributes the corners with the reference's
+quadtree (features/quadtree.py, all levels in one pass); then orb_describe for the kept keypoints
+and one read.
 On CPU devices in host memory the smoothing is cv2's filter on the host, while the FAST kernels
 run, instead of orb_blur (faster in the A/B, docs/accelerators.md). Keypoint
 order, angles (from the device's integer moments, with the reference's float64 formula), level-0

@@ -246,12 +246,25 @@ void fast_weak(__global const uchar *restrict img, __global const uchar *restric
     strip_t st = strip_of(strong, c, first, last, ncols, wc, hc, tx0, ty0, rw, rh);
     int W = LV(l, LV_W);
     __global const uchar *limg = img + LV(l, LV_IMG_OFF);
+    // one work-item per row of the cell: 16 scores at a time, and weak_corner only where a score
+    // reaches MIN_TH (most pixels of a weak cell do not: a row is a few vector loads)
     int lid = get_local_id(0);
-    for (int ly = FAST_BORDER; ly < valid_h - FAST_BORDER; ly++) {
-        for (int lx = FAST_BORDER + lid; lx < valid_w - FAST_BORDER; lx += CELL_WG) {
-            int x = tx0 + lx, y = ty0 + ly;
-            int v = weak_corner(limg, W, rw, rh, &st, sm + y * mstride + x, mstride, lx, ly);
-            if (v) emit(keys, cap, corner_key(l, x, y, v));
+    int x_end = valid_w - FAST_BORDER;
+    for (int ly = FAST_BORDER + lid; ly < valid_h - FAST_BORDER; ly += CELL_WG) {
+        int y = ty0 + ly;
+        __global const uchar *row = sm + y * mstride + tx0;
+        for (int lx0 = FAST_BORDER; lx0 < x_end; lx0 += 16) {
+            // (a chunk past the row's end reads on into the map, masked below; the map has slack)
+            char16 m = vload16(0, row + lx0) >= (uchar16)MIN_TH;
+            if (!any(m)) continue;
+            char mm[16];
+            vstore16(m, 0, mm);
+            for (int i = 0; i < 16 && lx0 + i < x_end; i++) {
+                if (!mm[i]) continue;
+                int lx = lx0 + i, x = tx0 + lx;
+                int v = weak_corner(limg, W, rw, rh, &st, row + lx, mstride, lx, ly);
+                if (v) emit(keys, cap, corner_key(l, x, y, v));
+            }
         }
     }
 }

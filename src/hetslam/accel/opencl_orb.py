@@ -39,6 +39,7 @@ ORB_KERNELS = ("fast_scores", "fast_strong", "fast_weak", "orb_blur", "orb_descr
 LV_FIELDS = ("IMG_OFF", "W", "H", "REG_W", "REG_H", "MAP_OFF", "MAP_STRIDE", "NCOLS", "NROWS", "WCELL", "HCELL",
              "CELL_BASE", "ITEM_BASE", "BLUR_BASE", "WIDE_BASE")  # fmt: skip
 WIDE = 64  # pixels per fast_scores work-item on PoCL CPU devices (clang vectors of 64 bytes)
+STRONG_CHUNKS = 32  # 16-pixel chunks per fast_strong work-item (8: 1.24 ms median, 32: 1.00 in one A/B each)
 
 
 def _float_literal(v: np.float32) -> str:
@@ -49,7 +50,7 @@ def _float_literal(v: np.float32) -> str:
 def orb_defines(ini_th: int, min_th: int) -> dict:
     """The compile-time constants both orb.cl and orb.cu take (thresholds, layout, blur taps)."""
     k = blur_kernel()
-    d = {"MIN_TH": min_th, "INI_TH": ini_th, "CELL_WG": CELL_WG, "BLUR_ROWS": BLUR_ROWS, "LV_STRIDE": len(LV_FIELDS),
+    d = {"MIN_TH": min_th, "INI_TH": ini_th, "CELL_WG": CELL_WG, "STRONG_CHUNKS": STRONG_CHUNKS, "BLUR_ROWS": BLUR_ROWS, "LV_STRIDE": len(LV_FIELDS),
          "BK0": _float_literal(k[0]), "BK1": _float_literal(k[1]), "BK2": _float_literal(k[2]),
          "BK3": _float_literal(k[3])}  # fmt: skip
     d.update({f"LV_{f}": i for i, f in enumerate(LV_FIELDS)})
@@ -175,6 +176,9 @@ class OrbPipeline:
         # level 0's FAST kernels queued before the host resizes the other levels; a revision's
         # kernels (texts, benchmarks/ab_orb_kernels.py) may predate fast_weak's cell from the global id
         self.early_level0 = (texts is None) if early_level0 is None else bool(early_level0)
+        # fast_strong takes STRONG_CHUNKS chunks per work-item from a first chunk on (a revision's
+        # kernels, benchmarks/ab_orb_kernels.py, may take one chunk per work-item)
+        self.strong_chunks = "STRONG_CHUNKS" in (texts or {}).get("orb.cl", kernel_text("orb.cl"))
         self._programs: dict[tuple[int, int], dict] = {}
         mf = cl.mem_flags
         self.b_pattern = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pattern_vectors(orb_pattern()))
@@ -197,7 +201,10 @@ class OrbPipeline:
             k = {name: cl.Kernel(prg, name) for name in ORB_KERNELS}
             i32 = np.int32
             k["fast_scores"].set_scalar_arg_dtypes([None, None, i32, i32, None, None, i32, None])
-            k["fast_strong"].set_scalar_arg_dtypes([None, None, i32, i32, None, i32, None])
+            if self.strong_chunks:
+                k["fast_strong"].set_scalar_arg_dtypes([None, None, i32, i32, i32, None, i32, None])
+            else:
+                k["fast_strong"].set_scalar_arg_dtypes([None, None, i32, i32, None, i32, None])
             k["fast_weak"].set_scalar_arg_dtypes([None, None, None, i32, None, i32, None])
             k["orb_blur"].set_scalar_arg_dtypes([None, None, i32, i32, None])
             k["orb_describe"].set_scalar_arg_dtypes([None, None, None, None, i32, None, None, None])
@@ -265,7 +272,10 @@ class OrbPipeline:
         if not self.zero_copy:
             cl.enqueue_copy(q, b_img, host_img[:l0_bytes], is_blocking=False)
         kern["fast_scores"].set_args(b_img, b_lv, n_levels, n_chunks, b_map, b_flags, lay.n_cells, b_keys)
-        kern["fast_strong"].set_args(b_map, b_lv, n_levels, lay.n_score_items, b_keys, cap, b_flags)
+        if self.strong_chunks:
+            kern["fast_strong"].set_args(b_map, b_lv, n_levels, 0, lay.n_score_items, b_keys, cap, b_flags)
+        else:
+            kern["fast_strong"].set_args(b_map, b_lv, n_levels, lay.n_score_items, b_keys, cap, b_flags)
         kern["fast_weak"].set_args(b_img, b_map, b_lv, n_levels, b_keys, cap, b_flags)
 
         def enqueue_fast(a: int, b: int) -> None:
@@ -280,9 +290,15 @@ class OrbPipeline:
             evs.append(("fast_scores", cl.enqueue_nd_range_kernel(q, kern["fast_scores"], (size,), (1,) if self.wide else None,
                                                                   global_work_offset=(lo,) if lo else None)))  # fmt: skip
             lo, hi = item_range(LV_FIELDS.index("ITEM_BASE"), lay.n_score_items)
-            kern["fast_strong"].set_arg(3, np.int32(hi))
-            evs.append(("fast_strong", cl.enqueue_nd_range_kernel(q, kern["fast_strong"], (_round_up(hi - lo, 64),), None,
-                                                                  global_work_offset=(lo,) if lo else None)))  # fmt: skip
+            if self.strong_chunks:  # STRONG_CHUNKS chunks per work-item from chunk lo on
+                kern["fast_strong"].set_arg(3, np.int32(lo))
+                kern["fast_strong"].set_arg(4, np.int32(hi))
+                size, offset = _round_up(-(-(hi - lo) // STRONG_CHUNKS), 64), None
+            else:  # a revision's kernel (benchmarks/ab_orb_kernels.py): one chunk per work-item
+                kern["fast_strong"].set_arg(3, np.int32(hi))
+                size, offset = _round_up(hi - lo, 64), (lo,) if lo else None
+            evs.append(("fast_strong", cl.enqueue_nd_range_kernel(q, kern["fast_strong"], (size,), None,
+                                                                  global_work_offset=offset)))  # fmt: skip
             lo, hi = item_range(LV_FIELDS.index("CELL_BASE"), lay.n_cells)
             evs.append(("fast_weak", cl.enqueue_nd_range_kernel(q, kern["fast_weak"], ((hi - lo) * CELL_WG,), (CELL_WG,),
                                                                 global_work_offset=(lo * CELL_WG,) if lo else None)))  # fmt: skip

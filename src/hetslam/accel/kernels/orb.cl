@@ -198,39 +198,58 @@ inline void emit(__global ulong *keys, int cap, ulong key)
     if (at < cap) keys[1 + at] = key;
 }
 
-// FAST(iniThFAST) with non-max suppression over the whole region, 16 pixels of a row per
-// work-item (the score map's chunks); each corner marks its cell strong (features/fast_cells.py:
-// the cell whose sub-image FAST saw it in; every writer stores 1, so no atomics).
+// FAST(iniThFAST) with non-max suppression over the whole region, 16 pixels of a row at a time;
+// each corner marks its cell strong (features/fast_cells.py: the cell whose sub-image FAST saw it
+// in; every writer stores 1, so no atomics). One work-item: STRONG_CHUNKS consecutive 16-pixel
+// chunks of the score map from chunk `first` on (its level and row found once, then stepped: most
+// chunks hold no score >= INI_TH, and the search and divisions cost more than their test).
 __kernel void fast_strong(__global const uchar *restrict smap, __global const int *restrict lv, const int n_levels,
-                          const int n_items, __global ulong *keys, const int cap,
+                          const int first, const int n_items, __global ulong *keys, const int cap,
                           __global int *restrict strong)
 {
-    int id = get_global_id(0);
-    if (id >= n_items) return;
-    int l = level_of(lv, n_levels, LV_ITEM_BASE, id);
-    int local_id = id - LV(l, LV_ITEM_BASE);
-    int ms = LV(l, LV_MAP_STRIDE);
+    int c = first + get_global_id(0) * STRONG_CHUNKS;
+    if (c >= n_items) return;
+    int c_end = min(c + STRONG_CHUNKS, n_items);
+    int l = level_of(lv, n_levels, LV_ITEM_BASE, c);
+    int ms = LV(l, LV_MAP_STRIDE), rh = LV(l, LV_REG_H);
     int chunks = ms / 16;
+    int local_id = c - LV(l, LV_ITEM_BASE);
     int y = local_id / chunks, x0 = (local_id - y * chunks) * 16;
-    if (y < FAST_BORDER || y >= LV(l, LV_REG_H) - FAST_BORDER) return;
-    __global const uchar *q = smap + LV(l, LV_MAP_OFF) + y * ms + x0;
-    uchar16 s = vload16(0, q);
-    char16 m = s >= (uchar16)INI_TH;
-    if (!any(m)) return;
-    m &= (s > vload16(0, q - 1)) & (s > vload16(0, q + 1));
-    m &= (s > vload16(0, q - ms - 1)) & (s > vload16(0, q - ms)) & (s > vload16(0, q - ms + 1));
-    m &= (s > vload16(0, q + ms - 1)) & (s > vload16(0, q + ms)) & (s > vload16(0, q + ms + 1));
-    if (!any(m)) return;
-    char mm[16];
-    uchar ss[16];
-    vstore16(m, 0, mm);
-    vstore16(s, 0, ss);
-    int wc = LV(l, LV_WCELL), hc = LV(l, LV_HCELL), base = LV(l, LV_CELL_BASE) + ((y - FAST_BORDER) / hc) * LV(l, LV_NCOLS);
-    for (int i = 0; i < 16; i++) {
-        if (!mm[i]) continue;
-        int x = x0 + i;
-        emit(keys, cap, corner_key(l, x, y, ss[i]));
-        strong[base + (x - FAST_BORDER) / wc] = 1;
+    for (; c < c_end; c++) {
+        if (y >= FAST_BORDER && y < rh - FAST_BORDER) {
+            __global const uchar *q = smap + LV(l, LV_MAP_OFF) + y * ms + x0;
+            uchar16 s = vload16(0, q);
+            char16 m = s >= (uchar16)INI_TH;
+            if (any(m)) {
+                m &= (s > vload16(0, q - 1)) & (s > vload16(0, q + 1));
+                m &= (s > vload16(0, q - ms - 1)) & (s > vload16(0, q - ms)) & (s > vload16(0, q - ms + 1));
+                m &= (s > vload16(0, q + ms - 1)) & (s > vload16(0, q + ms)) & (s > vload16(0, q + ms + 1));
+                if (any(m)) {
+                    char mm[16];
+                    uchar ss[16];
+                    vstore16(m, 0, mm);
+                    vstore16(s, 0, ss);
+                    int wc = LV(l, LV_WCELL), hc = LV(l, LV_HCELL);
+                    int base = LV(l, LV_CELL_BASE) + ((y - FAST_BORDER) / hc) * LV(l, LV_NCOLS);
+                    for (int i = 0; i < 16; i++) {
+                        if (!mm[i]) continue;
+                        int x = x0 + i;
+                        emit(keys, cap, corner_key(l, x, y, ss[i]));
+                        strong[base + (x - FAST_BORDER) / wc] = 1;
+                    }
+                }
+            }
+        }
+        x0 += 16;  // the next chunk: on in the row, the next row, or the next level's first
+        if (x0 == ms) {
+            x0 = 0;
+            if (++y == rh && l + 1 < n_levels) {
+                l++;
+                y = 0;
+                ms = LV(l, LV_MAP_STRIDE);
+                rh = LV(l, LV_REG_H);
+            }
+        }
     }
 }
 

@@ -1,10 +1,12 @@
 """orb_extract on an OpenCL device: kernels/orb.cl plus the host's share (pyramid, quadtree).
 
-Per job: the host builds the pyramid with cv2.resize straight into the packed level buffer (the
-reference's resize, bit for bit; on a CPU device the buffer is the device's memory, no upload),
-then queues fast_scores, fast_strong, fast_weak (all levels, one launch each), the read of the
-corners and orb_blur, which runs while the host distributes the corners with the reference's
-quadtree (features/quadtree.py); then orb_describe for the kept keypoints and one read.
+Per job: the host copies the image into the packed level buffer as level 0 and queues level 0's
+fast_scores, fast_strong and fast_weak, builds the other levels with cv2.resize straight into the
+buffer (the reference's resize, bit for bit; on a CPU device the buffer is the device's memory, no
+upload) and queues the same kernels for them (one launch each for all of them), then the read of
+the corners and orb_blur, which runs while the host distributes the corners with the reference's
+quadtree (features/quadtree.py, all levels in one pass); then orb_describe for the kept keypoints
+and one read.
 On CPU devices in host memory the smoothing is cv2's filter on the host, while the FAST kernels
 run, instead of orb_blur (faster in the A/B, docs/accelerators.md). Keypoint
 order, angles (from the device's integer moments, with the reference's float64 formula), level-0
@@ -37,6 +39,7 @@ ORB_KERNELS = ("fast_scores", "fast_strong", "fast_weak", "orb_blur", "orb_descr
 LV_FIELDS = ("IMG_OFF", "W", "H", "REG_W", "REG_H", "MAP_OFF", "MAP_STRIDE", "NCOLS", "NROWS", "WCELL", "HCELL",
              "CELL_BASE", "ITEM_BASE", "BLUR_BASE", "WIDE_BASE")  # fmt: skip
 WIDE = 64  # pixels per fast_scores work-item on PoCL CPU devices (clang vectors of 64 bytes)
+STRONG_CHUNKS = 32  # 16-pixel chunks per fast_strong work-item (8: 1.24 ms median, 32: 1.00 in one A/B each)
 
 
 def _float_literal(v: np.float32) -> str:
@@ -47,7 +50,7 @@ def _float_literal(v: np.float32) -> str:
 def orb_defines(ini_th: int, min_th: int) -> dict:
     """The compile-time constants both orb.cl and orb.cu take (thresholds, layout, blur taps)."""
     k = blur_kernel()
-    d = {"MIN_TH": min_th, "INI_TH": ini_th, "CELL_WG": CELL_WG, "BLUR_ROWS": BLUR_ROWS, "LV_STRIDE": len(LV_FIELDS),
+    d = {"MIN_TH": min_th, "INI_TH": ini_th, "CELL_WG": CELL_WG, "STRONG_CHUNKS": STRONG_CHUNKS, "BLUR_ROWS": BLUR_ROWS, "LV_STRIDE": len(LV_FIELDS),
          "BK0": _float_literal(k[0]), "BK1": _float_literal(k[1]), "BK2": _float_literal(k[2]),
          "BK3": _float_literal(k[3])}  # fmt: skip
     d.update({f"LV_{f}": i for i, f in enumerate(LV_FIELDS)})
@@ -151,7 +154,8 @@ class OrbPipeline:
     used under its lock)."""
 
     def __init__(self, cl, ctx, queue, device, zero_copy: bool, fp64: bool, name: str, host_blur: bool | None = None,
-                 texts: dict[str, str] | None = None, wide: bool | None = None):  # fmt: skip
+                 texts: dict[str, str] | None = None, wide: bool | None = None,
+                 batch_quadtree: bool | None = None, early_level0: bool | None = None):  # fmt: skip
         self.cl, self.ctx, self.queue, self.name = cl, ctx, queue, name
         self.zero_copy, self.fp64 = zero_copy, fp64
         # the smoothing for the descriptors: where the device computes in host memory (a CPU),
@@ -166,6 +170,15 @@ class OrbPipeline:
         self.wide = (device.type & cl.device_type.CPU) != 0 and "Portable Computing Language" in device.platform.name
         if wide is not None:
             self.wide = bool(wide)
+        # all levels' quadtrees in one pass of array code (faster in the A/B, docs/accelerators.md);
+        # False: one call per level, as before (kept for the A/B)
+        self.batch_quadtree = True if batch_quadtree is None else bool(batch_quadtree)
+        # level 0's FAST kernels queued before the host resizes the other levels; a revision's
+        # kernels (texts, benchmarks/ab_orb_kernels.py) may predate fast_weak's cell from the global id
+        self.early_level0 = (texts is None) if early_level0 is None else bool(early_level0)
+        # fast_strong takes STRONG_CHUNKS chunks per work-item from a first chunk on (a revision's
+        # kernels, benchmarks/ab_orb_kernels.py, may take one chunk per work-item)
+        self.strong_chunks = "STRONG_CHUNKS" in (texts or {}).get("orb.cl", kernel_text("orb.cl"))
         self._programs: dict[tuple[int, int], dict] = {}
         mf = cl.mem_flags
         self.b_pattern = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pattern_vectors(orb_pattern()))
@@ -188,7 +201,10 @@ class OrbPipeline:
             k = {name: cl.Kernel(prg, name) for name in ORB_KERNELS}
             i32 = np.int32
             k["fast_scores"].set_scalar_arg_dtypes([None, None, i32, i32, None, None, i32, None])
-            k["fast_strong"].set_scalar_arg_dtypes([None, None, i32, i32, None, i32, None])
+            if self.strong_chunks:
+                k["fast_strong"].set_scalar_arg_dtypes([None, None, i32, i32, i32, None, i32, None])
+            else:
+                k["fast_strong"].set_scalar_arg_dtypes([None, None, i32, i32, None, i32, None])
             k["fast_weak"].set_scalar_arg_dtypes([None, None, None, i32, None, i32, None])
             k["orb_blur"].set_scalar_arg_dtypes([None, None, i32, i32, None])
             k["orb_describe"].set_scalar_arg_dtypes([None, None, None, None, i32, None, None, None])
@@ -240,23 +256,63 @@ class OrbPipeline:
         n_levels = len(lay.sizes)
         b_lv = self._level_table(lay)
         b_img, host_img = self._buffer("img", lay.img_bytes, host=True)
-        levels = _fill_pyramid(host_img, lay, img)
-        t_pyr = time.perf_counter()
         b_map, _ = self._buffer("map", lay.map_bytes)
         cap = max(lay.map_bytes // 4, 1024)  # strict local maxima: at most one pixel in four
         b_keys, _ = self._buffer("keys", 8 * (cap + 1))  # [corner count (int), pad] then the corners
         b_flags, _ = self._buffer("flags", 4 * lay.n_cells)
-        evs = []
-        if not self.zero_copy:
-            cl.enqueue_copy(q, b_img, host_img[: lay.img_bytes], is_blocking=False)
         n_chunks = lay.n_wide_items if self.wide else lay.n_score_items
-        n_items = max(n_chunks, lay.n_cells)
+        score_base = LV_FIELDS.index("WIDE_BASE" if self.wide else "ITEM_BASE")
+        # Level 0 is the input image: its FAST kernels can run while the host resizes the other
+        # levels (each level's corners depend on that level alone). The first launch of fast_scores
+        # also clears the cell flags and the count, so it must cover the first n_cells work-items.
+        split = self.early_level0 and n_levels > 1 and int(lay.table[1, score_base]) >= lay.n_cells
+        evs: list[tuple[str, object]] = []
+        levels = _fill_pyramid(host_img, lay, img, stop=1 if split else None)
+        l0_bytes = int(lay.table[1, 0]) if split else lay.img_bytes
+        if not self.zero_copy:
+            cl.enqueue_copy(q, b_img, host_img[:l0_bytes], is_blocking=False)
         kern["fast_scores"].set_args(b_img, b_lv, n_levels, n_chunks, b_map, b_flags, lay.n_cells, b_keys)
-        evs.append(cl.enqueue_nd_range_kernel(q, kern["fast_scores"], (_round_up(n_items, 64),), (1,) if self.wide else None))
-        kern["fast_strong"].set_args(b_map, b_lv, n_levels, lay.n_score_items, b_keys, cap, b_flags)
-        evs.append(cl.enqueue_nd_range_kernel(q, kern["fast_strong"], (_round_up(lay.n_score_items, 64),), None))
+        if self.strong_chunks:
+            kern["fast_strong"].set_args(b_map, b_lv, n_levels, 0, lay.n_score_items, b_keys, cap, b_flags)
+        else:
+            kern["fast_strong"].set_args(b_map, b_lv, n_levels, lay.n_score_items, b_keys, cap, b_flags)
         kern["fast_weak"].set_args(b_img, b_map, b_lv, n_levels, b_keys, cap, b_flags)
-        evs.append(cl.enqueue_nd_range_kernel(q, kern["fast_weak"], (lay.n_cells * CELL_WG,), (CELL_WG,)))
+
+        def enqueue_fast(a: int, b: int) -> None:
+            """fast_scores, fast_strong, fast_weak for levels [a, b) (global offsets: the kernels
+            find their level and cell from the global id)."""
+            def item_range(field: int, total: int) -> tuple[int, int]:
+                return int(lay.table[a, field]), (int(lay.table[b, field]) if b < n_levels else total)
+
+            lo, hi = item_range(score_base, n_chunks)
+            kern["fast_scores"].set_arg(3, np.int32(hi))
+            size = _round_up((max(hi, lay.n_cells) if a == 0 else hi) - lo, 64)
+            evs.append(("fast_scores", cl.enqueue_nd_range_kernel(q, kern["fast_scores"], (size,), (1,) if self.wide else None,
+                                                                  global_work_offset=(lo,) if lo else None)))  # fmt: skip
+            lo, hi = item_range(LV_FIELDS.index("ITEM_BASE"), lay.n_score_items)
+            if self.strong_chunks:  # STRONG_CHUNKS chunks per work-item from chunk lo on
+                kern["fast_strong"].set_arg(3, np.int32(lo))
+                kern["fast_strong"].set_arg(4, np.int32(hi))
+                size, offset = _round_up(-(-(hi - lo) // STRONG_CHUNKS), 64), None
+            else:  # a revision's kernel (benchmarks/ab_orb_kernels.py): one chunk per work-item
+                kern["fast_strong"].set_arg(3, np.int32(hi))
+                size, offset = _round_up(hi - lo, 64), (lo,) if lo else None
+            evs.append(("fast_strong", cl.enqueue_nd_range_kernel(q, kern["fast_strong"], (size,), None,
+                                                                  global_work_offset=offset)))  # fmt: skip
+            lo, hi = item_range(LV_FIELDS.index("CELL_BASE"), lay.n_cells)
+            evs.append(("fast_weak", cl.enqueue_nd_range_kernel(q, kern["fast_weak"], ((hi - lo) * CELL_WG,), (CELL_WG,),
+                                                                global_work_offset=(lo * CELL_WG,) if lo else None)))  # fmt: skip
+
+        if split:
+            enqueue_fast(0, 1)
+            levels = _fill_pyramid(host_img, lay, img, levels=levels)
+            if not self.zero_copy:
+                cl.enqueue_copy(q, b_img, host_img[l0_bytes : lay.img_bytes], dst_offset=l0_bytes, is_blocking=False)
+            t_pyr = time.perf_counter()
+            enqueue_fast(1, n_levels)
+        else:
+            t_pyr = time.perf_counter()
+            enqueue_fast(0, n_levels)
         guess = min(self.key_guess, cap)
         head = np.empty(guess + 1, np.uint64)  # the count and most jobs' corners, in one read
         read = cl.enqueue_copy(q, head, b_keys, is_blocking=False)
@@ -266,7 +322,7 @@ class OrbPipeline:
         else:
             b_blur, _ = self._buffer("blur", lay.img_bytes)
             kern["orb_blur"].set_args(b_img, b_lv, n_levels, lay.n_blur_items, b_blur)
-            evs.append(cl.enqueue_nd_range_kernel(q, kern["orb_blur"], (_round_up(lay.n_blur_items, 64),), None))
+            evs.append(("orb_blur", cl.enqueue_nd_range_kernel(q, kern["orb_blur"], (_round_up(lay.n_blur_items, 64),), None)))
         t_enq = time.perf_counter()
         read.wait()
         t_fast = time.perf_counter()
@@ -281,7 +337,7 @@ class OrbPipeline:
         else:
             keys = head[1 : count + 1]
         self.key_guess = max(self.key_guess, int(count * 1.25) + 64)
-        kp_level, kp_x, kp_y, kp_resp = _distribute(np.sort(keys), lay)
+        kp_level, kp_x, kp_y, kp_resp = _distribute(np.sort(keys), lay, per_level=not self.batch_quadtree)
         t_qt = time.perf_counter()
         n = len(kp_level)
         if n == 0:
@@ -298,14 +354,15 @@ class OrbPipeline:
             cl.enqueue_copy(q, b_blur, host_blur[: lay.img_bytes], is_blocking=False)
         b_out, _ = self._buffer("out", 40 * n)  # per keypoint: 8 descriptor words, then 2 moments
         kern["orb_describe"].set_args(b_img, b_blur, b_lv, b_kp, n, self.b_pattern, self.b_umax, b_out)
-        evs.append(cl.enqueue_nd_range_kernel(q, kern["orb_describe"], (_round_up(n, 16),), None))
+        evs.append(("orb_describe", cl.enqueue_nd_range_kernel(q, kern["orb_describe"], (_round_up(n, 16),), None)))
         out = np.empty((n, 10), np.int32)
         cl.enqueue_copy(q, out, b_out, is_blocking=True)
         t_desc = time.perf_counter()
-        per = [(e.get_profiling_info(cl.profiling_info.END) - e.get_profiling_info(cl.profiling_info.START)) * 1e-6 for e in evs]
-        names = [k for k in ORB_KERNELS if k != "orb_blur" or not self.host_blur]
-        self.last_kernel_ms = dict(zip(names, per))
-        res = assemble_result(out, kp, kp_resp, lay, (h, w), backend, float(sum(per)))
+        self.last_kernel_ms = {}
+        for name, e in evs:  # summed over the launches of one kernel
+            ms = (e.get_profiling_info(cl.profiling_info.END) - e.get_profiling_info(cl.profiling_info.START)) * 1e-6
+            self.last_kernel_ms[name] = self.last_kernel_ms.get(name, 0.0) + ms
+        res = assemble_result(out, kp, kp_resp, lay, (h, w), backend, float(sum(self.last_kernel_ms.values())))
         del levels
         t_end = time.perf_counter()
         self.last_host_ms = {"pyramid": t_pyr - t0, "enqueue (+ host blur)": t_enq - t_pyr, "wait for corners": t_fast - t_enq,
@@ -322,12 +379,9 @@ def assemble_result(out: np.ndarray, kp: np.ndarray, response: np.ndarray, lay: 
     positions and sizes exactly as features/orb_extractor.py computes them."""
     h, w = shape
     level = kp[:, 0]
-    uv = np.empty((len(kp), 2))
-    for l in np.unique(level):  # features.pyramid.level_to_image, per level (ratios of the rounded sizes)
-        sel = level == l
-        lw, lh = lay.sizes[l]
-        uv[sel, 0] = (kp[sel, 1] + 0.5) * (w / lw) - 0.5
-        uv[sel, 1] = (kp[sel, 2] + 0.5) * (h / lh) - 0.5
+    # features.pyramid.level_to_image (ratios of the rounded sizes), every level in one expression
+    ratio = np.array([(w / lw, h / lh) for lw, lh in lay.sizes])[level]
+    uv = (kp[:, 1:3] + 0.5) * ratio - 0.5
     octave = level.astype(np.int32)
     return OrbResult(uv=uv, octave=octave, angle=_angles(out[:, 8:]), response=response.astype(np.float64),
                      size=np.floor(PATCH_SIZE * lay.scale_factors[octave]), desc=np.ascontiguousarray(out[:, :8]).view(np.uint8),
@@ -338,11 +392,13 @@ def _round_up(n: int, m: int) -> int:
     return -(-n // m) * m
 
 
-def _fill_pyramid(host: np.ndarray, lay: OrbLayout, img: np.ndarray) -> list[np.ndarray]:
+def _fill_pyramid(host: np.ndarray, lay: OrbLayout, img: np.ndarray, stop: int | None = None,
+                  levels: list[np.ndarray] | None = None) -> list[np.ndarray]:
     """cv2.resize each level from the one before (features/pyramid.build_pyramid), written in place
-    into the packed level buffer."""
-    levels = []
-    for l, (w, h) in enumerate(lay.sizes):
+    into the packed level buffer: the levels after those already in `levels`, up to `stop`."""
+    levels = [] if levels is None else levels
+    for l in range(len(levels), len(lay.sizes) if stop is None else stop):
+        w, h = lay.sizes[l]
         off = int(lay.table[l, 0])
         view = host[off : off + w * h].reshape(h, w)
         if l == 0:
@@ -365,15 +421,23 @@ def _fill_blurred(host: np.ndarray, lay: OrbLayout, levels: list[np.ndarray]) ->
 _GAUSS7 = cv2.getGaussianKernel(7, 2)
 
 
-def _distribute(keys: np.ndarray, lay: OrbLayout):
+def _distribute(keys: np.ndarray, lay: OrbLayout, per_level: bool = False):
     """Sorted corner keys (level, y, x, score packed) -> the kept keypoints of every level, in the
-    reference's order (level by level, row-major), via the reference's quadtree."""
-    from hetslam.features.quadtree import distribute_quadtree
-
+    reference's order (level by level, row-major), via the reference's quadtree: all levels in one
+    pass of features/quadtree.distribute_quadtree_levels, or (per_level, the earlier way kept for
+    benchmarks/bench_orb_extract.py --flip batch_quadtree) one distribute_quadtree call per level."""
     level = (keys >> np.uint64(34)).astype(np.int64)
     y = ((keys >> np.uint64(21)) & np.uint64(0x1FFF)).astype(np.int64)
     x = ((keys >> np.uint64(8)) & np.uint64(0x1FFF)).astype(np.int64)
     s = (keys & np.uint64(0xFF)).astype(np.float32)
+    if not per_level:
+        from hetslam.features.quadtree import distribute_quadtree_levels
+
+        # the keys are sorted by (level, y, x): sorted indices are the reference's order
+        keep = np.sort(distribute_quadtree_levels(level, x, y, s, [tuple(r) for r in lay.table[:, 3:5].tolist()], lay.budgets))
+        return level[keep], x[keep], y[keep], s[keep]
+    from hetslam.features.quadtree import distribute_quadtree
+
     bounds = np.searchsorted(level, np.arange(len(lay.sizes) + 1))
     out_l, out_x, out_y, out_s = [], [], [], []
     for l in range(len(lay.sizes)):

@@ -178,7 +178,7 @@ __kernel void fast_scores(__global const uchar *restrict img, __global const int
 // region pixels, w = ceil(reg_w / n_cols) (likewise h), and is w + 6 by h + 6 px, clipped to the
 // region; FAST fires 3 px inside it, so the cell owns region pixels [3 + j w, 3 + j w + valid_w - 6).
 #define CELL_GEOMETRY                                                                \
-    int c = get_group_id(0);                                                         \
+    int c = get_global_id(0) / CELL_WG; /* not the group id: launches with an offset */ \
     int l = level_of(lv, n_levels, LV_CELL_BASE, c);                                 \
     int cl_ = c - LV(l, LV_CELL_BASE);                                               \
     int ncols = LV(l, LV_NCOLS);                                                     \
@@ -198,39 +198,58 @@ inline void emit(__global ulong *keys, int cap, ulong key)
     if (at < cap) keys[1 + at] = key;
 }
 
-// FAST(iniThFAST) with non-max suppression over the whole region, 16 pixels of a row per
-// work-item (the score map's chunks); each corner marks its cell strong (features/fast_cells.py:
-// the cell whose sub-image FAST saw it in; every writer stores 1, so no atomics).
+// FAST(iniThFAST) with non-max suppression over the whole region, 16 pixels of a row at a time;
+// each corner marks its cell strong (features/fast_cells.py: the cell whose sub-image FAST saw it
+// in; every writer stores 1, so no atomics). One work-item: STRONG_CHUNKS consecutive 16-pixel
+// chunks of the score map from chunk `first` on (its level and row found once, then stepped: most
+// chunks hold no score >= INI_TH, and the search and divisions cost more than their test).
 __kernel void fast_strong(__global const uchar *restrict smap, __global const int *restrict lv, const int n_levels,
-                          const int n_items, __global ulong *keys, const int cap,
+                          const int first, const int n_items, __global ulong *keys, const int cap,
                           __global int *restrict strong)
 {
-    int id = get_global_id(0);
-    if (id >= n_items) return;
-    int l = level_of(lv, n_levels, LV_ITEM_BASE, id);
-    int local_id = id - LV(l, LV_ITEM_BASE);
-    int ms = LV(l, LV_MAP_STRIDE);
+    int c = first + get_global_id(0) * STRONG_CHUNKS;
+    if (c >= n_items) return;
+    int c_end = min(c + STRONG_CHUNKS, n_items);
+    int l = level_of(lv, n_levels, LV_ITEM_BASE, c);
+    int ms = LV(l, LV_MAP_STRIDE), rh = LV(l, LV_REG_H);
     int chunks = ms / 16;
+    int local_id = c - LV(l, LV_ITEM_BASE);
     int y = local_id / chunks, x0 = (local_id - y * chunks) * 16;
-    if (y < FAST_BORDER || y >= LV(l, LV_REG_H) - FAST_BORDER) return;
-    __global const uchar *q = smap + LV(l, LV_MAP_OFF) + y * ms + x0;
-    uchar16 s = vload16(0, q);
-    char16 m = s >= (uchar16)INI_TH;
-    if (!any(m)) return;
-    m &= (s > vload16(0, q - 1)) & (s > vload16(0, q + 1));
-    m &= (s > vload16(0, q - ms - 1)) & (s > vload16(0, q - ms)) & (s > vload16(0, q - ms + 1));
-    m &= (s > vload16(0, q + ms - 1)) & (s > vload16(0, q + ms)) & (s > vload16(0, q + ms + 1));
-    if (!any(m)) return;
-    char mm[16];
-    uchar ss[16];
-    vstore16(m, 0, mm);
-    vstore16(s, 0, ss);
-    int wc = LV(l, LV_WCELL), hc = LV(l, LV_HCELL), base = LV(l, LV_CELL_BASE) + ((y - FAST_BORDER) / hc) * LV(l, LV_NCOLS);
-    for (int i = 0; i < 16; i++) {
-        if (!mm[i]) continue;
-        int x = x0 + i;
-        emit(keys, cap, corner_key(l, x, y, ss[i]));
-        strong[base + (x - FAST_BORDER) / wc] = 1;
+    for (; c < c_end; c++) {
+        if (y >= FAST_BORDER && y < rh - FAST_BORDER) {
+            __global const uchar *q = smap + LV(l, LV_MAP_OFF) + y * ms + x0;
+            uchar16 s = vload16(0, q);
+            char16 m = s >= (uchar16)INI_TH;
+            if (any(m)) {
+                m &= (s > vload16(0, q - 1)) & (s > vload16(0, q + 1));
+                m &= (s > vload16(0, q - ms - 1)) & (s > vload16(0, q - ms)) & (s > vload16(0, q - ms + 1));
+                m &= (s > vload16(0, q + ms - 1)) & (s > vload16(0, q + ms)) & (s > vload16(0, q + ms + 1));
+                if (any(m)) {
+                    char mm[16];
+                    uchar ss[16];
+                    vstore16(m, 0, mm);
+                    vstore16(s, 0, ss);
+                    int wc = LV(l, LV_WCELL), hc = LV(l, LV_HCELL);
+                    int base = LV(l, LV_CELL_BASE) + ((y - FAST_BORDER) / hc) * LV(l, LV_NCOLS);
+                    for (int i = 0; i < 16; i++) {
+                        if (!mm[i]) continue;
+                        int x = x0 + i;
+                        emit(keys, cap, corner_key(l, x, y, ss[i]));
+                        strong[base + (x - FAST_BORDER) / wc] = 1;
+                    }
+                }
+            }
+        }
+        x0 += 16;  // the next chunk: on in the row, the next row, or the next level's first
+        if (x0 == ms) {
+            x0 = 0;
+            if (++y == rh && l + 1 < n_levels) {
+                l++;
+                y = 0;
+                ms = LV(l, LV_MAP_STRIDE);
+                rh = LV(l, LV_REG_H);
+            }
+        }
     }
 }
 
@@ -246,12 +265,25 @@ void fast_weak(__global const uchar *restrict img, __global const uchar *restric
     strip_t st = strip_of(strong, c, first, last, ncols, wc, hc, tx0, ty0, rw, rh);
     int W = LV(l, LV_W);
     __global const uchar *limg = img + LV(l, LV_IMG_OFF);
+    // one work-item per row of the cell: 16 scores at a time, and weak_corner only where a score
+    // reaches MIN_TH (most pixels of a weak cell do not: a row is a few vector loads)
     int lid = get_local_id(0);
-    for (int ly = FAST_BORDER; ly < valid_h - FAST_BORDER; ly++) {
-        for (int lx = FAST_BORDER + lid; lx < valid_w - FAST_BORDER; lx += CELL_WG) {
-            int x = tx0 + lx, y = ty0 + ly;
-            int v = weak_corner(limg, W, rw, rh, &st, sm + y * mstride + x, mstride, lx, ly);
-            if (v) emit(keys, cap, corner_key(l, x, y, v));
+    int x_end = valid_w - FAST_BORDER;
+    for (int ly = FAST_BORDER + lid; ly < valid_h - FAST_BORDER; ly += CELL_WG) {
+        int y = ty0 + ly;
+        __global const uchar *row = sm + y * mstride + tx0;
+        for (int lx0 = FAST_BORDER; lx0 < x_end; lx0 += 16) {
+            // (a chunk past the row's end reads on into the map, masked below; the map has slack)
+            char16 m = vload16(0, row + lx0) >= (uchar16)MIN_TH;
+            if (!any(m)) continue;
+            char mm[16];
+            vstore16(m, 0, mm);
+            for (int i = 0; i < 16 && lx0 + i < x_end; i++) {
+                if (!mm[i]) continue;
+                int lx = lx0 + i, x = tx0 + lx;
+                int v = weak_corner(limg, W, rw, rh, &st, row + lx, mstride, lx, ly);
+                if (v) emit(keys, cap, corner_key(l, x, y, v));
+            }
         }
     }
 }

@@ -246,7 +246,7 @@ def test_orb_extract_of_a_kitti_frame_equals_the_reference_bitwise(topology, kit
 
     _, session, pool, _ = topology
     for wid in ("wa", "wb"):  # a session's first large message goes over TCP while Zenoh makes its SHM pool
-        payload, encoding = am.pack_job(NormalizeJob(*two_view_scene(2000, seed=2)[:2]), "warm-up")
+        payload, encoding = am.pack_job(NormalizeJob(*list(two_view_scene(2000, seed=2))[:2]), "warm-up")
         assert _raw_query(session, keys.job(wid, "normalize"), bytes(payload), encoding).ok is not None
     before = {c.worker_id: (c.stats.served_by_op.get("orb_extract", 0), c.stats.served_shm) for c in query_capabilities(session)}
     for index, settings in ((0, {}), (40, dict(n_features=1000, n_levels=6, ini_th_fast=25, min_th_fast=9))):

@@ -19,7 +19,7 @@ import numpy as np
 
 from hetslam.accel import OrbJob, run_job
 from hetslam.accel import opencl_orb as new
-from hetslam.accel.bench import CV2_ORB, orb_bench_image
+from hetslam.bench.accel import CV2_ORB, orb_bench_image
 
 
 def module_at(rev: str) -> types.ModuleType:

@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hetslam.accel.bench import CV2_ORB, orb_bench_image
+from hetslam.bench.accel import CV2_ORB, orb_bench_image
 from hetslam.features import ORBExtractor
 from hetslam.features import quadtree as new
 

@@ -3,7 +3,7 @@
 import argparse
 import sys
 
-from hetslam.accel.bench import run_benchmarks
+from hetslam.bench.accel import run_benchmarks
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__)

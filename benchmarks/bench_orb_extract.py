@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from hetslam.accel import OrbJob, run_job
-from hetslam.accel.bench import CV2_ORB, orb_bench_image
+from hetslam.bench.accel import CV2_ORB, orb_bench_image
 from hetslam.accel.jobs import validate_orb
 from hetslam.accel.opencl_backend import get_runner
 from hetslam.accel.opencl_orb import OrbPipeline

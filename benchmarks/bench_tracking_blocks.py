@@ -32,19 +32,21 @@ TARGET_RATIO = 0.94
 
 # One run in a child process: the tree under test is first on its PYTHONPATH.
 RUNNER = r"""
-import json, sys
+import json, sys, time
 from pathlib import Path
 from hetslam.system.run import run_dataset
 from hetslam.eval import evaluate
 dataset, out, mode, frames = sys.argv[1], Path(sys.argv[2]), sys.argv[3], int(sys.argv[4])
+t0 = time.perf_counter()
 s = run_dataset(dataset, out, settings="KITTI04-12", mode=mode, progress=False, max_frames=frames or None)
+wall = time.perf_counter() - t0  # the whole run, start-up and the mapper's last keyframes included
 try:
     ate = evaluate(out / "trajectory.tum", Path(dataset) / "groundtruth.txt")["ate_percent"]
 except Exception as exc:  # too few frames for an evaluation: report the times anyway
     ate = None
 states = [line.split(",")[2] for line in (out / "states.csv").read_text().splitlines()[1:]]
 kf_stamps = [line.split()[0] for line in (out / "keyframes.tum").read_text().splitlines() if line and line[0] != "#"]
-print(json.dumps({"tracked": s.tracked, "keyframes": s.keyframes, "map_points": s.map_points, "ate_percent": ate,
+print(json.dumps({"wall_s": wall, "tracked": s.tracked, "keyframes": s.keyframes, "map_points": s.map_points, "ate_percent": ate,
                   "states": "".join("1" if st == "OK" else "0" for st in states), "kf_stamps": kf_stamps}))
 """
 
@@ -121,7 +123,12 @@ def main() -> int:
         print(f"| {row} | {vals['old'][0]:.2f} | {vals['old'][1]:.2f} | {vals['new'][0]:.2f} | {vals['new'][1]:.2f} "
               f"| {ratio:.2f} |")
     print(f"| cv2 ORB 2000/1.2/8 (yardstick) | {orb_ms:.2f} | | {orb_ms:.2f} | | |")
+    wall = {n: float(np.median([x["wall_s"] for x in runs[n]])) for n in runs}
+    print(f"| whole run, wall s | {wall['old']:.1f} | | {wall['new']:.1f} | | {wall['new'] / wall['old']:.2f} |")
     print()
+    for n in ("old", "new"):
+        print(f"{n}: ORB extraction = {med['orb_extraction'][n] / orb_ms:.2f} x cv2 ORB, tracking total = "
+              f"{med['tracking_total'][n] / orb_ms:.2f} x cv2 ORB")
     for n in ("old", "new"):
         s = med["initial_pose_estimation"][n] + med["track_local_map"][n]
         verdict = "met" if s <= TARGET_RATIO * orb_ms else "NOT met"

@@ -15,7 +15,8 @@ COMMAND_MODULES = [
     "hetslam.system.cli",  # run, demo
     "hetslam.sim.cli",  # sim
     "hetslam.eval.cli",  # eval
-    "hetslam.accel.cli",  # accel, bench
+    "hetslam.accel.cli",  # accel
+    "hetslam.bench.cli",  # bench
     "hetslam.vocab.cli",  # vocab
     "hetslam.services.cli",  # up, feed, services
 ]

@@ -121,7 +121,7 @@ def test_cli_orb_writes_the_arrays(tmp_path, capsys):
 
 
 def test_bench_orb_rows_beside_cv2():
-    from hetslam.accel.bench import CV2_ORB, orb_rows
+    from hetslam.bench.accel import CV2_ORB, orb_rows
     from hetslam.accel.backends import list_devices
 
     targets = [(f"{d.backend}:{d.name}", d.backend, d.name, d) for d in list_devices(("numpy",))]

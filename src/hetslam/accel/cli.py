@@ -1,4 +1,4 @@
-"""`hetslam accel ransac|normalize|orb|devices` and `hetslam bench accel`."""
+"""`hetslam accel ransac|normalize|orb|devices`."""
 
 from __future__ import annotations
 
@@ -122,12 +122,6 @@ def cmd_devices(args) -> int:
     return 0
 
 
-def cmd_bench(args) -> int:
-    from hetslam.accel.bench import run_benchmarks
-
-    return run_benchmarks(repeats=args.repeats, as_json=args.json, matches=args.matches, orb_image=args.orb_image)
-
-
 def add_commands(subparsers) -> None:
     acc = subparsers.add_parser("accel", help="run accelerator jobs (normalize, ransac_hf) and list devices")
     asub = acc.add_subparsers(dest="accel_command", metavar="ACCEL_COMMAND", required=True)
@@ -168,12 +162,3 @@ def add_commands(subparsers) -> None:
     d.add_argument("--json", action="store_true")
     d.add_argument("--reprobe", action="store_true", help="probe every OpenCL device again (ignore the cached verdicts)")
     d.set_defaults(func=cmd_devices)
-
-    b = subparsers.add_parser("bench", help="benchmarks that print tables")
-    b.add_argument("what", choices=["accel"], help="accel: every accel job on every device found")
-    b.add_argument("--repeats", type=int, default=30)
-    b.add_argument("--matches", type=int, default=2000)
-    b.add_argument("--orb-image", default=None, help="image for the orb_extract rows (default: KITTI 07 frame 0 "
-                   "from ../shared when there, else a simulator frame)")
-    b.add_argument("--json", action="store_true")
-    b.set_defaults(func=cmd_bench)

@@ -2,8 +2,8 @@
 
 Host-observed times are wall-clock around run_job (validation, transfers, launches, result
 assembly); kernel times are the sum of OpenCL profiling events (CUDA events) where a backend has
-them. The map-initialization row uses hetslam.initializer, a layer above accel: this benchmark is
-tooling, imported only by the CLI, never by library code.
+them. The map-initialization row runs hetslam.initializer on each backend, and the orb_extract rows
+take a simulator frame where the KITTI subset is absent, so this module sits above both layers.
 """
 
 from __future__ import annotations
@@ -80,7 +80,7 @@ def orb_bench_image(path: str | None = None) -> tuple[np.ndarray, str]:
         f = shared / KITTI_FRAME
         if f.is_file():
             return cv2.imread(str(f), cv2.IMREAD_GRAYSCALE), f"KITTI 07 frame 0 ({f})"
-    from hetslam.sim import CAMERA, build_scene, scenario_poses  # tooling: the CLI imports this module only
+    from hetslam.sim import CAMERA, build_scene, scenario_poses
     from hetslam.sim.render import Renderer, finish_image
 
     pose = scenario_poses("nonplanar", 16)[0]

@@ -310,3 +310,22 @@ def test_packed_payload_views_and_plain_v1_jobs_agree(topology):
     a = am.result_from_proto(codec.decode(plain.ok.payload, plain.ok.encoding, accel_pb2.AccelResult))
     msg, b = am.unpack_result(packed_reply.ok.payload, packed_reply.ok.encoding)
     assert msg.job_id == "v2" and _same(a, b) and np.array_equal(a.scores_h, b.scores_h) and a.rh == b.rh
+
+
+def test_the_tracker_extractor_sends_frames_to_the_workers_with_accel_pool(topology, kitti07):
+    """The tracker service's `accel: pool` path: tracking/extraction.py's JobExtractor through the pool."""
+    from hetslam.features import ORBExtractor
+    from hetslam.tracking.extraction import JobExtractor, choose_orb_backend
+
+    _, session, pool, _ = topology
+    settings = (2000, 1.2, 8, 20, 7)
+    choice = choose_orb_backend("pool", settings, 1226, 370)
+    extractor = JobExtractor(choice, settings, pool.run_job)
+    before = sum(c.stats.served_by_op.get("orb_extract", 0) for c in query_capabilities(session))
+    image = _kitti_frame(kitti07, 80)
+    got, want = extractor.extract(image), ORBExtractor(*settings).extract(image)
+    assert extractor.fallback is None
+    assert all(np.array_equal(getattr(got, n), getattr(want, n)) for n in ("uv", "octave", "angle", "response", "desc"))
+    assert sum(c.stats.served_by_op.get("orb_extract", 0) for c in query_capabilities(session)) == before + 1
+    with pytest.raises(AccelJobError, match="needs a worker pool"):
+        JobExtractor(choice, settings, None)

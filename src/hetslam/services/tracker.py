@@ -45,7 +45,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from hetslam.map.messages import InitialMap, MapUpdate, NewKeyFrame, ResetMap
 from hetslam.store.records import PoseRecord, RunStatus
 from hetslam.system.components import DEFAULTS, SlamComponents, SlamOptions
-from hetslam.tracking.extraction import ORB_BACKENDS
+from hetslam.tracking.extraction import ORB_BACKENDS, POOL
 from hetslam.transport import codec, keys
 from hetslam.transport import slam_messages as sm
 from hetslam.transport.errors import BadKeyError, MalformedMessageError, WireError
@@ -73,7 +73,9 @@ class TrackerServiceConfig(BaseModel):
     worker_fallback: bool = Field(True, description="run a job in-process when no worker serves it")
     relocalization: bool = Field(DEFAULTS.relocalization,
                                  description="a LOST run relocalizes on its map (as `hetslam run`); false: stays LOST")
-    accel: Literal[ORB_BACKENDS] = Field(DEFAULTS.accel, description="where ORB extraction runs in this process")
+    accel: Literal[ORB_BACKENDS + (POOL,)] = Field(
+        DEFAULTS.accel, description="where ORB extraction runs: in this process (auto | numpy | opencl | cuda) or on "
+                                    "the accelerator workers (pool: one job per frame, the pool's retry and fallback)")
     vocabulary: str = Field("", description="ORB vocabulary (.hsv) for relocalization; empty: the shipped one")
     log_level: str = "INFO"
 
@@ -391,7 +393,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-relocalization", dest="relocalization", action="store_const", const=False,
                    help="a LOST run stays LOST instead of relocalizing on its map")
     p.add_argument("--vocabulary", help="ORB vocabulary file (.hsv) for relocalization (default: the shipped one)")
-    p.add_argument("--accel", choices=ORB_BACKENDS, help="where ORB extraction runs in this process (default auto)")
+    p.add_argument("--accel", choices=ORB_BACKENDS + (POOL,),
+                   help="where ORB extraction runs: in this process (default auto) or on the workers (pool)")
     p.add_argument("--log-level")
     return p
 

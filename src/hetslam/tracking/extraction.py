@@ -23,6 +23,7 @@ from hetslam.features.keypoints import Keypoints
 log = logging.getLogger("hetslam.tracking")
 
 ORB_BACKENDS = ("auto", "numpy", "opencl", "cuda")
+POOL = "pool"  # the tracker service only: orb_extract jobs go to the accelerator workers (its run_job)
 PROBE_REPEATS = 3  # timed extractions per backend for `auto` (after one warm-up, which also builds kernels)
 
 
@@ -69,6 +70,8 @@ def choose_orb_backend(requested: str, settings: tuple, width: int, height: int)
     """The backend (and device) to extract with. A named backend must serve orb_extract here, else
     AccelJobError says why; `auto` measures numpy and each device backend on a probe image (once per
     process and settings) and keeps the fastest that gave no error."""
+    if requested == POOL:
+        return OrbChoice(requested, POOL, None, "the accelerator worker pool (its retry and local fallback)")
     if requested not in ORB_BACKENDS:
         raise AccelJobError(f"--accel {requested!r}: expected one of {', '.join(ORB_BACKENDS)}")
     if requested == "numpy":
@@ -115,7 +118,7 @@ def _measure_auto(settings: tuple, width: int, height: int) -> OrbChoice:
 def ransac_target(choice: OrbChoice) -> dict:
     """backend/device keyword arguments for the initializer's ransac_hf job: the device ORB extraction
     runs on, where it serves ransac_hf too (every backend gives the same answer), else the reference."""
-    if choice.backend == "numpy":
+    if choice.backend in ("numpy", POOL):
         return {}
     serves = any(d.name == choice.device and "ransac_hf" in d.jobs for d in list_devices((choice.backend,)))
     return {"backend": choice.backend, "device": choice.device} if serves else {}
@@ -123,11 +126,16 @@ def ransac_target(choice: OrbChoice) -> dict:
 
 class JobExtractor:
     """extract(gray) -> Keypoints on the chosen backend. A device that fails is dropped for the rest of
-    the run: that frame and every later one go to the reference, after one logged line."""
+    the run: that frame and every later one go to the reference, after one logged line. With the
+    pool choice, run_job (the service's WorkerPool.run_job) sends each frame to a worker."""
 
-    def __init__(self, choice: OrbChoice, settings: tuple):
+    def __init__(self, choice: OrbChoice, settings: tuple, run_job=None):
+        if choice.backend == POOL and run_job is None:
+            raise AccelJobError("accel 'pool' sends ORB extraction to the accelerator workers: it needs a worker "
+                                "pool (the tracker service has one; `hetslam run` does not)")
         self.choice = choice
         self.settings = tuple(settings)
+        self.pool_run_job = run_job
         self.reference = ORBExtractor(*settings)
         self.fallback: str | None = None  # why the device was dropped, once it was
 
@@ -137,6 +145,8 @@ class JobExtractor:
         job = OrbJob(np.asarray(gray), *self.settings)
         validate_orb(job)  # a bad image is the caller's error on every backend, not a device failure
         try:
+            if self.choice.backend == POOL:
+                return self.pool_run_job(job).to_keypoints()
             return run_job(job, self.choice.backend, self.choice.device).to_keypoints()
         except Exception as exc:
             self.fallback = f"{self.choice.backend} ({self.choice.device}) failed: {exc}".splitlines()[0]

@@ -91,9 +91,9 @@ class Tracker:
         self.pyramid = ScalePyramid(config.scale_factor, config.n_levels)
         orb = (config.n_features, config.scale_factor, config.n_levels, config.ini_th_fast, config.min_th_fast)
         self.orb_choice = choose_orb_backend(config.accel, orb, camera.width, camera.height)
-        self.extractor = JobExtractor(self.orb_choice, orb)
+        self.extractor = JobExtractor(self.orb_choice, orb, run_job)
         # ORB-SLAM2 initializes with twice the features for a denser first map
-        self.init_extractor = JobExtractor(self.orb_choice, (2 * config.n_features, *orb[1:]))
+        self.init_extractor = JobExtractor(self.orb_choice, (2 * config.n_features, *orb[1:]), run_job)
         log.info("orb_extract on %s%s: %s", self.orb_choice.backend,
                  f" ({self.orb_choice.device})" if self.orb_choice.device else "", self.orb_choice.why)
         self.kf_ids = IdAllocator(TRACKER)

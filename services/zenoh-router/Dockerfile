@@ -8,9 +8,11 @@ FROM ${BASE_IMAGE}
 ENV PYTHONUNBUFFERED=1 PYTHONDONTWRITEBYTECODE=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 \
     VIRTUAL_ENV=/opt/hetslam PATH=/opt/hetslam/bin:$PATH
 # PoCL (OpenCL on the CPU) links each kernel it compiles with ld against libc and libgcc: without
-# binutils, libc6-dev and libgcc-N-dev (N: the base's GCC) a worker dies on its first job.
-RUN pocl_link="binutils libc6-dev libgcc-$(dpkg-query -W -f='${Source}' libgcc-s1 | sed 's/^gcc-//')-dev" \
- && if ! dpkg -s $pocl_link >/dev/null 2>&1; then apt-get update && apt-get install -y --no-install-recommends $pocl_link \
+# binutils, libc6-dev and libgcc-N-dev (N: the base's GCC) a worker dies on its first job. Debian's
+# pocl-opencl-icd (PoCL 3.1, LLVM 15) serves CPUs newer than pyopencl's bundled PoCL (LLVM 14) knows:
+# on a Zen 5 the bundled one builds no kernel, and the worker and the tracker had numpy only.
+RUN pocl_pkgs="binutils libc6-dev libgcc-$(dpkg-query -W -f='${Source}' libgcc-s1 | sed 's/^gcc-//')-dev pocl-opencl-icd" \
+ && if ! dpkg -s $pocl_pkgs >/dev/null 2>&1; then apt-get update && apt-get install -y --no-install-recommends $pocl_pkgs \
         && rm -rf /var/lib/apt/lists/*; fi \
  && python3 -m venv /opt/hetslam \
  && useradd --system --uid 10001 --user-group --create-home --home-dir /home/hetslam hetslam \

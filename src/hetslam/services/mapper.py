@@ -222,8 +222,7 @@ class MapperService:
         self.log = log
         self.service_id = config.service_id or f"mapper-{socket.gethostname()}-{os.getpid()}"
         keys.check_segment("service id", self.service_id)
-        path = config.settings if os.path.isfile(config.settings) else find_settings(config.settings)
-        self.settings = load_settings(path)
+        self.settings = load_settings(find_settings(config.settings))  # a file path as is, or a shipped name
         # the same components as an in-process run (system/components.py); the vocabulary once per
         # process: every run's LoopCloser shares it (read-only)
         self.components = SlamComponents(SlamOptions(loop_closing=config.loop_closing, local_ba=config.local_ba,

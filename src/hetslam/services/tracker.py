@@ -274,8 +274,7 @@ class TrackerService:
         self.log = log
         self.service_id = config.service_id or f"tracker-{socket.gethostname()}-{os.getpid()}"
         keys.check_segment("service id", self.service_id)
-        path = config.settings if os.path.isfile(config.settings) else find_settings(config.settings)
-        self.settings = load_settings(path)
+        self.settings = load_settings(find_settings(config.settings))  # a file path as is, or a shipped name
         self.stopping = threading.Event()
         self.rejected: Counter = Counter()  # (stream, code) -> messages dropped
         self.runs: dict[str, RunTracker] = {}

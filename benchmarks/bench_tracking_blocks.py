@@ -52,8 +52,11 @@ print(json.dumps({"wall_s": wall, "tracked": s.tracked, "keyframes": s.keyframes
 
 
 def export_tree(ref: str, dest: Path) -> Path:
-    """src/ and settings/ (the shipped settings are found next to src/) of ref under dest."""
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "src", "settings"], check=True, capture_output=True).stdout
+    """src/ of ref under dest, and settings/ where ref still kept the shipped settings next to src/."""
+    listed = subprocess.run(["git", "-C", str(ROOT), "ls-tree", "--name-only", ref], check=True, capture_output=True,
+                            text=True).stdout.split()
+    paths = ["src"] + (["settings"] if "settings" in listed else [])
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", ref, *paths], check=True, capture_output=True).stdout
     subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
     return dest / "src"
 

@@ -42,6 +42,10 @@ class LocalMapper:
         self.queue: deque[NewKeyFrame] = deque()
         self.busy = False
         self.timings: list[dict[str, float]] = []
+        # set by the tracker when it wants a keyframe while this mapper is busy (ORB-SLAM2's mbAbortBA;
+        # an Event shared with the tracker's process in the concurrent modes, None: never interrupted)
+        self.abort_ba = None
+        self.interrupted_ba = 0
         # Loop closing runs in this thread right after each keyframe (hetslam.loop.LoopCloser); None: off.
         self.loop_closer = loop_closer
         self._new_map()
@@ -101,8 +105,13 @@ class LocalMapper:
             self.busy = False
         return True
 
+    def _ba_interrupted(self) -> bool:
+        return self.abort_ba is not None and self.abort_ba.is_set()
+
     def _process(self, msg: NewKeyFrame) -> None:
         t0 = time.perf_counter()
+        if self.abort_ba is not None:
+            self.abort_ba.clear()  # set when this keyframe was sent; from now on it means "another one"
         kf = keyframe_from_state(msg.keyframe)
         for pid, n in msg.visible_delta.items():
             if pid in self.map.points:
@@ -121,9 +130,15 @@ class LocalMapper:
         if not self.queue:
             search_in_neighbours(self.map, kf, self.camera)
         t2 = time.perf_counter()
-        if not self.queue and self.local_ba and len(self.map.keyframes) > 2:
+        # a keyframe arrived, or the tracker wants one, since this keyframe began: no local BA now
+        # (ORB-SLAM2 skips it when CheckNewKeyFrames(), and stops a running one on mbAbortBA)
+        interrupted = self._ba_interrupted()
+        if not self.queue and not interrupted and self.local_ba and len(self.map.keyframes) > 2:
             local = [kf.id] + self.map.best_covisibles(kf.id, MAX_LOCAL_BA_KEYFRAMES - 1)
             optimize_map(self.map, self.camera, fixed={self.first_kf}, iterations=LOCAL_BA_ITERATIONS, kf_subset=local)
+            interrupted = self._ba_interrupted()
+        if interrupted:
+            self.interrupted_ba += 1
         t3 = time.perf_counter()
         if not self.queue:
             cull_keyframes(self.map, kf, self.first_kf)

@@ -13,7 +13,7 @@ from pathlib import Path
 from hetslam.errors import DatasetError, HetslamError
 from hetslam.tracking.extraction import ORB_BACKENDS
 from hetslam.services.extra import require_services_extra
-from hetslam.services.pacing import RATES
+from hetslam.services.pacing import RATES, default_rate
 from hetslam.transport.session import DEFAULT_ROUTER
 
 
@@ -21,9 +21,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     f = sub.add_parser("feed", help="publish a dataset, video or camera as the frames of a run (to a running topology)")
     f.add_argument("source", help="dataset folder, video file, or camera index (N or camera:N)")
     f.add_argument("--run", help="run name (default: the source's name)")
-    f.add_argument("--rate", choices=RATES, default="max",
-                   help="max (default): as fast as the pipeline accepts (each frame waits for the previous one's "
-                        "pose); native: the source's frame rate, stale frames dropped")
+    f.add_argument("--rate", choices=RATES,
+                   help="realtime (the default for a camera): the source's frame rate, stale frames dropped "
+                        "(DROPPED); max (the default for a dataset or video): as fast as the pipeline accepts, "
+                        "each frame waits for the previous one's pose; native: realtime's earlier name")
     f.add_argument("--connect", default=DEFAULT_ROUTER, help=f"Zenoh router (default {DEFAULT_ROUTER})")
     f.add_argument("--max-frames", type=int)
     f.add_argument("--encoding", choices=["png", "raw"], default="png")
@@ -40,7 +41,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--run", help="run name (default: the dataset's name)")
     r.add_argument("--connect", help="a running topology's router; default: start a fresh topology")
     r.add_argument("--api", help="that topology's REST API (default http://127.0.0.1:8000)")
-    r.add_argument("--rate", choices=RATES, default="max")
+    r.add_argument("--rate", choices=RATES, default="max",
+                   help="max (default): every frame tracked; realtime: at the dataset's timestamps, stale frames "
+                        "dropped (`hetslam run --services --mode live`)")
     r.add_argument("--max-frames", type=int)
     r.add_argument("--keep", action="store_true", help="a fresh topology stays up until Ctrl-C after the run")
     r.add_argument("--out", help="write the run's results from the REST API there as `hetslam run` names them "
@@ -96,7 +99,8 @@ def cmd_feed(args) -> int:
 
     session = open_session("client", [args.connect])
     try:
-        s = feed(session, args.source, args.run or default_run_name(args.source), rate=args.rate, max_frames=args.max_frames,
+        s = feed(session, args.source, args.run or default_run_name(args.source),
+                 rate=args.rate or default_rate(args.source), max_frames=args.max_frames,
                  encoding=args.encoding, frame_timeout_s=args.frame_timeout_s, progress=_progress)  # fmt: skip
     finally:
         session.close()

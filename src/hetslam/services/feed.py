@@ -5,8 +5,9 @@ Rates:
   published frame i's outcome (a Pose on hetslam/run/<run>/poses), and the tracker itself waits
   for the mapper when it needs a keyframe (its wait_for_mapper), so no frame is ever dropped and a
   run gives the in-process offline run's result.
-- "native": at the source's own frame rate (timestamps), never waiting; frames the tracker could
-  not take in time are replaced by fresher ones (state DROPPED, counted in the status).
+- "realtime" (the default for a camera; "native" is its earlier name): at the source's own frame rate
+  (timestamps), never waiting; frames the tracker could not take in time are replaced by fresher ones
+  (state DROPPED, counted in the status).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from hetslam.errors import DatasetError, FrameError
 from hetslam.transport import codec, keys
 from hetslam.transport import slam_messages as sm
 from hetslam.transport.errors import ServiceUnavailableError, WireError
-from hetslam.services.pacing import RATES  # noqa: F401  (feed.RATES, as before)
+from hetslam.services.pacing import RATES, is_camera, paced
 from hetslam.transport.proto_gen import slam_pb2
 
 
@@ -50,7 +51,7 @@ class FeedSummary:
 def source_frames(source: str, fps: float | None = None) -> tuple[Iterator, float | None]:
     """(index, timestamp, image) of a dataset folder, a video file, or a camera ("camera:N" or "N":
     a cv2.VideoCapture index). -> (iterator, number of frames or None for a camera)."""
-    if source.isdigit() or source.startswith("camera:"):
+    if is_camera(source):
         return _camera(int(source.split(":")[-1])), None
     from hetslam.io import open_dataset
 
@@ -128,7 +129,7 @@ def feed(session, source: str, run: str, rate: str = "max", max_frames: int | No
     """Publish `source` as run `run`; -> FeedSummary with every frame's outcome.
 
     max: waits up to frame_timeout_s for each frame's pose (ServiceUnavailableError past it).
-    native: paces by the source's timestamps and, at the end, waits for the last frame's pose.
+    realtime / native: paces by the source's timestamps and, at the end, waits for the last frame's pose.
     progress: optional callable(summary, index, state) called after each frame."""
     from hetslam.services.health import wait_for_service
 
@@ -155,7 +156,7 @@ def feed(session, source: str, run: str, rate: str = "max", max_frames: int | No
                 summary.bad_frames += 1
                 continue
             index, ts, image = item
-            if rate == "native":
+            if paced(rate):
                 ts0 = ts if ts0 is None else ts0
                 delay = (ts - ts0) - (time.monotonic() - t_start)
                 if delay > 0:
@@ -169,7 +170,7 @@ def feed(session, source: str, run: str, rate: str = "max", max_frames: int | No
                                               "(is the tracker running?)")  # fmt: skip
             if progress is not None:
                 progress(summary, index, summary.outcomes.get(index, ""))
-        if last_index is not None and rate == "native" and not outcomes.wait_for(last_index, frame_timeout_s):
+        if last_index is not None and paced(rate) and not outcomes.wait_for(last_index, frame_timeout_s):
             raise ServiceUnavailableError(f"run {run}: no pose for the last frame {last_index} within {frame_timeout_s:.0f} s")
         summary.wall_s = time.monotonic() - t_start
         time.sleep(0.2)  # the last poses (and a late reference-frame pose) arrive

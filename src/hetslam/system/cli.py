@@ -22,7 +22,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-frames", type=int, help="stop after this many frames")
     p.add_argument("--mode", choices=MODES, default="offline",
                    help="offline (default): mapper concurrent, a needed keyframe waits for it; realtime: never wait "
-                        "(live input); sync: map each keyframe before the next frame (repeatable runs)")
+                        "for the mapper; live: frames released at their timestamps as a camera delivers them, the "
+                        "newest tracked, the rest dropped (DROPPED in states.csv); sync: map each keyframe before "
+                        "the next frame (repeatable runs)")
+    p.add_argument("--speed", type=float, default=1.0,
+                   help="--mode live: play the dataset this many times faster than its timestamps (default 1; "
+                        "e.g. 3 makes a 10 fps dataset a 30 fps camera)")
     p.add_argument("--accel", choices=ORB_BACKENDS, default="auto",
                    help="where ORB extraction runs, in this process: auto (default: the fastest backend found, "
                         "measured at start-up), numpy (the reference), opencl, cuda")
@@ -31,7 +36,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--eval", action="store_true", help="evaluate against the dataset's ground truth afterwards")
     p.add_argument("--services", action="store_true",
                    help="drive the dataset through a fresh service topology instead (`hetslam run-services`; needs "
-                        "the services extra): --out, --eval, --mode offline|realtime, --accel, --settings, "
+                        "the services extra): --out, --eval, --mode offline|realtime|live, --accel, --settings, "
                         "--max-frames, --vocabulary, --no-loop-closing, --no-relocalization and --no-progress apply "
                         "there, the map and bad-frame flags are refused")
     p.add_argument("--no-loop-closing", action="store_true", help="do not detect and close loops")
@@ -76,6 +81,8 @@ def services_argv(args) -> list[str]:
     """`hetslam run --services ...` as `hetslam run-services ...` argv; HetslamError names every flag
     that cannot be honoured there."""
     refused = [f"{flag} ({why})" for dest, (flag, why) in SERVICE_REFUSED.items() if getattr(args, dest)]
+    if getattr(args, "speed", 1.0) != 1.0:
+        refused.append("--speed (the feed plays a dataset at its own timestamps)")
     if args.mode == "sync":
         refused.append("--mode sync (tracker and mapper are separate processes: sync exists in-process only)")
     if refused:
@@ -87,7 +94,9 @@ def services_argv(args) -> list[str]:
     argv = ["run-services", args.dataset, "--invoked-as", "hetslam run --services", "--settings",
             str(settings.resolve()), "--out", args.out, "--accel", args.accel]
     argv += ["--max-frames", str(args.max_frames)] if args.max_frames else []
-    argv += ["--realtime"] if args.mode == "realtime" else []  # offline: the tracker waits for the mapper
+    # offline: the tracker waits for the mapper; live: also the feed at the dataset's timestamps
+    argv += ["--realtime"] if args.mode in ("realtime", "live") else []
+    argv += ["--rate", "realtime"] if args.mode == "live" else []
     argv += ["--no-loop-closing"] if args.no_loop_closing else []
     argv += ["--no-relocalization"] if args.no_relocalization else []
     argv += ["--vocabulary", str(Path(args.vocabulary).resolve())] if args.vocabulary else []
@@ -101,7 +110,9 @@ def cmd_run(args) -> int:
         from hetslam.cli import main
 
         return main(services_argv(args))
-    s = run_dataset(args.dataset, args.out, settings=args.settings, mode=args.mode,
+    if args.speed != 1.0 and args.mode != "live":
+        raise HetslamError(f"--speed {args.speed:g} paces live input: it needs --mode live (got --mode {args.mode})")
+    s = run_dataset(args.dataset, args.out, settings=args.settings, mode=args.mode, speed=args.speed,
                     max_frames=args.max_frames, stop_on_bad_frame=args.stop_on_bad_frame,
                     progress=not args.no_progress, loop_closing=not args.no_loop_closing,
                     relocalization=not args.no_relocalization, vocabulary=args.vocabulary, save_map=args.save_map,

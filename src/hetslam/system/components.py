@@ -74,13 +74,16 @@ class SlamComponents:
 
     def tracker(self, settings: Settings, emit: Callable[[object], None], *, run: str, relocalizer=None,
                 run_job: Callable | None = None, mapper_idle: Callable[[], bool] = lambda: True,
-                wait_for_mapper: Callable[[], None] | None = None, **tracker_overrides):
-        """A Tracker for one run; tracker_overrides set TrackerConfig fields (tests, benchmarks)."""
+                wait_for_mapper: Callable[[], None] | None = None, interrupt_mapper: Callable[[], None] = lambda: None,
+                mapper_backlog: Callable[[], int] = lambda: 0, **tracker_overrides):
+        """A Tracker for one run; tracker_overrides set TrackerConfig fields (tests, benchmarks).
+        mapper_idle / wait_for_mapper / interrupt_mapper / mapper_backlog: how it sees the mapper."""
         from hetslam.tracking.tracker import Tracker
 
         overrides = {"accel": self.options.accel, "localize_only": self.options.localize_only} | tracker_overrides
         return Tracker(settings.camera, tracker_config(settings, **overrides), emit, run=run, run_job=run_job,
-                       mapper_idle=mapper_idle, wait_for_mapper=wait_for_mapper, relocalize=relocalizer)
+                       mapper_idle=mapper_idle, wait_for_mapper=wait_for_mapper, relocalize=relocalizer,
+                       interrupt_mapper=interrupt_mapper, mapper_backlog=mapper_backlog)
 
     def loop_closer(self, settings: Settings):
         """A LoopCloser for one run's mapper, or None when loop closing is off (or the run only localizes)."""

@@ -15,10 +15,11 @@ _FINISH = "finish"
 _PROCESSED = ("processed",)  # wakes a parent blocked in poll() as soon as a keyframe is done
 
 
-def _serve(mapper, inbox, outbox, processed) -> None:
+def _serve(mapper, inbox, outbox, processed, abort_ba) -> None:
     # Ctrl-C goes to the parent, which then asks for the map so far (finish) instead of losing it
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     mapper.emit = outbox.put
+    mapper.abort_ba = abort_ba
     try:
         finishing = False
         while True:
@@ -46,7 +47,7 @@ def _serve(mapper, inbox, outbox, processed) -> None:
                 if not finishing:
                     break
             if finishing and not mapper.queue:
-                mapper.emit = None
+                mapper.emit = mapper.abort_ba = None  # neither crosses back
                 outbox.put(("mapper", pickle.dumps(mapper, protocol=pickle.HIGHEST_PROTOCOL)))
                 return
     except BaseException as exc:  # reported to the parent, which raises it
@@ -59,21 +60,31 @@ class MapperProcess:
         self._inbox = ctx.Queue()
         self._outbox = ctx.Queue()
         self._processed = ctx.Value("q", 0)
+        self._abort_ba = ctx.Event()  # the tracker's InterruptBA, read by the mapper's local BA
         self._sent = 0
         self._updates: list = []
         self.error: str | None = None
         self.result = None
-        self._proc = ctx.Process(target=_serve, args=(mapper, self._inbox, self._outbox, self._processed),
+        self._proc = ctx.Process(target=_serve, args=(mapper, self._inbox, self._outbox, self._processed, self._abort_ba),
                                  name="hetslam-mapper", daemon=True)
         self._proc.start()
 
     def send(self, msg) -> None:
         if isinstance(msg, NewKeyFrame):
             self._sent += 1
+            self._abort_ba.set()  # ORB-SLAM2 InsertKeyFrame: a new keyframe stops the local BA running
         self._inbox.put(msg)
 
     def idle(self) -> bool:
         return self._processed.value >= self._sent
+
+    def backlog(self) -> int:
+        """Keyframes sent and not processed yet (the one being processed included)."""
+        return max(0, self._sent - self._processed.value)
+
+    def interrupt_ba(self) -> None:
+        """Stop the mapper's running local BA after its current iteration (ORB-SLAM2 InterruptBA)."""
+        self._abort_ba.set()
 
     def poll(self, timeout_s: float = 0.0) -> int:
         """Move what the child sent into place: updates, its error, or its final mapper. Returns the count."""

@@ -65,6 +65,14 @@ def throughput(timestamps: np.ndarray, wall_s: float | None) -> dict:
             "realtime_factor": duration / wall_s if ok and duration is not None else None}
 
 
+def live_summary(records) -> dict:
+    """Frames a live run released, the tracker took, and dropped (a newer frame replaced them)."""
+    states = [r.state for r in records]
+    dropped = states.count("DROPPED")
+    return {"released": len(states), "taken": len(states) - dropped, "dropped": dropped,
+            "tracked_ok": states.count("OK")}
+
+
 def timing_report(tracking: list[dict[str, float]], mapping: list[dict[str, float]],
                   loop_closing: list[dict[str, float]] | None = None, run_throughput: dict | None = None) -> dict:
     report = {
@@ -103,6 +111,15 @@ def timing_markdown(report: dict) -> str:
         dev = f" ({orb['device']})" if orb["device"] else ""
         lines += ["", f"ORB extraction ran on {orb['backend']}{dev} (--accel {orb['requested']}: {orb['why']})."
                       + (f" Fell back to the reference: {orb['fallback']}." if orb.get("fallback") else "")]
+    n_int = report.get("local_ba_interrupted")
+    if n_int:
+        lines += ["", f"Local BA was skipped or stopped early for {n_int} keyframes: another keyframe arrived or "
+                      "the tracker wanted one (ORB-SLAM2's InterruptBA)."]
+    live = report.get("live")
+    if live:
+        lines += ["", f"Live input: {live['released']} frames released at their timestamps, {live['taken']} taken by "
+                      f"the tracker, {live['dropped']} dropped (a newer frame arrived first), {live['tracked_ok']} "
+                      "tracked OK."]
     t = report.get("throughput")
     if t and t["fps"] is not None:
         rt = "" if t["realtime_factor"] is None else (f", {t['video_s']:.1f} s of video: realtime factor "
@@ -142,6 +159,9 @@ def write_outputs(out: Path, system) -> dict[str, Path]:
                            throughput([r.timestamp for r in system.records], system.wall_s))
     report["accel"] = {"orb_extract": dict(system.tracker.orb_choice.as_dict(),
                                            fallback=system.tracker.extractor.fallback or system.tracker.init_extractor.fallback)}
+    report["local_ba_interrupted"] = getattr(system.mapper, "interrupted_ba", 0)
+    if getattr(system, "mode", "") == "live":
+        report["live"] = live_summary(system.records)
     (out / "timing.json").write_text(json.dumps(report, indent=2))
     if lc is not None:
         (out / "loops.json").write_text(json.dumps([dataclasses.asdict(r) for r in lc.loops], indent=2, default=_plain))

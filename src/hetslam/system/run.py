@@ -12,6 +12,7 @@ from tqdm import tqdm
 from hetslam.errors import FrameError, HetslamError, SettingsError
 from hetslam.io import find_settings, load_settings, open_dataset
 from hetslam.system.components import DEFAULTS, SlamOptions
+from hetslam.system.live import DroppedFrame, LiveCamera
 from hetslam.system.outputs import write_outputs
 from hetslam.system.slam import SlamSystem
 
@@ -43,14 +44,30 @@ def resolve_settings(dataset_root: Path, settings: str | None) -> Path:
                         "such as KITTI04-12")
 
 
+def _frames_or_errors(ds, n: int):
+    """The first n frames of ds, an unreadable one as its FrameError (the run decides: skip or stop)."""
+    it = iter(ds)
+    for _ in range(n):
+        try:
+            yield next(it)
+        except StopIteration:
+            return
+        except FrameError as exc:
+            yield exc
+
+
 def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = None, mode: str = "offline",
                 max_frames: int | None = None, stop_on_bad_frame: bool = False, progress: bool = True,
                 run_job=None, loop_closing: bool = DEFAULTS.loop_closing, relocalization: bool = DEFAULTS.relocalization,
                 vocabulary=None, save_map: str | Path | None = None, load_map: str | Path | None = None,
-                localize_only: bool = False, accel: str = DEFAULTS.accel, **tracker_overrides) -> RunSummary:
-    """vocabulary: a .hsv file (default: the shipped one); save_map: write the final map there;
+                localize_only: bool = False, accel: str = DEFAULTS.accel, speed: float = 1.0,
+                **tracker_overrides) -> RunSummary:
+    """mode live: frames released at their timestamps, played `speed` times faster (system/live.py);
+    vocabulary: a .hsv file (default: the shipped one); save_map: write the final map there;
     load_map: start from a saved map; localize_only: track against it without mapping (needs load_map).
     The defaults are the services' too (system/components.py)."""
+    if not speed > 0:
+        raise HetslamError(f"speed must be > 0, got {speed!r}")
     if localize_only and load_map is None:
         raise HetslamError("--localize-only tracks against a saved map: pass --load-map FILE")
     ds = open_dataset(dataset)
@@ -69,26 +86,33 @@ def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = Non
     # a log file or pipe gets an update a few times a minute, a terminal a live bar
     bar = tqdm(total=n, desc="hetslam run", unit="frame", disable=not progress, file=sys.stderr,
                mininterval=0.1 if sys.stderr.isatty() else 10.0)
-    it = iter(ds)
+    frames = _frames_or_errors(ds, n)
+    # live: a camera's pace, the newest frame tracked, the others dropped; else every frame in turn
+    source = LiveCamera(frames, speed=speed) if mode == "live" else ((item, ()) for item in frames)
     try:
-        for _ in range(n):
-            try:
-                frame = next(it)
-            except StopIteration:
-                break
-            except FrameError as exc:
+        for item, events in source:
+            for ev in list(events) + ([item] if isinstance(item, FrameError) else []):
+                if isinstance(ev, DroppedFrame):
+                    system.record_dropped(ev.index, ev.timestamp, ev.reason)
+                    bar.update(1)
+                    continue
                 bad += 1
                 bar.update(1)
                 if stop_on_bad_frame:
-                    stopped = str(exc)
+                    stopped = str(ev)
                     break
-                log.warning("skipping bad frame: %s", exc)
+                log.warning("skipping bad frame: %s", ev)
+            if stopped:
+                break
+            if item is None or isinstance(item, FrameError):
                 continue
-            res = system.process(frame.index, frame.timestamp, frame.image)
+            res = system.process(item.index, item.timestamp, item.image)
             bar.set_postfix_str(f"{res.state.value} pts={res.n_tracked} kfs={len(system.tracker.map.keyframes)}")
             bar.update(1)
         system.finish()
     finally:
+        if isinstance(source, LiveCamera):
+            source.close()
         bar.close()
         system.close()
         files = write_outputs(out, system)  # whatever was computed reaches the disk, also on an error

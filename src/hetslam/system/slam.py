@@ -35,12 +35,14 @@ class FrameRecord:
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
-MODES = ("offline", "realtime", "sync")
+MODES = ("offline", "realtime", "live", "sync")
 
 
 class SlamSystem:
     """mode: "offline" — mapper concurrent, a needed keyframe waits for it (datasets; the default);
-    "realtime" — mapper concurrent, no waiting (live input, as ORB-SLAM2's threads);
+    "realtime" — mapper concurrent, no waiting (as ORB-SLAM2's threads), every frame handed in tracked;
+    "live" — as realtime; the caller hands in the newest frame of a camera and records the frames it
+    dropped (record_dropped; hetslam.system.live releases a dataset at its timestamps);
     "sync" — the mapper processes each keyframe before the next frame (repeatable)."""
 
     def __init__(self, settings: Settings, run: str = "default", mode: str = "offline",
@@ -66,6 +68,7 @@ class SlamSystem:
         self.tracker = self.components.tracker(settings, self._to_mapper, run=run, relocalizer=self.relocalizer,
                                                run_job=run_job, mapper_idle=self._mapper_idle,
                                                wait_for_mapper=self._wait_mapper_idle if mode == "offline" else None,
+                                               interrupt_mapper=self._interrupt_mapper, mapper_backlog=self._mapper_backlog,
                                                **tracker_overrides)
         self.mapper = self.components.local_mapper(settings, self.to_tracker.send, run=run, pyramid=self.tracker.pyramid)
         if load_map is not None:
@@ -102,6 +105,15 @@ class SlamSystem:
         if self._proc is not None:
             return self._proc.idle()
         return self.to_mapper.empty() and self.mapper.idle
+
+    def _interrupt_mapper(self) -> None:
+        if self._proc is not None:
+            self._proc.interrupt_ba()
+
+    def _mapper_backlog(self) -> int:
+        if self._proc is not None:
+            return self._proc.backlog()
+        return len(self.mapper.queue)  # sync: the mapper has run before each frame is tracked
 
     def _wait_mapper_idle(self) -> None:
         while not self._mapper_idle() and self._error is None:
@@ -149,6 +161,12 @@ class SlamSystem:
         if not self.concurrent:
             self._run_mapper_now()
         return res
+
+    def record_dropped(self, index: int, timestamp: float, reason: str) -> None:
+        """A frame of live input the tracker never saw (a newer one replaced it): state DROPPED."""
+        if self._started is None:
+            self._started = time.perf_counter()
+        self.records.append(FrameRecord(index, timestamp, "DROPPED", reason, 0, -1, None, None))
 
     def finish(self) -> None:
         """Let the mapper process what is queued; in the concurrent modes take its final state back."""

@@ -36,6 +36,11 @@ TH_HIGH = 100
 TH_LOW = 50
 
 
+# keyframe insertion while local mapping is busy (NeedNewKeyFrame's c1c and KeyframesInQueue() < 3)
+WEAK_TRACKING_RATIO = 0.25
+MAX_QUEUED_KEYFRAMES = 3
+
+
 @dataclass
 class TrackerConfig:
     n_features: int = 2000
@@ -76,6 +81,8 @@ class Tracker:
         mapper_idle: Callable[[], bool] = lambda: True,
         relocalize: Callable[["Tracker", Frame], bool] | None = None,
         wait_for_mapper: Callable[[], None] | None = None,
+        interrupt_mapper: Callable[[], None] = lambda: None,
+        mapper_backlog: Callable[[], int] = lambda: 0,
     ) -> None:
         self.camera = camera
         self.cfg = config
@@ -88,6 +95,10 @@ class Tracker:
         self.relocalize = relocalize
         # Offline runs pass a wait: a needed keyframe waits for a busy mapper instead of being skipped
         self.wait_for_mapper = wait_for_mapper
+        # ORB-SLAM2's InterruptBA (a keyframe is wanted while local mapping is busy) and
+        # KeyframesInQueue (keyframes sent, not yet processed)
+        self.interrupt_mapper = interrupt_mapper
+        self.mapper_backlog = mapper_backlog
         self.pyramid = ScalePyramid(config.scale_factor, config.n_levels)
         orb = (config.n_features, config.scale_factor, config.n_levels, config.ini_th_fast, config.min_th_fast)
         self.orb_choice = choose_orb_backend(config.accel, orb, camera.width, camera.height)
@@ -427,12 +438,19 @@ class Tracker:
         idle = self.mapper_idle()
         c1a = frame.index >= self.last_kf_frame + self.cfg.fps
         c1b = idle or self.wait_for_mapper is not None
+        # c1c: tracking is weak (ORB-SLAM2 uses it for stereo and RGB-D only; see below)
+        c1c = n_in < ref_matches * WEAK_TRACKING_RATIO
         c2 = n_in < ref_matches * 0.9 and n_in > 15
-        if not ((c1a or c1b) and c2):
+        if not ((c1a or c1b or c1c) and c2):
             return False
         if not idle:
             if self.wait_for_mapper is None:
-                return False  # monocular ORB-SLAM2 inserts no keyframe while local mapping is busy
+                # ORB-SLAM2: interrupt local BA so the mapper frees up sooner. Monocular ORB-SLAM2 then
+                # inserts nothing; here a keyframe still goes in while tracking is weak (its stereo
+                # rule: fewer than a quarter of the reference's matches) and fewer than 3 are queued,
+                # so that a mapper slower than the camera does not let tracking run out of map.
+                self.interrupt_mapper()
+                return c1c and self.mapper_backlog() < MAX_QUEUED_KEYFRAMES
             t = time.perf_counter()
             self.wait_for_mapper()
             self._waited += time.perf_counter() - t

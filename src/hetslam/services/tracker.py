@@ -15,7 +15,9 @@ hetslam.system.slam.SlamSystem:
 - hetslam/run/*/map: the mapper's updates; an update's processed_keyframe tells this service that
   the mapper is done with that keyframe. With wait_for_mapper (SlamSystem's offline mode) a needed
   keyframe waits until every keyframe sent is processed, at most mapper_wait_s (a dead mapper must
-  not stop tracking); without it (realtime) no keyframe is inserted while the mapper is busy.
+  not stop tracking); without it (realtime) a keyframe goes to a busy mapper only while tracking is
+  weak and fewer than 3 are pending (the in-process rule; the InterruptBA signal does not cross to the
+  mapper service yet).
 - a MapUpdate with map_missing (the mapper restarted and lost its map) makes the run send its
   whole map again as an InitialMap.
 - relocalization (on by default, as `hetslam run`): a LOST run relocalizes against its replica of
@@ -104,6 +106,7 @@ class RunTracker:
         self.tracker = service.components.tracker(
             settings, self._emit, run=run, relocalizer=self.relocalizer, run_job=service.pool.run_job,
             mapper_idle=self._mapper_idle, wait_for_mapper=self._wait_mapper_idle if cfg.wait_for_mapper else None,
+            mapper_backlog=self._mapper_backlog,
         )  # fmt: skip
         self._keys = {s: keys.run_key(run, s) for s in ("keyframes", "poses", "status")}
         self._thread = threading.Thread(target=self._loop, name=f"track-{run}", daemon=True)
@@ -135,6 +138,10 @@ class RunTracker:
     def _mapper_idle(self) -> bool:
         with self._cond:
             return not self.pending_kfs
+
+    def _mapper_backlog(self) -> int:
+        with self._cond:
+            return len(self.pending_kfs)
 
     def _wait_mapper_idle(self) -> None:
         deadline = time.monotonic() + self.service.config.mapper_wait_s

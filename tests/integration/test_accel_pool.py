@@ -245,10 +245,7 @@ def test_orb_extract_of_a_kitti_frame_equals_the_reference_bitwise(topology, kit
     from hetslam.accel import OrbJob
 
     _, session, pool, _ = topology
-    for wid in ("wa", "wb"):  # a session's first large message goes over TCP while Zenoh makes its SHM pool
-        payload, encoding = am.pack_job(NormalizeJob(*list(two_view_scene(2000, seed=2))[:2]), "warm-up")
-        assert _raw_query(session, keys.job(wid, "normalize"), bytes(payload), encoding).ok is not None
-    before = {c.worker_id: (c.stats.served_by_op.get("orb_extract", 0), c.stats.served_shm) for c in query_capabilities(session)}
+    before = {c.worker_id: c.stats.served_by_op.get("orb_extract", 0) for c in query_capabilities(session)}
     for index, settings in ((0, {}), (40, dict(n_features=1000, n_levels=6, ini_th_fast=25, min_th_fast=9))):
         job = OrbJob(_kitti_frame(kitti07, index), **settings)
         got, want = pool.run_job(job), run_job(job)
@@ -256,12 +253,33 @@ def test_orb_extract_of_a_kitti_frame_equals_the_reference_bitwise(topology, kit
         assert _same_keypoints(got, want), f"frame {index}: remote keypoints differ from the in-process reference"
         assert all(getattr(got, n).flags.writeable for n in am.ORB_RESULT_ARRAYS)
     caps = {c.worker_id: c for c in query_capabilities(session)}
-    served = {w: caps[w].stats.served_by_op.get("orb_extract", 0) - before[w][0] for w in caps}
+    served = {w: caps[w].stats.served_by_op.get("orb_extract", 0) - before[w] for w in caps}
     assert sum(served.values()) == 2 and all("orb_extract" in c.ops for c in caps.values())
-    # the frame (450 kB) goes through Zenoh's shared memory (client, router and worker share a host)
-    # whenever the client's SHM pool has room, which Zenoh does not promise: at least one of the two
-    shm = {w: caps[w].stats.served_shm - before[w][1] for w in caps}
-    assert sum(shm.values()) >= 1, (served, shm)
+
+
+def test_a_kitti_frame_goes_through_zenoh_shared_memory(topology, kitti07):
+    """Client, router and workers share a host: the frame (450 kB) crosses in Zenoh's shared memory
+    whenever the client's pool has room, which Zenoh does not promise: at least one of two frames.
+    Where this process cannot lock memory without bound (no CAP_IPC_LOCK: a non-root user, root in a
+    container) hetslam turns shared memory off (transport/shm_allowance.py): then none may arrive so."""
+    from hetslam.accel import OrbJob
+    from hetslam.transport.shm_allowance import this_process_shm_blocked
+
+    _, session, pool, _ = topology
+    for wid in ("wa", "wb"):  # a session's first large message goes over TCP while Zenoh makes its SHM pool
+        payload, encoding = am.pack_job(NormalizeJob(*list(two_view_scene(2000, seed=2))[:2]), "warm-up")
+        assert _raw_query(session, keys.job(wid, "normalize"), bytes(payload), encoding).ok is not None
+    before = {c.worker_id: c.stats.served_shm for c in query_capabilities(session)}
+    for index in (0, 40):
+        job = OrbJob(_kitti_frame(kitti07, index))
+        assert _same_keypoints(pool.run_job(job), run_job(job))
+    shm = {c.worker_id: c.stats.served_shm - before[c.worker_id] for c in query_capabilities(session)}
+    blocked = this_process_shm_blocked()  # the workers and router are its children: same limits, same answer
+    if blocked:
+        assert sum(shm.values()) == 0, (blocked, shm)  # turned off, so no frame can have come that way
+        pytest.skip(f"Zenoh shared memory is off here: {blocked}; the frames went over the link (run as root "
+                    "with CAP_IPC_LOCK, or with RLIMIT_MEMLOCK unlimited, to test it: docs/deploy.md)")
+    assert sum(shm.values()) >= 1, shm
 
 
 def test_bad_orb_job_is_named_as_in_process(topology, kitti07):

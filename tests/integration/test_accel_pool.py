@@ -261,7 +261,8 @@ def test_a_kitti_frame_goes_through_zenoh_shared_memory(topology, kitti07):
     """Client, router and workers share a host: the frame (450 kB) crosses in Zenoh's shared memory
     whenever the client's pool has room, which Zenoh does not promise: at least one of two frames.
     Where this process cannot lock memory without bound (no CAP_IPC_LOCK: a non-root user, root in a
-    container) hetslam turns shared memory off (transport/shm_allowance.py): then none may arrive so."""
+    container) or /dev/shm is small (Docker's 64 MiB), hetslam turns shared memory off
+    (transport/shm_allowance.py): then none may arrive so."""
     from hetslam.accel import OrbJob
     from hetslam.transport.shm_allowance import this_process_shm_blocked
 
@@ -277,8 +278,8 @@ def test_a_kitti_frame_goes_through_zenoh_shared_memory(topology, kitti07):
     blocked = this_process_shm_blocked()  # the workers and router are its children: same limits, same answer
     if blocked:
         assert sum(shm.values()) == 0, (blocked, shm)  # turned off, so no frame can have come that way
-        pytest.skip(f"Zenoh shared memory is off here: {blocked}; the frames went over the link (run as root "
-                    "with CAP_IPC_LOCK, or with RLIMIT_MEMLOCK unlimited, to test it: docs/deploy.md)")
+        pytest.skip(f"Zenoh shared memory is off here: {blocked}; the frames went over the link (docs/deploy.md, "
+                    "'Shared memory', says how to have it)")
     assert sum(shm.values()) >= 1, shm
 
 

@@ -3,8 +3,9 @@
 Multicast scouting is off: processes find each other through the endpoints they are given (the
 router's), so two topologies on one host (or two test runs) never join each other by accident.
 Zenoh's shared memory is turned off in a process whose locked memory is bounded (no CAP_IPC_LOCK:
-any non-root user, root in a container): Zenoh could not use it there and would drop the
-shared-memory messages peers send it (transport/shm_allowance.py).
+any non-root user, root in a container), where Zenoh could not use it and would drop the
+shared-memory messages peers send it, and where /dev/shm is too small for the pools (Docker's
+64 MiB), where Zenoh panics once it fills (transport/shm_allowance.py).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ def zenoh_config(mode: str = "client", connect: list[str] | tuple = (), listen: 
 
     HETSLAM_ZENOH_CONFIG names a Zenoh JSON5 file to start from (TLS certificates, access control:
     docs/deploy.md); mode and endpoints given here are set on top of it, and shared memory is
-    turned off where this process cannot lock it (this_process_shm_blocked)."""
+    turned off where it cannot work for this process (this_process_shm_blocked)."""
     import os
 
     import zenoh

@@ -32,8 +32,9 @@ import resource
 CAP_IPC_LOCK = 14  # bit of the capability sets in /proc/<pid>/status (linux/capability.h)
 ZENOH_POOL_BYTES = 16 * 2**20  # transport/shared_memory/transport_optimization/pool_size, Zenoh's default
 ZENOH_METADATA_BYTES = 1310720  # the metadata segment each process makes besides (seen in /dev/shm)
-# a local topology is router, tracker, mapper, API and workers: room for 16 leaves workers to spare
-SHM_ROOM_PROCESSES = 16
+# a local topology is router, tracker, mapper, API and a few workers: room for 8 pools (138 MiB) is
+# more than Docker's 64 MiB and less than the 256 MiB compose.yaml gives the router's IPC namespace
+SHM_ROOM_PROCESSES = 8
 SHM_DIR = "/dev/shm"
 
 

@@ -114,3 +114,62 @@ def test_bad_observations_are_named():
         bundle_adjust(poses, {10}, pts, (kf_ids, pt_ids[:-1], uv, w), K_TUM1)
     with pytest.raises(OptimizationError, match="no observations"):
         bundle_adjust(poses, {10}, pts, (kf_ids[:0], pt_ids[:0], uv[:0], w[:0]), K_TUM1)
+
+
+def stop_after(n):
+    """A should_stop that says stop from its (n+1)-th question on, counting the questions."""
+    asked = []
+
+    def should_stop():
+        asked.append(1)
+        return len(asked) > n
+    return should_stop, asked
+
+
+def test_stop_flag_after_the_first_iteration_ends_early_with_a_valid_result():
+    poses, pts, obs, out = ba_scene(seed=1)
+    fixed = {10, 11}
+    p0, x0 = perturb(poses, pts, fixed, np.random.default_rng(2))
+    full = bundle_adjust(p0, fixed, x0, obs, K_TUM1, iterations=5)
+    assert not full.stopped and full.iterations > 2
+    should_stop, asked = stop_after(1)
+    res = bundle_adjust(p0, fixed, x0, obs, K_TUM1, iterations=5, should_stop=should_stop)
+    assert res.stopped and res.iterations == 1  # one LM iteration, then no more, and no second pass
+    assert len(asked) == 2
+    np.testing.assert_array_equal(res.poses[10], p0[10])
+    chi2, _ = observation_chi2(res.poses, res.points, *obs, K_TUM1)
+    assert np.all(np.isfinite(chi2[~res.outlier_obs]))
+    assert res.final_chi2 < 0.5 * res.initial_chi2  # the one iteration did move toward the solution
+    for k in poses:  # and the result is usable, if less refined than the full run's
+        assert np.linalg.norm(res.poses[k][:3, 3] - poses[k][:3, 3]) < 0.1
+    assert res.outlier_obs[out].mean() > 0.8  # outliers classified on the result so far
+
+
+def test_stop_flag_between_the_passes_skips_the_second_and_never_set_changes_nothing():
+    poses, pts, obs, _ = ba_scene(seed=1)
+    fixed = {10, 11}
+    p0, x0 = perturb(poses, pts, fixed, np.random.default_rng(2))
+    first = bundle_adjust(p0, fixed, x0, obs, K_TUM1, iterations=5, second_pass_iterations=0)
+    never, asked = stop_after(10**6)
+    full = bundle_adjust(p0, fixed, x0, obs, K_TUM1, iterations=5, should_stop=never)
+    plain = bundle_adjust(p0, fixed, x0, obs, K_TUM1, iterations=5)
+    assert not full.stopped and full.iterations == plain.iterations and len(asked) > 0
+    for k in poses:
+        np.testing.assert_allclose(full.poses[k], plain.poses[k], atol=1e-12)
+    # stop asked first after pass 1's iterations: then pass 2 is skipped, the result is pass 1's
+    should_stop, _ = stop_after(first.iterations)
+    res = bundle_adjust(p0, fixed, x0, obs, K_TUM1, iterations=5, should_stop=should_stop)
+    assert res.stopped and res.iterations == first.iterations
+    for k in poses:
+        np.testing.assert_allclose(res.poses[k], first.poses[k], atol=1e-12)
+
+
+def test_stop_flag_set_from_the_start_leaves_everything_as_given():
+    poses, pts, obs, _ = ba_scene(n_kf=3, n_pts=60, seed=5)
+    p0, x0 = perturb(poses, pts, {10}, np.random.default_rng(3))
+    res = bundle_adjust(p0, {10}, x0, obs, K_TUM1, should_stop=lambda: True)
+    assert res.stopped and res.iterations == 0
+    for k in poses:
+        np.testing.assert_array_equal(res.poses[k], p0[k])
+    for p in pts:
+        np.testing.assert_array_equal(res.points[p], x0[p])

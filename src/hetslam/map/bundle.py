@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from hetslam.camera import PinholeCamera
@@ -9,60 +11,119 @@ from hetslam.map.map import Map
 from hetslam.optimize import bundle_adjust
 
 
+def _gather_observations(the_map: Map, pids: list[int]):
+    """(kf_ids, pt_ids, uv (K,2) undistorted, octave) of every observation of the points by a keyframe
+    still in the map. The observation dicts are walked once in Python; the keypoint rows are then read
+    per keyframe with one fancy index each instead of one row at a time."""
+    keyframes, points = the_map.keyframes, the_map.points
+    kf_obs, idx_obs, pt_obs = [], [], []
+    for pid in pids:
+        o = points[pid].observations
+        kf_obs.extend(o)
+        idx_obs.extend(o.values())
+        pt_obs.extend([pid] * len(o))
+    kf_arr = np.array(kf_obs, np.int64)
+    idx_arr = np.array(idx_obs, np.int64)
+    pt_arr = np.array(pt_obs, np.int64)
+    keep = np.isin(kf_arr, np.fromiter(keyframes, np.int64, len(keyframes)))
+    kf_arr, idx_arr, pt_arr = kf_arr[keep], idx_arr[keep], pt_arr[keep]
+    uv = np.empty((len(kf_arr), 2), np.float64)
+    octave = np.empty(len(kf_arr), np.int64)
+    order = np.argsort(kf_arr, kind="stable")
+    kfs, starts = np.unique(kf_arr[order], return_index=True)
+    for k, rows in zip(kfs.tolist(), np.split(order, starts[1:])):
+        kf = keyframes[k]
+        uv[rows] = kf.uvu[idx_arr[rows]]
+        octave[rows] = kf.octave[idx_arr[rows]]
+    return kf_arr, pt_arr, uv, octave
+
+
+def _update_normals_and_depths(the_map: Map, pids) -> None:
+    """Map.update_normal_and_depth for many points at once, same results: mean viewing direction
+    from the observing keyframes' centres and the scale-invariance distance range from the reference
+    keyframe (UpdateNormalAndDepth). The rays of all points are normalized and summed in one pass."""
+    keyframes, points, pyramid = the_map.keyframes, the_map.points, the_map.pyramid
+    todo, obs_kf, counts = [], [], []
+    for pid in pids:
+        p = points.get(pid)
+        if p is None:
+            continue
+        ks = [k for k in p.observations if k in keyframes]
+        if not ks:
+            continue
+        if p.ref_kf not in keyframes:
+            p.ref_kf = ks[0]
+        todo.append(p)
+        obs_kf.extend(ks)
+        counts.append(len(ks))
+    if not todo:
+        return
+    kf_u, kf_inv = np.unique(np.array(obs_kf, np.int64), return_inverse=True)
+    centers = np.stack([keyframes[k].center for k in kf_u.tolist()])
+    counts = np.array(counts)
+    pos = np.stack([p.pos for p in todo])
+    rays = np.repeat(pos, counts, axis=0) - centers[kf_inv]
+    rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-12)
+    n = np.add.reduceat(rays, np.concatenate([[0], np.cumsum(counts)[:-1]]), axis=0) / counts[:, None]
+    normals = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    ref_centers = np.stack([keyframes[p.ref_kf].center for p in todo])
+    levels = np.array([keyframes[p.ref_kf].octave[p.observations[p.ref_kf]] for p in todo], np.int64)
+    max_dist = np.linalg.norm(pos - ref_centers, axis=1) * pyramid.scale_factors[levels]
+    min_dist = max_dist / pyramid.scale_factors[-1]
+    for p, nrm, hi, lo in zip(todo, normals, max_dist.tolist(), min_dist.tolist()):
+        p.normal, p.max_dist, p.min_dist = nrm.copy(), hi, lo
+    the_map.dirty_points.update(p.id for p in todo)
+
+
 def optimize_map(the_map: Map, camera: PinholeCamera, fixed: set[int], iterations: int, kf_subset=None,
-                 robust: bool = True, remove_outliers: bool = True) -> int:
+                 robust: bool = True, remove_outliers: bool = True,
+                 should_stop: Callable[[], bool] | None = None) -> int:
     """Bundle-adjust keyframes (kf_subset or all) and their points; write results back; drop outlier observations.
 
     Keyframes that observe the points but are outside kf_subset are held fixed (ORB-SLAM2's local BA).
-    Returns the number of outlier observations removed.
+    should_stop (ORB-SLAM2's pbStopFlag): asked between LM iterations; when it stops the run, the result
+    so far is written back and its outliers dropped, and if it stopped the run before its first
+    iteration, the map is left as it was. Returns the number of outlier observations removed.
     """
-    local = set(the_map.keyframes) if kf_subset is None else set(kf_subset)
-    pts: dict[int, np.ndarray] = {}
-    for k in local:
-        for pid in the_map.keyframes[k].tracked_points():
-            pts.setdefault(int(pid), the_map.points[int(pid)].pos)
-    kf_obs, pt_obs, uvs, inv_s2 = [], [], [], []
-    fixed_all = set(fixed)
-    for pid in pts:
-        for k, idx in the_map.points[pid].observations.items():
-            kf = the_map.keyframes.get(k)
-            if kf is None:
-                continue
-            if k not in local:
-                fixed_all.add(k)
-            kf_obs.append(k)
-            pt_obs.append(pid)
-            uvs.append(kf.uvu[idx])
-            inv_s2.append(the_map.pyramid.inv_level_sigma2[int(kf.octave[idx])])
-    if not kf_obs:
+    keyframes, points = the_map.keyframes, the_map.points
+    local = set(keyframes) if kf_subset is None else set(kf_subset)
+    tracked = [keyframes[k].tracked_points() for k in local]
+    pids = np.unique(np.concatenate(tracked)).tolist() if tracked else []
+    if not pids:
         return 0
-    involved = set(kf_obs)
-    poses = {k: the_map.keyframes[k].T_cw for k in involved}
+    kf_obs, pt_obs, uv, octave = _gather_observations(the_map, pids)
+    if not len(kf_obs):
+        return 0
+    involved = set(kf_obs.tolist())
+    fixed_all = set(fixed) | (involved - local)
+    poses = {k: keyframes[k].T_cw for k in involved}
     result = bundle_adjust(
         poses,
         fixed_all & involved,
-        pts,
-        (np.array(kf_obs), np.array(pt_obs), np.array(uvs, float).reshape(-1, 2), np.array(inv_s2)),
+        {pid: points[pid].pos for pid in pids},
+        (kf_obs, pt_obs, uv, the_map.pyramid.inv_level_sigma2[octave]),
         camera.K,
         iterations=iterations,
         robust=robust,
+        should_stop=should_stop,
     )
+    if result.stopped and result.iterations == 0:
+        return 0
     for k, T in result.poses.items():
-        if k not in fixed_all and k in the_map.keyframes:
-            the_map.keyframes[k].T_cw = np.asarray(T, float)
+        if k not in fixed_all and k in keyframes:
+            keyframes[k].T_cw = np.asarray(T, float)
             the_map.dirty_kfs.add(k)
     for pid, xyz in result.points.items():
-        if pid in the_map.points:
-            the_map.points[pid].pos = np.asarray(xyz, float)
-            the_map.dirty_points.add(pid)
+        p = points.get(pid)
+        if p is not None:
+            p.pos = xyz
+    the_map.dirty_points.update(pid for pid in result.points if pid in points)
     removed = 0
     if remove_outliers:
-        for j in np.flatnonzero(result.outlier_obs):
+        for j in np.flatnonzero(result.outlier_obs).tolist():
             pid, k = int(pt_obs[j]), int(kf_obs[j])
-            if pid in the_map.points and k in the_map.points[pid].observations:
+            if pid in points and k in points[pid].observations:
                 the_map.erase_observation(pid, k)
                 removed += 1
-    for pid in pts:
-        if pid in the_map.points:
-            the_map.update_normal_and_depth(pid)
+    _update_normals_and_depths(the_map, pids)
     return removed

@@ -9,6 +9,7 @@ observations are TriangulationFactorCal3_S2 on the point alone, with the camera 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import gtsam
@@ -27,7 +28,8 @@ class BAResult:
     """poses {kf_id: T_cw} (all input keyframes; fixed ones unchanged), points {pt_id: xyz} (all input
     points; those with fewer than 2 usable observations unchanged), outlier_obs (K,) bool: chi2 > 5.991
     or negative depth at the end. initial_chi2 / final_chi2: sum of chi2 over the final non-outlier
-    observations before and after; n_optimized_points: points that were variables."""
+    observations before and after; n_optimized_points: points that were variables.
+    iterations: LM iterations done over both passes; stopped: should_stop ended the run early."""
 
     poses: dict
     points: dict
@@ -35,6 +37,8 @@ class BAResult:
     initial_chi2: float
     final_chi2: float
     n_optimized_points: int
+    iterations: int = 0       # LM iterations done, both passes together
+    stopped: bool = False     # should_stop ended the run early
 
 
 def _check(poses, fixed, points, obs, K):
@@ -91,76 +95,110 @@ def observation_chi2(poses_cw: dict, points: dict, kf_ids, pt_ids, uv, inv_sigma
     return chi2, z
 
 
-class _NoiseModels:
-    """One GTSAM noise model per distinct inv_sigma2 (pyramid level) and robustness, built once."""
+class _Problem:
+    """What both LM passes share, built once per bundle_adjust: the observations as Python lists (the
+    per-factor loop indexes lists, not arrays), GTSAM keys, the calibration, the fixed keyframes'
+    cameras and one noise model per pyramid level (inv_sigma2) and robustness."""
 
-    def __init__(self):
-        self._cache = {}
+    def __init__(self, poses_cw, fixed, kf_ids, pt_ids, uv, inv_sigma2, K):
+        self.cal = gtsam.Cal3_S2(K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2])
+        self.kf_ids, self.pt_ids = kf_ids, pt_ids
+        self.kf_list, self.pt_list = kf_ids.tolist(), pt_ids.tolist()
+        # gtsam.symbol(c, j) is (ord(c) << 56) | j: compute the keys for all observations at once.
+        self.x_keys = ((ord("x") << 56) | kf_ids).tolist()
+        self.l_keys = ((ord("l") << 56) | pt_ids).tolist()
+        self.uv = list(uv)  # (2,) rows, as the factors take them
+        self.on_fixed = np.isin(kf_ids, np.fromiter(fixed, np.int64, len(fixed)))
+        self.pt_u, self.pt_inv = np.unique(pt_ids, return_inverse=True)
+        levels, self.level = np.unique(inv_sigma2, return_inverse=True)
+        self.level = self.level.tolist()
+        self.models = {}
+        for robust in (False, True):
+            models = []
+            for w in levels.tolist():
+                m = gtsam.noiseModel.Isotropic.Sigma(2, 1.0 / np.sqrt(w))
+                if robust:
+                    m = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(HUBER_DELTA), m)
+                models.append(m)
+            self.models[robust] = models
+        self.cams = {k: gtsam.PinholeCameraCal3_S2(gtsam.Pose3(invert_pose(poses_cw[k])), self.cal) for k in fixed}
 
-    def get(self, inv_sigma2: float, robust: bool):
-        key = (inv_sigma2, robust)
-        model = self._cache.get(key)
-        if model is None:
-            model = gtsam.noiseModel.Isotropic.Sigma(2, 1.0 / np.sqrt(inv_sigma2))
-            if robust:
-                model = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(HUBER_DELTA), model)
-            self._cache[key] = model
-        return model
+
+def _run_lm(graph, values, params, should_stop):
+    """GTSAM's LM loop (NonlinearOptimizer::defaultOptimize) stepped from Python, so that
+    should_stop is asked before every iteration (ORB-SLAM2's force-stop flag of g2o). Returns the
+    values and the number of iterations done."""
+    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+    if should_stop is None:
+        result = opt.optimize()
+        return result, opt.iterations()
+    new_error = opt.error()
+    if new_error <= params.getErrorTol():
+        return opt.values(), 0
+    while not should_stop():
+        current = new_error
+        opt.iterate()
+        new_error = opt.error()
+        if (opt.iterations() >= params.getMaxIterations() or gtsam.checkConvergence(params, current, new_error)
+                or not np.isfinite(current)):
+            break
+    return opt.values(), opt.iterations()
 
 
-def _solve(poses_cw, fixed, points, kf_ids, pt_ids, uv, inv_sigma2, K, use, robust, iterations, noise):
+def _solve(prob: _Problem, poses_cw, points, use, robust, iterations, should_stop=None):
     """One LM run over the observations in `use`. Points with < 2 used observations are left out
-    (they would make the system rank deficient); keyframes with no used observation likewise."""
-    used_pt, counts = np.unique(pt_ids[use], return_counts=True)
-    solvable = set(used_pt[counts >= 2].tolist())
-    cal = gtsam.Cal3_S2(K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2])
-    fixed_cams = {}
+    (they would make the system rank deficient); keyframes with no used observation likewise.
+    Points are eliminated first, then the poses (the Schur-complement order of g2o's BlockSolver_6_3;
+    on the recorded KITTI problems it is as fast as COLAMD's, within noise, and needs no COLAMD run).
+    Returns new poses, new points, optimized point count, iterations done."""
+    used_per_point = np.bincount(prob.pt_inv[use], minlength=len(prob.pt_u))
+    sel = use & (used_per_point[prob.pt_inv] >= 2)
+    if not sel.any():
+        return dict(poses_cw), dict(points), 0, 0
     graph = gtsam.NonlinearFactorGraph()
-    free_kfs, opt_pts = set(), set()
-    # gtsam.symbol(c, j) is (ord(c) << 56) | j: compute the keys for all observations at once.
-    x_keys = ((ord("x") << 56) | kf_ids.astype(np.int64)).tolist()
-    l_keys = ((ord("l") << 56) | pt_ids.astype(np.int64)).tolist()
-    kf_list, pt_list, w_list = kf_ids.tolist(), pt_ids.tolist(), inv_sigma2.tolist()
-    for j in np.flatnonzero(use).tolist():
-        p = pt_list[j]
-        if p not in solvable:
-            continue
-        k = kf_list[j]
-        model = noise.get(w_list[j], robust)
-        if k in fixed:
-            cam = fixed_cams.get(k)
-            if cam is None:
-                cam = fixed_cams[k] = gtsam.PinholeCameraCal3_S2(gtsam.Pose3(invert_pose(poses_cw[k])), cal)
-            graph.add(gtsam.TriangulationFactorCal3_S2(cam, uv[j], model, l_keys[j]))
-        else:
-            graph.add(gtsam.GenericProjectionFactorCal3_S2(uv[j], model, x_keys[j], l_keys[j], cal))
-            free_kfs.add(k)
-        opt_pts.add(p)
-    if graph.size() == 0:
-        return dict(poses_cw), dict(points), 0
+    add = graph.add
+    models, level, uv, l_keys, x_keys = prob.models[robust], prob.level, prob.uv, prob.l_keys, prob.x_keys
+    cams, kf_list, cal = prob.cams, prob.kf_list, prob.cal
+    Tri, Proj = gtsam.TriangulationFactorCal3_S2, gtsam.GenericProjectionFactorCal3_S2
+    on_fixed = prob.on_fixed
+    for j in np.flatnonzero(sel & on_fixed).tolist():
+        add(Tri(cams[kf_list[j]], uv[j], models[level[j]], l_keys[j]))
+    free_sel = np.flatnonzero(sel & ~on_fixed)
+    for j in free_sel.tolist():
+        add(Proj(uv[j], models[level[j]], x_keys[j], l_keys[j], cal))
+    free_kfs = np.unique(prob.kf_ids[free_sel]).tolist()
+    opt_pts = np.unique(prob.pt_ids[sel]).tolist()
     values = gtsam.Values()
-    for k in free_kfs:
-        values.insert(gtsam.symbol("x", k), gtsam.Pose3(invert_pose(poses_cw[k])))
+    ordering = gtsam.Ordering()
     for p in opt_pts:
-        values.insert(gtsam.symbol("l", p), np.asarray(points[p], dtype=np.float64))
+        key = (ord("l") << 56) | p
+        values.insert(key, points[p])
+        ordering.push_back(key)
+    for k in free_kfs:
+        key = (ord("x") << 56) | k
+        values.insert(key, gtsam.Pose3(invert_pose(poses_cw[k])))
+        ordering.push_back(key)
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(iterations)
+    params.setOrdering(ordering)
     try:
-        result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+        result, n_iter = _run_lm(graph, values, params, should_stop)
     except RuntimeError as exc:  # e.g. IndeterminantLinearSystemException on a free pose seeing one point
         raise OptimizationError(f"bundle_adjust: GTSAM could not solve the system ({exc})") from exc
+    if n_iter == 0:  # stopped before the first iteration: the input as it was, not a round trip through Pose3
+        return dict(poses_cw), dict(points), len(opt_pts), 0
     new_poses = dict(poses_cw)
     for k in free_kfs:
-        new_poses[k] = invert_pose(result.atPose3(gtsam.symbol("x", k)).matrix())
+        new_poses[k] = invert_pose(result.atPose3((ord("x") << 56) | k).matrix())
     new_points = dict(points)
     for p in opt_pts:
-        new_points[p] = np.asarray(result.atPoint3(gtsam.symbol("l", p)), dtype=np.float64)
-    return new_poses, new_points, len(opt_pts)
+        new_points[p] = np.asarray(result.atPoint3((ord("l") << 56) | p), dtype=np.float64)
+    return new_poses, new_points, len(opt_pts), n_iter
 
 
 def bundle_adjust(poses: dict, fixed, points: dict, obs, K, iterations: int = LOCAL_BA_ITERATIONS,
                   robust: bool = True, second_pass_iterations: int = SECOND_PASS_ITERATIONS,
-                  chi2_threshold: float = CHI2_MONO) -> BAResult:
+                  chi2_threshold: float = CHI2_MONO, should_stop: Callable[[], bool] | None = None) -> BAResult:
     """Bundle-adjust keyframes {kf_id: T_cw} and points {pt_id: xyz} from observations
     obs = (kf_ids (K,), pt_ids (K,), uv (K,2) undistorted pixels, inv_sigma2 (K,)).
 
@@ -169,6 +207,8 @@ def bundle_adjust(poses: dict, fixed, points: dict, obs, K, iterations: int = LO
     chi2 > chi2_threshold or negative depth are outliers; if second_pass_iterations > 0 a second LM run
     without them and without the robust kernel follows (ORB-SLAM2 local BA; 0 gives global BA), and
     outliers are classified again at the end.
+    should_stop (ORB-SLAM2's pbStopFlag): asked before every LM iteration; once it returns True the
+    run ends with the result so far, the second pass is skipped, and BAResult.stopped is set.
     """
     fixed, kf_ids, pt_ids, uv, inv_sigma2, K = _check(poses, fixed, points, obs, K)
     kf_ids, pt_ids = kf_ids.astype(np.int64), pt_ids.astype(np.int64)
@@ -177,20 +217,28 @@ def bundle_adjust(poses: dict, fixed, points: dict, obs, K, iterations: int = LO
     poses_cw = {int(k): np.asarray(T, dtype=np.float64) for k, T in poses.items()}
     pts = {int(p): np.asarray(x, dtype=np.float64).reshape(3) for p, x in points.items()}
     fixed = {int(k) for k in fixed}
-    noise = _NoiseModels()
+    prob = _Problem(poses_cw, fixed, kf_ids, pt_ids, uv, inv_sigma2, K)
+    stopped = False
+    if should_stop is not None:
+        asked = should_stop
+
+        def should_stop():  # remember that it said stop, so that the second pass is skipped
+            nonlocal stopped
+            stopped = stopped or bool(asked())
+            return stopped
 
     chi2_0, _ = observation_chi2(poses_cw, pts, kf_ids, pt_ids, uv, inv_sigma2, K)
     use = np.ones(len(kf_ids), dtype=bool)
-    poses_cw, pts, n_opt = _solve(poses_cw, fixed, pts, kf_ids, pt_ids, uv, inv_sigma2, K, use, robust,
-                                  iterations, noise)
+    poses_cw, pts, n_opt, n_iter = _solve(prob, poses_cw, pts, use, robust, iterations, should_stop)
     chi2, depth = observation_chi2(poses_cw, pts, kf_ids, pt_ids, uv, inv_sigma2, K)
     outlier = (chi2 > chi2_threshold) | (depth <= 0)
-    if second_pass_iterations > 0:
-        poses_cw, pts, n_opt2 = _solve(poses_cw, fixed, pts, kf_ids, pt_ids, uv, inv_sigma2, K, ~outlier, False,
-                                       second_pass_iterations, noise)
+    if second_pass_iterations > 0 and not (should_stop is not None and should_stop()):  # ORB-SLAM2's bDoMore
+        poses_cw, pts, n_opt2, n_iter2 = _solve(prob, poses_cw, pts, ~outlier, False, second_pass_iterations,
+                                                should_stop)
         chi2, depth = observation_chi2(poses_cw, pts, kf_ids, pt_ids, uv, inv_sigma2, K)
         outlier = (chi2 > chi2_threshold) | (depth <= 0)
         n_opt = max(n_opt, n_opt2)
+        n_iter += n_iter2
     initial = float(chi2_0[~outlier].sum())
     final = float(chi2[~outlier].sum())
-    return BAResult(poses_cw, pts, outlier, initial, final, n_opt)
+    return BAResult(poses_cw, pts, outlier, initial, final, n_opt, n_iter, stopped)

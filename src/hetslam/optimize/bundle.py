@@ -78,13 +78,18 @@ def _check(poses, fixed, points, obs, K):
     return fixed, kf_ids, pt_ids, uv, inv_sigma2, K
 
 
-def observation_chi2(poses_cw: dict, points: dict, kf_ids, pt_ids, uv, inv_sigma2, K):
-    """chi2 (K,) and depth (K,) of every observation under the given poses and points (vectorized)."""
-    kf_u, kf_inv = np.unique(kf_ids, return_inverse=True)
-    pt_u, pt_inv = np.unique(pt_ids, return_inverse=True)
-    T = np.stack([poses_cw[int(k)] for k in kf_u])[kf_inv]
+def observation_chi2(poses_cw: dict, points: dict, kf_ids, pt_ids, uv, inv_sigma2, K, unique=None):
+    """chi2 (K,) and depth (K,) of every observation under the given poses and points (vectorized).
+    unique: (kf_u, kf_inv, pt_u, pt_inv) of np.unique(kf_ids / pt_ids, return_inverse=True), when the
+    caller has them already (bundle_adjust evaluates the same observations three times)."""
+    if unique is None:
+        kf_u, kf_inv = np.unique(kf_ids, return_inverse=True)
+        pt_u, pt_inv = np.unique(pt_ids, return_inverse=True)
+    else:
+        kf_u, kf_inv, pt_u, pt_inv = unique
+    T = np.stack([poses_cw[k] for k in kf_u.tolist()])[kf_inv]
     R, t = T[:, :3, :3], T[:, :3, 3]
-    X = np.stack([points[int(p)] for p in pt_u])[pt_inv]
+    X = np.stack([points[p] for p in pt_u.tolist()])[pt_inv]
     Pc = np.einsum("kij,kj->ki", R, X) + t
     z = Pc[:, 2]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
@@ -110,6 +115,7 @@ class _Problem:
         self.uv = list(uv)  # (2,) rows, as the factors take them
         self.on_fixed = np.isin(kf_ids, np.fromiter(fixed, np.int64, len(fixed)))
         self.pt_u, self.pt_inv = np.unique(pt_ids, return_inverse=True)
+        self.unique = np.unique(kf_ids, return_inverse=True) + (self.pt_u, self.pt_inv)
         levels, self.level = np.unique(inv_sigma2, return_inverse=True)
         self.level = self.level.tolist()
         self.models = {}
@@ -227,15 +233,15 @@ def bundle_adjust(poses: dict, fixed, points: dict, obs, K, iterations: int = LO
             stopped = stopped or bool(asked())
             return stopped
 
-    chi2_0, _ = observation_chi2(poses_cw, pts, kf_ids, pt_ids, uv, inv_sigma2, K)
+    chi2_0, _ = observation_chi2(poses_cw, pts, kf_ids, pt_ids, uv, inv_sigma2, K, prob.unique)
     use = np.ones(len(kf_ids), dtype=bool)
     poses_cw, pts, n_opt, n_iter = _solve(prob, poses_cw, pts, use, robust, iterations, should_stop)
-    chi2, depth = observation_chi2(poses_cw, pts, kf_ids, pt_ids, uv, inv_sigma2, K)
+    chi2, depth = observation_chi2(poses_cw, pts, kf_ids, pt_ids, uv, inv_sigma2, K, prob.unique)
     outlier = (chi2 > chi2_threshold) | (depth <= 0)
     if second_pass_iterations > 0 and not (should_stop is not None and should_stop()):  # ORB-SLAM2's bDoMore
         poses_cw, pts, n_opt2, n_iter2 = _solve(prob, poses_cw, pts, ~outlier, False, second_pass_iterations,
                                                 should_stop)
-        chi2, depth = observation_chi2(poses_cw, pts, kf_ids, pt_ids, uv, inv_sigma2, K)
+        chi2, depth = observation_chi2(poses_cw, pts, kf_ids, pt_ids, uv, inv_sigma2, K, prob.unique)
         outlier = (chi2 > chi2_threshold) | (depth <= 0)
         n_opt = max(n_opt, n_opt2)
         n_iter += n_iter2

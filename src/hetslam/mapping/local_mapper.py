@@ -135,7 +135,8 @@ class LocalMapper:
         interrupted = self._ba_interrupted()
         if not self.queue and not interrupted and self.local_ba and len(self.map.keyframes) > 2:
             local = [kf.id] + self.map.best_covisibles(kf.id, MAX_LOCAL_BA_KEYFRAMES - 1)
-            optimize_map(self.map, self.camera, fixed={self.first_kf}, iterations=LOCAL_BA_ITERATIONS, kf_subset=local)
+            optimize_map(self.map, self.camera, fixed={self.first_kf}, iterations=LOCAL_BA_ITERATIONS, kf_subset=local,
+                         should_stop=self._ba_interrupted if self.abort_ba is not None else None)
             interrupted = self._ba_interrupted()
         if interrupted:
             self.interrupted_ba += 1

@@ -17,8 +17,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hetslam.features import hamming_rows
 from hetslam.vocab.errors import VocabularyError
+
+_POPCOUNT8 = np.array([bin(i).count("1") for i in range(256)], dtype=np.uint8)
+
+
+def _popcount64(x: np.ndarray) -> np.ndarray:
+    """Bits set per uint64 element (same shape, uint8)."""
+    if hasattr(np, "bitwise_count"):  # numpy >= 2: hardware popcount
+        return np.bitwise_count(x)
+    b = _POPCOUNT8[x.view(np.uint8)].reshape(*x.shape, 8)
+    return b.sum(axis=-1, dtype=np.uint8)
 
 DESCRIPTOR_BYTES = 32
 # ORB-SLAM2 builds its direct index (FeatureVector) 4 levels above the words of its L=6 vocabulary,
@@ -121,14 +130,21 @@ class Vocabulary:
         nid = np.zeros(n, np.int64)
         active = np.arange(n)
         level = 0
+        # descriptors and node centres as 4 x uint64 words: one XOR + popcount per (descriptor, child)
+        # pair over a broadcast (A, k, 4) block, without gathering a repeated copy of the descriptors
+        d64 = np.ascontiguousarray(desc).view(np.uint64)
+        node64 = np.ascontiguousarray(self.node_desc).view(np.uint64)
+        big = np.iinfo(np.int32).max
         while len(active):
             level += 1
             cand = self.children[node[active]]  # (A, k)
             valid = cand >= 0
-            ia = np.repeat(active, self.k)
-            ib = np.where(valid, cand, 0).ravel()
-            d = hamming_rows(desc, ia, self.node_desc, ib).reshape(len(active), self.k)
-            d = np.where(valid, d, np.iinfo(np.int32).max)
+            bits = _popcount64(d64[active][:, None, :] ^ node64[np.where(valid, cand, 0)])  # (A, k, 4)
+            d = bits[..., 0].astype(np.int32)
+            d += bits[..., 1]
+            d += bits[..., 2]
+            d += bits[..., 3]
+            d[~valid] = big
             best = cand[np.arange(len(active)), np.argmin(d, axis=1)]  # argmin: first minimum, as DBoW2
             node[active] = best
             if level == nid_level:

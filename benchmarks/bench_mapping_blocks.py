@@ -11,7 +11,10 @@ median over rounds, the new/old ratio, and per tree keyframes, map points, track
         [--mode sync|offline|realtime] [--frames N] [DATASET]
 
 sync (the default) maps every keyframe before the next frame: the same keyframes in both trees as
-long as results are unchanged, so the block means compare like with like.
+long as results are unchanged, so the block means compare like with like. The n columns are the
+keyframes that ran a block (per round): compute_sim3's n is the number of Compute Sim3 attempts.
+Trees from e64e931 on time the keyframe's bag of words apart (keyframe_bow); older ones count it in
+candidate_detection, so compare "candidate_detection + keyframe_bow" across such trees.
 """
 
 from __future__ import annotations
@@ -31,7 +34,9 @@ from bench_tracking_blocks import DEFAULT, RUNNER, cv2_orb_ms, export_tree  # no
 
 MAPPING_ROWS = ("new_keyframe_processing", "map_point_culling_new_points", "local_ba", "keyframe_culling",
                 "local_mapping_total")
-LOOP_ROWS = ("candidate_detection", "compute_sim3", "loop_closing_total")
+LOOP_ROWS = ("keyframe_bow", "candidate_detection", "compute_sim3", "loop_closing_total")
+# candidate detection with the keyframe's bag of words, the row older trees timed as one block
+DETECTION_WITH_BOW = "candidate_detection + keyframe_bow"
 PAPER = {"new_keyframe_processing": 16.87, "map_point_culling_new_points": 103.31, "local_ba": 156.45,
          "keyframe_culling": 6.97, "local_mapping_total": 283.60, "loop_closing_total": 3.80}
 
@@ -50,6 +55,9 @@ def run_tree(src: Path, dataset: str, mode: str, frames: int, work: Path) -> dic
         for r in rows:
             b = timing.get(section, {}).get(r) or {}
             blocks[r] = (b.get("mean_ms") or float("nan"), b.get("count") or b.get("n") or 0)
+    bow = blocks["keyframe_bow"][0]
+    blocks[DETECTION_WITH_BOW] = (blocks["candidate_detection"][0] + (0.0 if np.isnan(bow) else bow),
+                                  blocks["candidate_detection"][1])
     blocks["tracking_total"] = (timing["tracking"]["tracking_total"]["median_ms"], 0)
     summary["blocks"] = blocks
     summary["throughput"] = timing.get("throughput", {})
@@ -83,16 +91,17 @@ def main() -> int:
     orb_ms = float(np.median(orb))
     print(f"mode {args.mode}, {args.rounds} rounds (alternating order), old = {args.old}, new = working tree; "
           f"cv2 ORB yardstick {orb_ms:.2f} ms (median of rounds)\n")
-    print("| block (mean ms per keyframe) | old | new | new/old | paper (i5 laptop) |")
-    print("|---|---:|---:|---:|---:|")
-    for row in MAPPING_ROWS + LOOP_ROWS + ("tracking_total",):
+    print("| block (mean ms per keyframe) | old | new | new/old | n old | n new | paper (i5 laptop) |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for row in MAPPING_ROWS + LOOP_ROWS + (DETECTION_WITH_BOW, "tracking_total"):
         v = {n: float(np.nanmedian([x["blocks"][row][0] for x in runs[n]])) for n in runs}
+        c = {n: "/".join(str(x["blocks"][row][1]) for x in runs[n]) for n in runs}  # keyframes per round
         ratio = v["new"] / v["old"] if v["old"] > 0 else float("nan")
         label = "tracking total (median ms per frame)" if row == "tracking_total" else row
-        print(f"| {label} | {v['old']:.1f} | {v['new']:.1f} | {ratio:.2f} | {PAPER.get(row, '')} |")
+        print(f"| {label} | {v['old']:.1f} | {v['new']:.1f} | {ratio:.2f} | {c['old']} | {c['new']} | {PAPER.get(row, '')} |")
     wall = {n: float(np.median([x["wall_s"] for x in runs[n]])) for n in runs}
-    print(f"| whole run, wall s | {wall['old']:.1f} | {wall['new']:.1f} | {wall['new'] / wall['old']:.2f} | |")
-    print(f"| cv2 ORB yardstick, ms | {orb_ms:.2f} | {orb_ms:.2f} | | |\n")
+    print(f"| whole run, wall s | {wall['old']:.1f} | {wall['new']:.1f} | {wall['new'] / wall['old']:.2f} | | | |")
+    print(f"| cv2 ORB yardstick, ms | {orb_ms:.2f} | {orb_ms:.2f} | | | | |\n")
     for n in ("old", "new"):
         x = runs[n]
         ate = [f"{a['ate_percent']:.3f}" if a["ate_percent"] is not None else "-" for a in x]

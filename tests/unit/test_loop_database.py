@@ -79,3 +79,72 @@ def test_empty_database_and_query():
     assert db.detect_loop_candidates(2, {}, [], 0.0, no_neighbours) == []
     with pytest.raises(KeyFrameDatabaseError):
         db.bow(5)
+
+
+def _reference_scored_candidates(bows, query, exclude, min_score, best_covisibles):
+    """The database query as it was before the inverted file became arrays (one dict lookup per
+    posting, l1_score per kept keyframe): the new query must return the same candidates."""
+    from collections import Counter
+
+    from hetslam.vocab.scoring import l1_score
+
+    words = Counter()
+    for kf, b in bows.items():
+        n = sum(1 for w in query if w in b)
+        if n and kf not in exclude:
+            words[kf] = n
+    if not words:
+        return []
+    min_common = 0.8 * max(words.values())
+    scores = {kf: l1_score(query, bows[kf]) for kf, n in words.items() if n > min_common}
+    matches = scores if min_score is None else {kf: s for kf, s in scores.items() if s >= min_score}
+    if not matches:
+        return []
+    best_of_group = {}
+    for kf, s in matches.items():
+        acc, best_kf, best_s = s, kf, s
+        for nb in best_covisibles(kf)[:10]:
+            s_nb = scores.get(nb)
+            if s_nb is None or nb == kf:
+                continue
+            acc += s_nb
+            if s_nb > best_s:
+                best_kf, best_s = nb, s_nb
+        best_of_group[best_kf] = max(acc, best_of_group.get(best_kf, 0.0))
+    keep = 0.75 * max(best_of_group.values())
+    return sorted([(k, a) for k, a in best_of_group.items() if a > keep], key=lambda p: (-p[1], p[0]))
+
+
+def test_array_query_equals_the_reference_on_random_databases():
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    for trial in range(30):
+        n_kf, n_words = int(rng.integers(5, 60)), int(rng.integers(20, 400))
+        bows = {}
+        db = KeyFrameDatabase()
+        for kf in rng.permutation(1000)[:n_kf].tolist():
+            ws = rng.choice(n_words, size=int(rng.integers(1, min(60, n_words))), replace=False)
+            v = rng.random(len(ws))
+            bows[kf] = dict(zip(ws.tolist(), (v / v.sum()).tolist()))
+            db.add(kf, bows[kf])
+        for kf in list(bows)[: n_kf // 5]:  # erased keyframes leave no trace
+            db.erase(kf)
+            del bows[kf]
+        ids = list(bows)
+        covis = {k: [int(j) for j in rng.choice(ids, size=min(len(ids), 12), replace=False) if j != k] for k in ids}
+        ws = rng.choice(n_words, size=int(rng.integers(1, min(80, n_words))), replace=False)
+        v = rng.random(len(ws))
+        query = dict(zip(ws.tolist(), (v / v.sum()).tolist()))
+        exclude = set(rng.choice(ids, size=len(ids) // 4, replace=False).tolist()) if ids else set()
+        for min_score in (None, 0.0, float(rng.uniform(0, 0.3))):
+            got = db.scored_candidates(query, exclude, min_score, lambda k: covis[k])
+            want = _reference_scored_candidates(bows, query, exclude, min_score, lambda k: covis[k])
+            assert [k for k, _ in got] == [k for k, _ in want], (trial, min_score)
+            assert np.allclose([a for _, a in got], [a for _, a in want], rtol=0, atol=1e-12)
+        q = db.query(query)
+        for k, s in q.score_of(ids).items():  # the vectorized L1 score is DBoW2's
+            from hetslam.vocab.scoring import l1_score
+
+            assert s == pytest.approx(l1_score(query, bows[k]), abs=1e-12)
+        assert db.loop_min_score(q, covis[ids[0]]) == pytest.approx(loop_min_score(query, [bows[k] for k in covis[ids[0]]]))

@@ -38,7 +38,7 @@ from hetslam.features import match_by_descriptors, search_by_projection
 from hetslam.geometry import sim3_ransac
 from hetslam.loop.bow_matching import NN_RATIO, TH_LOW
 from hetslam.loop.consistency import ConsistentGroup, check_consistency
-from hetslam.loop.database import KeyFrameDatabase, loop_min_score
+from hetslam.loop.database import KeyFrameDatabase
 from hetslam.loop.sim3_refine import refine_sim3
 from hetslam.loop.sim3_search import Sim3SearchSide, search_by_sim3
 from hetslam.map.bundle import optimize_map
@@ -172,54 +172,87 @@ class LoopCloser:
 
     # ---- per keyframe --------------------------------------------------------------------------
     def process(self, the_map: Map, kf_id: int, first_kf: int) -> bool:
-        """Look for a loop at keyframe kf_id and close it. Returns True when the map was changed."""
+        """Look for a loop at keyframe kf_id and close it, global BA included, all in the caller's
+        thread (the sync mode; hetslam.system.loop_thread runs the same stages beside local mapping).
+        Returns True when the map was changed."""
+        timing: dict[str, float] = {}
+        accepted = self.detect(the_map, kf_id, timing)
+        changed = False
+        if accepted:
+            cand = self.compute_sim3(the_map, kf_id, accepted, timing)
+            if cand is not None:
+                record = self.correct_loop(the_map, kf_id, cand, timing)
+                if self.global_ba and first_kf in the_map.keyframes:
+                    t3 = time.perf_counter()
+                    optimize_map(the_map, self.camera, fixed={first_kf}, iterations=self.global_ba_iterations)
+                    record.global_ba = True
+                    timing["global_ba"] = (time.perf_counter() - t3) * 1e3
+                changed = True
+        self.record_timing(timing)
+        return changed
+
+    def record_timing(self, timing: dict[str, float]) -> None:
+        """Close one keyframe's timing row: the three blocks of the paper's row make the total (the
+        global BA, a thread of its own in ORB-SLAM2, is apart; so is the keyframe's bag of words,
+        which ORB-SLAM2 computes in tracking and local mapping, not in DetectLoop)."""
+        timing["loop_closing_total"] = sum(timing.get(k, 0.0) for k in TIMING_BLOCKS[:3])
+        self.timings.append(timing)
+
+    def keyframe_bow(self, the_map: Map, kf_id: int, timing: dict[str, float]):
+        """(bow, feature vector) of keyframe kf_id (a pure function of its descriptors: the loop thread
+        computes it without holding the map)."""
         t0 = time.perf_counter()
-        timing = {}
+        out = self.vocab.transform(the_map.keyframes[kf_id].desc)
+        timing["keyframe_bow"] = (time.perf_counter() - t0) * 1e3
+        return out
+
+    def detect(self, the_map: Map, kf_id: int, timing: dict[str, float], bow_feat=None) -> list[int]:
+        """ORB-SLAM2 DetectLoop: the database query and the consistency check; the keyframe enters the
+        database. Returns the candidates to try in ComputeSim3 (consistent over 3 keyframes)."""
+        bow, feat = bow_feat if bow_feat is not None else self.keyframe_bow(the_map, kf_id, timing)
+        t0 = time.perf_counter()
         self._sync(the_map, kf_id)
-        kf = the_map.keyframes[kf_id]
-        bow, feat = self.vocab.transform(kf.desc)
         if kf_id in self.db:  # already synced in (e.g. a keyframe of a loaded map): not its own candidate
             self.db.erase(kf_id)
         accepted = self._detect(the_map, kf_id, bow)
         self.db.add(kf_id, bow)
         self._feat[kf_id] = feat
         self._since_loop += 1
-        t1 = time.perf_counter()
-        timing["candidate_detection"] = (t1 - t0) * 1e3
-        changed = False
-        if accepted:
-            cand = self._compute_sim3(the_map, kf_id, accepted)
-            t2 = time.perf_counter()
-            timing["compute_sim3"] = (t2 - t1) * 1e3
-            if cand is not None:
-                record = self._correct_loop(the_map, kf_id, cand)
-                t3 = time.perf_counter()
-                timing["loop_correction"] = (t3 - t2) * 1e3
-                if self.global_ba and first_kf in the_map.keyframes:
-                    optimize_map(the_map, self.camera, fixed={first_kf}, iterations=self.global_ba_iterations)
-                    record.global_ba = True
-                    timing["global_ba"] = (time.perf_counter() - t3) * 1e3
-                self.loops.append(record)
-                self._groups = []
-                self._since_loop = 0
-                changed = True
-        # the three blocks of the paper's row; the global BA (a thread of its own in ORB-SLAM2) is apart
-        timing["loop_closing_total"] = sum(timing.get(k, 0.0) for k in TIMING_BLOCKS[:3])
-        self.timings.append(timing)
-        return changed
+        timing["candidate_detection"] = (time.perf_counter() - t0) * 1e3
+        return accepted
+
+    def compute_sim3(self, the_map: Map, kf_id: int, accepted: list[int], timing: dict[str, float]):
+        t0 = time.perf_counter()
+        cand = self._compute_sim3(the_map, kf_id, accepted)
+        timing["compute_sim3"] = (time.perf_counter() - t0) * 1e3
+        return cand
+
+    def correct_loop(self, the_map: Map, kf_id: int, cand, timing: dict[str, float]) -> LoopClosure:
+        """CorrectLoop (the caller has local mapping stopped); the loop is recorded, the consistency
+        state cleared and the 10-keyframe pause after a loop starts."""
+        t0 = time.perf_counter()
+        record = self._correct_loop(the_map, kf_id, cand)
+        timing["loop_correction"] = (time.perf_counter() - t0) * 1e3
+        self.loops.append(record)
+        self._groups = []
+        self._since_loop = 0
+        return record
 
     # ---- 1. candidates -------------------------------------------------------------------------
     def _detect(self, the_map: Map, kf_id: int, bow) -> list[int]:
+        """ORB-SLAM2 DetectLoop. Its keyframe sets: minScore over GetVectorCovisibleKeyFrames (the
+        covisibles of >= 15 shared points, best_covisibles), candidates not in GetConnectedKeyFrames
+        and candidate groups of GetConnectedKeyFrames (every keyframe sharing a point: covisibility)."""
         if len(the_map.keyframes) < MIN_KEYFRAMES or (self.loops and self._since_loop < KEYFRAMES_AFTER_LOOP):
             return []
-        connected = the_map.best_covisibles(kf_id)
-        min_score = loop_min_score(bow, [self.db.bow(k) for k in connected if k in self.db])
-        cands = self.db.detect_loop_candidates(kf_id, bow, connected, min_score,
-                                               lambda k: the_map.best_covisibles(k, 10))
+        query = self.db.query(bow)
+        min_score = self.db.loop_min_score(query, the_map.best_covisibles(kf_id))
+        cands = self.db.detect_loop_candidates(kf_id, bow, list(the_map.covisibility(kf_id)), min_score,
+                                               lambda k: the_map.best_covisibles(k, 10), query=query)
         if not cands:
             self._groups = []
             return []
-        accepted, self._groups = check_consistency([(c, the_map.best_covisibles(c)) for c in cands], self._groups)
+        accepted, self._groups = check_consistency([(c, list(the_map.covisibility(c))) for c in cands], self._groups)
         return accepted
 
     # ---- 2. Sim(3) -----------------------------------------------------------------------------

@@ -6,6 +6,7 @@ one queued keyframe and emits a MapUpdate. Whoever assembles the run decides whi
 
 from __future__ import annotations
 
+import threading
 import time
 from collections import deque
 from typing import Callable
@@ -42,9 +43,26 @@ class LocalMapper:
         self.queue: deque[NewKeyFrame] = deque()
         self.busy = False
         self.timings: list[dict[str, float]] = []
-        # Loop closing runs in this thread right after each keyframe (hetslam.loop.LoopCloser); None: off.
+        # Loop closing (hetslam.loop.LoopCloser; None: off) runs inline after each keyframe (sync mode)
+        # unless loop_queue is set: then each processed keyframe is handed to it and step() goes on
+        # (hetslam.system.loop_thread.LoopClosingThread, ORB-SLAM2's LoopClosing::InsertKeyFrame).
         self.loop_closer = loop_closer
+        self.loop_queue: Callable[[int], None] | None = None
+        # held while this object changes the map; other threads of the process (loop closing, global
+        # BA) hold it to read or correct it (ORB-SLAM2's mMutexMapUpdate)
+        self.map_lock = threading.RLock()
         self._new_map()
+
+    def __getstate__(self) -> dict:
+        # the mapper process sends this object back pickled: locks and the thread hook stay behind
+        state = dict(self.__dict__)
+        state.pop("map_lock", None)
+        state["loop_queue"] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.map_lock = threading.RLock()
 
     def _new_map(self) -> None:
         self.map = Map(self.pyramid, self.run)
@@ -67,13 +85,14 @@ class LocalMapper:
         return not self.queue and not self.busy
 
     def receive(self, msg) -> None:
-        if isinstance(msg, InitialMap):
-            self._load_initial(msg)
-        elif isinstance(msg, NewKeyFrame):
-            self.queue.append(msg)
-        elif isinstance(msg, ResetMap):
-            self.queue.clear()
-            self._new_map()
+        with self.map_lock:
+            if isinstance(msg, InitialMap):
+                self._load_initial(msg)
+            elif isinstance(msg, NewKeyFrame):
+                self.queue.append(msg)
+            elif isinstance(msg, ResetMap):
+                self.queue.clear()
+                self._new_map()
 
     def _load_initial(self, msg: InitialMap) -> None:
         self._new_map()
@@ -92,11 +111,16 @@ class LocalMapper:
             return False
         self.busy = True
         try:
-            msg = self.queue.popleft()
-            self._process(msg)
-            if self.loop_closer is not None and msg.keyframe.id in self.map.keyframes:
-                if self.loop_closer.process(self.map, msg.keyframe.id, self.first_kf):
-                    self.emit(self.map.take_update(processed_keyframe=msg.keyframe.id))
+            with self.map_lock:
+                msg = self.queue.popleft()
+                self._process(msg)
+                kf_id = msg.keyframe.id
+                checked = self.loop_closer is not None and kf_id in self.map.keyframes
+                if checked and self.loop_queue is None:
+                    if self.loop_closer.process(self.map, kf_id, self.first_kf):
+                        self.emit(self.map.take_update(processed_keyframe=kf_id))
+            if checked and self.loop_queue is not None:
+                self.loop_queue(kf_id)
         finally:
             self.busy = False
         return True

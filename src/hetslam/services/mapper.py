@@ -16,14 +16,15 @@ Wiring (docs/architecture.md "services"), the mapper half of hetslam.system.slam
 - a RunRecorder on poses and status writes the tracker's per-frame records;
 - a NewKeyframe for a run whose map this process does not hold (it restarted) is answered with a
   MapUpdate carrying map_missing, and the tracker sends its map again as an InitialMap;
-- loop closing (on by default, as `hetslam run`): after local mapping each keyframe goes through the
-  run's LoopCloser (ORB-SLAM2 LoopClosing, in this thread as the in-process mapper does); a closed
-  loop's corrected keyframe poses, points and fused points go out as one more MapUpdate, which the
-  tracker applies to its replica like any other. The updates of one keyframe are published after
-  both steps and only the last carries processed_keyframe, so "mapper idle" means what it means
-  in-process: local mapping and loop closing are done with every keyframe sent. Each loop is
-  logged ("loop closed") and recorded in the store (SqliteStore.loops); the vocabulary is loaded
-  once per process.
+- loop closing (on by default, as `hetslam run`): each run's LocalMapper hands every keyframe it
+  processed to the run's loop-closing thread (hetslam.system.loop_thread, ORB-SLAM2 LoopClosing, as
+  in the in-process concurrent modes) and goes on; a correction pauses the run's local mapping
+  between two keyframes, and the global BA runs in a thread of its own and merges its result with
+  local mapping paused again. A closed loop's corrected keyframe poses, points and fused points go
+  out as one more MapUpdate (processed_keyframe -1), which the tracker applies to its replica like
+  any other. "Mapper idle" (processed_keyframe) means local mapping is done with every keyframe
+  sent, as ORB-SLAM2's AcceptKeyFrames. Each loop is logged ("loop closed") and recorded in the
+  store (SqliteStore.loops); the vocabulary is loaded once per process.
 Bad messages are logged, counted by (stream, code) and dropped (the recorder counts its own).
 """
 
@@ -85,66 +86,70 @@ class RunMapper:
         self.service = service
         self.run = run
         self.mapper = None  # LocalMapper once an InitialMap arrived
+        self.loop_thread = None  # its LoopClosingThread (loop closing on)
+        self.stop_switch = None  # LocalMappingStop between this run's local mapping and loop closing
         self.queue: queue.Queue = queue.Queue()
         self.seq = service.store.map_seq(run)  # wire seq continues from the store's
         self.processed = 0
         self.map_missing_sent = 0
         self.loop_unchecked = 0  # keyframes culled by local mapping before loop detection saw them
-        self._loops_recorded = 0
-        self._batch: list[MapUpdate] | None = None  # the updates of the keyframe being processed
+        self._publish_lock = threading.Lock()  # local mapping and loop closing both publish
         self._map_key = keys.map_updates(run)
         self._thread = threading.Thread(target=self._loop, name=f"map-{run}", daemon=True)
         self._thread.start()
 
     def _new_mapper(self, width: int, height: int):
+        from hetslam.system.loop_thread import LocalMappingStop, LoopClosingThread
+
+        self._end_loop_thread()
         s = self.service.settings
         if width > 0 and height > 0:
             s = s.with_image_size(width, height)
-        self._loops_recorded = 0
-        return self.service.components.local_mapper(s, self._emit, run=self.run)
+        mapper = self.service.components.local_mapper(s, self._emit, run=self.run)
+        if mapper.loop_closer is not None:
+            self.stop_switch = LocalMappingStop()
+            self.loop_thread = LoopClosingThread(mapper, self.stop_switch, on_loop=self._record_loop,
+                                                 name=f"loop-{self.run}")
+        return mapper
+
+    def _end_loop_thread(self) -> None:
+        if self.loop_thread is not None:
+            self.loop_thread.reset()
+            self.stop_switch.set_finished()  # nothing waits for this run's local mapping any more
+            self.loop_thread.close(30)
+            self.loop_thread = None
 
     def _emit(self, upd: MapUpdate) -> None:
-        """LocalMapper's emit: while a keyframe is processed its updates wait for the end of it."""
-        if self._batch is not None:
-            self._batch.append(upd)
-        else:
-            self._publish(upd)
+        """LocalMapper's emit (local mapping and loop-closing threads; called with the map held, so
+        updates are published in the order of their changes)."""
+        self._publish(upd)
 
     def _step(self) -> bool:
-        """One keyframe through local mapping and loop closing; its updates published in order,
-        processed_keyframe only on the last (the tracker's ack must not come before loop closing)."""
-        lc = self.mapper.loop_closer
-        checks = len(lc.timings) if lc is not None else 0
-        self._batch = []
-        try:
-            stepped = self.mapper.step()
-        finally:
-            batch, self._batch = self._batch, None
-            for upd in batch[:-1]:
-                upd.processed_keyframe = -1
-            for upd in batch:
-                self._publish(upd)
-        if stepped and lc is not None:
-            if len(lc.timings) == checks:
-                self.loop_unchecked += 1
-            self._record_loops(lc)
+        """One keyframe through local mapping (loop closing takes it from there in its thread)."""
+        lt = self.loop_thread
+        handed = lt.inserted if lt is not None else 0
+        stepped = self.mapper.step()
+        if stepped and lt is not None and lt.inserted == handed:
+            self.loop_unchecked += 1  # culled before it could be handed over
         return stepped
 
-    def _record_loops(self, lc) -> None:
+    def _record_loop(self, loop, timing: dict) -> None:
+        """A closed loop (in the loop-closing thread): logged and recorded in the store."""
         import dataclasses
 
         from hetslam.store.records import LoopRecord
 
-        for loop in lc.loops[self._loops_recorded :]:
-            timing = lc.timings[-1] if lc.timings else {}
-            detail = {k: _plain(v) for k, v in dataclasses.asdict(loop).items()} | {"timings_ms": timing}
-            log_event(self.service.log, "loop closed", run=self.run, **detail)
-            self.service.store.put_loop(self.run, LoopRecord(loop.kf, loop.loop_kf, loop.frame_index, loop.loop_frame_index,
-                                                             loop.matches, float(loop.scale), detail))  # fmt: skip
-        self._loops_recorded = len(lc.loops)
+        detail = {k: _plain(v) for k, v in dataclasses.asdict(loop).items()} | {"timings_ms": dict(timing)}
+        log_event(self.service.log, "loop closed", run=self.run, **detail)
+        self.service.store.put_loop(self.run, LoopRecord(loop.kf, loop.loop_kf, loop.frame_index, loop.loop_frame_index,
+                                                         loop.matches, float(loop.scale), detail))  # fmt: skip
 
     def _publish(self, upd: MapUpdate, map_missing: bool = False) -> None:
         """Renumber, publish to the tracker, record with the culled keyframes."""
+        with self._publish_lock:
+            self._publish_locked(upd, map_missing)
+
+    def _publish_locked(self, upd: MapUpdate, map_missing: bool) -> None:
         self.seq += 1
         upd.seq = self.seq
         wire = sm.map_message_to_proto(upd)
@@ -158,8 +163,14 @@ class RunMapper:
 
     def _loop(self) -> None:
         while True:
-            item = self.queue.get()
+            if self.stop_switch is not None:
+                self.stop_switch.pause_if_requested()  # a loop correction / global BA merge
+            try:
+                item = self.queue.get(timeout=0.005)
+            except queue.Empty:
+                continue
             if item is _STOP:
+                self._end_loop_thread()
                 return
             try:
                 self._handle(*item)
@@ -174,6 +185,8 @@ class RunMapper:
             log_event(self.service.log, "initial map", run=self.run, keyframes=len(msg.keyframes), points=len(msg.points))
         elif isinstance(msg, ResetMap):
             if self.mapper is not None:
+                if self.loop_thread is not None:
+                    self.loop_thread.reset()
                 self.mapper.receive(msg)
         elif isinstance(msg, NewKeyFrame):
             if self.mapper is None or self.mapper.first_kf < 0:
@@ -183,8 +196,10 @@ class RunMapper:
                 self._publish(MapUpdate(self.run, 0, processed_keyframe=int(msg.keyframe.id)), map_missing=True)
                 return
             self.mapper.receive(msg)
-            while self._step():  # one MapUpdate per keyframe, one more for a closed loop
+            while self._step():  # one MapUpdate per keyframe (loop closing sends its own)
                 self.processed += 1
+                if self.stop_switch is not None:
+                    self.stop_switch.pause_if_requested()
 
     def loop_closing_stats(self) -> dict:
         lc = self.mapper.loop_closer if self.mapper is not None else None
@@ -192,13 +207,19 @@ class RunMapper:
             return {"enabled": self.service.vocabulary is not None}
         timings = list(lc.timings)
         detect = [t.get("candidate_detection", 0.0) for t in timings]
-        return {"enabled": True, "keyframes_checked": len(timings), "keyframes_unchecked": self.loop_unchecked,
+        lt = self.loop_thread
+        unchecked = self.loop_unchecked + (lt.skipped if lt is not None else 0)
+        return {"enabled": True, "keyframes_checked": len(timings), "keyframes_unchecked": unchecked,
+                "pending": lt.pending if lt is not None else 0, "error": lt.error if lt is not None else None,
                 "loops": len(lc.loops), "loop_keyframes": [[lp.kf, lp.loop_kf] for lp in lc.loops],
                 "candidate_detection_ms_mean": float(np.mean(detect)) if detect else 0.0,
                 "loop_closing_ms_total": float(sum(t.get("loop_closing_total", 0.0) for t in timings))}  # fmt: skip
 
     def describe(self) -> dict:
-        return {"has_map": self.mapper is not None and self.mapper.first_kf >= 0, "queued": self.queue.qsize(),
+        # queued: keyframes (and other messages) still to map, plus those loop closing has not checked
+        lt = self.loop_thread
+        queued = self.queue.qsize() + (lt.pending if lt is not None else 0)
+        return {"has_map": self.mapper is not None and self.mapper.first_kf >= 0, "queued": queued,
                 "processed_keyframes": self.processed, "map_seq": self.seq, "map_missing_sent": self.map_missing_sent,
                 "keyframes": len(self.mapper.map.keyframes) if self.mapper else 0,
                 "map_points": len(self.mapper.map.points) if self.mapper else 0,

@@ -1,6 +1,10 @@
 """The local mapper in a child process, so tracking and mapping use both cores instead of sharing
 one interpreter lock. Messages cross as pickles (they are already copies); at the end the child
-sends its LocalMapper back, map and timings included, for the run's outputs."""
+sends its LocalMapper back, map and timings included, for the run's outputs.
+
+Inside the child, local mapping runs in its main thread and loop closing (with its global BA) in
+threads beside it (hetslam.system.loop_thread): local mapping hands each keyframe over and goes on,
+and pauses between keyframes only while a loop correction or a global BA merge asks it to."""
 
 from __future__ import annotations
 
@@ -9,7 +13,8 @@ import pickle
 import queue
 import signal
 
-from hetslam.map.messages import NewKeyFrame, ResetMap
+from hetslam.map.messages import InitialMap, NewKeyFrame, ResetMap
+from hetslam.system.loop_thread import LocalMappingStop, LoopClosingThread
 
 _FINISH = "finish"
 _PROCESSED = ("processed",)  # wakes a parent blocked in poll() as soon as a keyframe is done
@@ -19,9 +24,14 @@ def _serve(mapper, inbox, outbox, processed) -> None:
     # Ctrl-C goes to the parent, which then asks for the map so far (finish) instead of losing it
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     mapper.emit = outbox.put
+    stop = LocalMappingStop()
+    loop = LoopClosingThread(mapper, stop) if mapper.loop_closer is not None else None
     try:
         finishing = False
         while True:
+            stop.pause_if_requested()  # between keyframes: a loop correction / global BA merge
+            if loop is not None and loop.error is not None:
+                raise RuntimeError(loop.error)
             try:
                 msg = inbox.get(timeout=0.005)
             except queue.Empty:
@@ -34,6 +44,8 @@ def _serve(mapper, inbox, outbox, processed) -> None:
                         with processed.get_lock():
                             processed.value += len(mapper.queue)
                         outbox.put(_PROCESSED)
+                    if loop is not None and isinstance(msg, (ResetMap, InitialMap)):
+                        loop.reset()
                     mapper.receive(msg)
                 try:
                     msg = inbox.get_nowait()
@@ -45,7 +57,15 @@ def _serve(mapper, inbox, outbox, processed) -> None:
                 outbox.put(_PROCESSED)
                 if not finishing:
                     break
+                stop.pause_if_requested()
+            if finishing and not mapper.queue and loop is not None and not loop.idle():
+                continue  # loop closing and its global BA end first (they may still pause local mapping)
             if finishing and not mapper.queue:
+                if loop is not None:
+                    loop.close()
+                    if loop.error is not None:
+                        raise RuntimeError(loop.error)
+                stop.set_finished()
                 mapper.emit = None
                 outbox.put(("mapper", pickle.dumps(mapper, protocol=pickle.HIGHEST_PROTOCOL)))
                 return

@@ -28,8 +28,10 @@ MAPPING_BLOCKS = [
 ]
 # Loop closing per keyframe (ORB-SLAM2 LoopClosing::Run). The paper gives one figure for the three blocks
 # together (3.80 ms); each block's mean is over the keyframes that ran it (Compute Sim3 only with consistent
-# candidates, Loop Correction and the global BA only for accepted loops).
+# candidates, Loop Correction and the global BA only for accepted loops). The keyframe's bag of words is
+# timed apart: ORB-SLAM2 computes it before loop closing (Tracking / LocalMapping::ProcessNewKeyFrame).
 LOOP_BLOCKS = [
+    ("keyframe_bow", "KeyFrame BoW (ORB-SLAM2: in tracking / local mapping; not in the row)"),
     ("candidate_detection", "Candidate Detection"),
     ("compute_sim3", "Compute Sim3"),
     ("loop_correction", "Loop Correction (fusion + essential graph)"),

@@ -1,14 +1,18 @@
 """Loop closing on the mapper's map (ORB-SLAM2 LoopClosing: DetectLoop, ComputeSim3, CorrectLoop,
 then RunGlobalBundleAdjustment).
 
-`LoopCloser.process(map, kf_id, first_kf)` runs after local mapping has handled keyframe kf_id, in
-the mapper's thread, so it owns the map while it works. Every change goes through Map methods and
+`LoopCloser.process(map, kf_id, first_kf)` runs the stages below inline after local mapping has
+handled keyframe kf_id (the sync mode). In the concurrent modes and the services,
+hetslam.system.loop_thread runs the same stages (detect, compute_sim3, correct_loop) in a thread
+beside local mapping, holding the mapper's map_lock, and the global BA in one more thread
+(hetslam.loop.global_ba). Every change goes through Map methods and
 dirty sets (poses written with dirty_kfs, points with dirty_points, merges with replace_point), so
 the mapper's next MapUpdate carries the corrected keyframes and points to the tracker's replica.
 
-1. Candidate detection: the keyframe's bag of words against the keyframe database, leaving out its
-   covisible keyframes, with ORB-SLAM2's minimum score (the worst score among its covisibles), then
-   the covisibility-consistency check over consecutive keyframes (3 in a row).
+1. Candidate detection: the keyframe's bag of words against the keyframe database, leaving out the
+   keyframes connected to it (any shared point), with ORB-SLAM2's minimum score (the worst score
+   among its covisibles), then the covisibility-consistency check of the candidates' groups (each
+   with its connected keyframes) over consecutive keyframes (3 in a row).
 2. Compute Sim3: for each consistent candidate, matches between the two keyframes' map points
    (ratio 0.75; see MIN_INITIAL_MATCHES for why not SearchByBoW), Horn's Sim(3) in RANSAC (>= 20
    inliers), SearchBySim3 for the points the first matching missed (hetslam.loop.sim3_search), the
@@ -20,9 +24,9 @@ the mapper's next MapUpdate carries the corrected keyframes and points to the tr
    covisibility links are the loop connections of the essential graph, optimized with GTSAM
    Similarity3 factors (hetslam.optimize.essential_graph), the loop keyframe fixed; map points follow
    their reference keyframe's correction.
-4. A global bundle adjustment over all keyframes (first keyframe fixed), bounded in iterations; run
-   right after the correction in this thread (ORB-SLAM2 runs it in a thread of its own and merges the
-   keyframes inserted meanwhile; here the mapper is paused while it runs, which keeps that merge away).
+4. A global bundle adjustment over all keyframes (first keyframe fixed), bounded in iterations:
+   inline right after the correction in the sync mode; in a thread of its own otherwise, merged as
+   ORB-SLAM2's RunGlobalBundleAdjustment merges it (hetslam.loop.global_ba).
 """
 
 from __future__ import annotations

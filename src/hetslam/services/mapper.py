@@ -89,6 +89,8 @@ class RunMapper:
         self.loop_thread = None  # its LoopClosingThread (loop closing on)
         self.stop_switch = None  # LocalMappingStop between this run's local mapping and loop closing
         self.queue: queue.Queue = queue.Queue()
+        # set when a keyframe arrives: a running local BA stops (ORB-SLAM2 InsertKeyFrame / mbAbortBA)
+        self.abort_ba = threading.Event()
         self.seq = service.store.map_seq(run)  # wire seq continues from the store's
         self.processed = 0
         self.map_missing_sent = 0
@@ -106,6 +108,7 @@ class RunMapper:
         if width > 0 and height > 0:
             s = s.with_image_size(width, height)
         mapper = self.service.components.local_mapper(s, self._emit, run=self.run)
+        mapper.abort_ba = self.abort_ba
         if mapper.loop_closer is not None:
             self.stop_switch = LocalMappingStop()
             self.loop_thread = LoopClosingThread(mapper, self.stop_switch, on_loop=self._record_loop,
@@ -292,6 +295,8 @@ class MapperService:
                 rm = self.runs[run] = RunMapper(self, run)
         self.recorder.record("keyframes", run, item)
         rm.queue.put((item, size))
+        if isinstance(item, NewKeyFrame):
+            rm.abort_ba.set()
 
     def describe(self) -> dict:
         rec = self.recorder

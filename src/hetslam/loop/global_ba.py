@@ -72,11 +72,13 @@ def global_ba_problem(the_map: Map, fixed: set[int]) -> GlobalBAProblem | None:
                            np.array(kf_obs), np.array(pt_obs), np.array(uvs, float).reshape(-1, 2), np.array(inv_s2))
 
 
-def solve_global_ba(problem: GlobalBAProblem, camera: PinholeCamera, iterations: int) -> BAResult:
-    """Optimizer::GlobalBundleAdjustemnt on the copy (the robust kernel and outlier flags as optimize_map)."""
+def solve_global_ba(problem: GlobalBAProblem, camera: PinholeCamera, iterations: int,
+                    should_stop=None) -> BAResult:
+    """Optimizer::GlobalBundleAdjustemnt on the copy (the robust kernel and outlier flags as optimize_map).
+    should_stop: asked between iterations (ORB-SLAM2's mbStopGBA: a new loop makes this result moot)."""
     return bundle_adjust(problem.poses, problem.fixed, problem.points,
                          (problem.kf_obs, problem.pt_obs, problem.uv, problem.inv_sigma2), camera.K,
-                         iterations=iterations, robust=True)
+                         iterations=iterations, robust=True, should_stop=should_stop)
 
 
 def merge_global_ba(the_map: Map, problem: GlobalBAProblem, result: BAResult) -> GlobalBAMerge:

@@ -16,7 +16,7 @@ Who owns what (docs/architecture.md, "Threads and processes"):
 - global BA (one thread per closed loop, hetslam.loop.global_ba): copies the problem under map_lock,
   solves it with the map free, then stops local mapping and merges under map_lock (keyframes and
   points added meanwhile corrected through the spanning tree). A newer loop or a reset makes its
-  result be dropped (ORB-SLAM2 mbStopGBA / mnFullBAIdx; the GTSAM solve itself runs to its end).
+  result be dropped (ORB-SLAM2 mbStopGBA / mnFullBAIdx; the solve stops at its next LM iteration).
 Every MapUpdate is taken and emitted with map_lock held, so updates leave in the order of the changes
 they carry, whichever thread made them. map_lock is ORB-SLAM2's mMutexMapUpdate, held coarsely: a
 Python map is dicts that must not change while another thread iterates them.
@@ -239,7 +239,8 @@ class LoopClosingThread:
                 problem = global_ba_problem(the_map, {first_kf})
             if problem is None:
                 return
-            result = solve_global_ba(problem, self.closer.camera, self.closer.global_ba_iterations)
+            result = solve_global_ba(problem, self.closer.camera, self.closer.global_ba_iterations,
+                                     should_stop=lambda: not self._current(idx))
             if not self._current(idx):
                 self.gba_dropped += 1
                 return

@@ -6,6 +6,7 @@ import pytest
 from hetslam.features import (
     FeatureError, Keypoints, match_by_descriptors, rotation_consistent, search_by_projection,
     search_for_initialization, search_for_triangulation_knn,
+    search_for_triangulation,
 )
 from hetslam.features.rotation import rotation_bins, three_maxima
 
@@ -174,8 +175,9 @@ def _two_view(rng, n=300):
     return uv1, uv2, F12, e2
 
 
-def test_search_for_triangulation_epipolar_free_masks_orientation(rng):
-    """The triangulation matcher of local mapping: band, epipole, free masks, orientation, bad F."""
+@pytest.mark.parametrize("search", [search_for_triangulation_knn, search_for_triangulation])
+def test_search_for_triangulation_epipolar_free_masks_orientation(rng, search):
+    """The triangulation matchers of local mapping: band, epipole, free masks, orientation, bad F."""
     uv1, uv2, F12, e2 = _two_view(rng)
     n = len(uv1)
     x1h, x2h = np.column_stack([uv1, np.ones(n)]), np.column_stack([uv2, np.ones(n)])
@@ -192,7 +194,7 @@ def test_search_for_triangulation_epipolar_free_masks_orientation(rng):
     kp2 = _kp(uv2d, desc2d, angle=np.zeros(len(uv2d)))
     every1, every2 = np.ones(n, bool), np.ones(len(uv2d), bool)
     # the distractor (distance 0) is each kp1's nearest descriptor: the band must pass over it
-    pairs = search_for_triangulation_knn(kp1, kp2, F12, e2, level_sigma2, scale, every1, every2, nn_ratio=None)
+    pairs = search(kp1, kp2, F12, e2, level_sigma2, scale, every1, every2, nn_ratio=None)
     near_e = ((uv2 - e2) ** 2).sum(1) < 100
     want = np.flatnonzero(~near_e)
     assert np.array_equal(pairs[:, 0], want) and np.array_equal(pairs[:, 1], want)
@@ -200,14 +202,13 @@ def test_search_for_triangulation_epipolar_free_masks_orientation(rng):
     free1[:100] = False
     free2 = np.ones(len(uv2d), bool)
     free2[100:150] = False
-    p2 = search_for_triangulation_knn(kp1, kp2, F12, e2, level_sigma2, scale, free1, free2, nn_ratio=None)
+    p2 = search(kp1, kp2, F12, e2, level_sigma2, scale, free1, free2, nn_ratio=None)
     assert p2[:, 0].min() >= 100 and not np.isin(p2[:, 1], np.arange(100, 150)).any()
     # orientation: 20 pairs with an inconsistent angle are dropped
     ang2 = np.zeros(len(uv2d))
     ang2[200:220] = 170.0
     kp2r = _kp(uv2d, desc2d, angle=ang2)
-    p3 = search_for_triangulation_knn(kp1, kp2r, F12, e2, level_sigma2, scale, every1, every2, nn_ratio=None,
-                                      check_orientation=True)
+    p3 = search(kp1, kp2r, F12, e2, level_sigma2, scale, every1, every2, nn_ratio=None, check_orientation=True)
     assert not np.isin(np.arange(200, 220), p3[:, 0]).any() and len(p3) >= len(want) - 20
     with pytest.raises(FeatureError):
-        search_for_triangulation_knn(kp1, kp2, np.eye(2), e2, level_sigma2, scale, every1, every2)
+        search(kp1, kp2, np.eye(2), e2, level_sigma2, scale, every1, every2)

@@ -62,7 +62,5 @@ def optimize_map(the_map: Map, camera: PinholeCamera, fixed: set[int], iteration
             if pid in the_map.points and k in the_map.points[pid].observations:
                 the_map.erase_observation(pid, k)
                 removed += 1
-    for pid in pts:
-        if pid in the_map.points:
-            the_map.update_normal_and_depth(pid)
+    the_map.update_normals_and_depths(pts)  # skips the points the outlier removal culled
     return removed

@@ -222,8 +222,10 @@ class Map:
         self.removed_points.add(pt_id)
         self.dirty_points.discard(pt_id)
 
-    def replace_point(self, old_id: int, new_id: int) -> None:
-        """Merge a duplicate: every observation of old moves to new (MapPoint::Replace)."""
+    def replace_point(self, old_id: int, new_id: int, update_descriptor: bool = True) -> None:
+        """Merge a duplicate: every observation of old moves to new (MapPoint::Replace).
+        update_descriptor=False: the caller updates new's descriptor later (update_descriptors over
+        all its merges at once), before anything reads it."""
         if old_id == new_id or old_id not in self.points or new_id not in self.points:
             return
         old, new = self.points[old_id], self.points[new_id]
@@ -245,7 +247,8 @@ class Map:
         self.removed_points.add(old_id)
         self.replaced[old_id] = new_id
         self._merged_into[old_id] = new_id
-        self.update_descriptor(new_id)
+        if update_descriptor:
+            self.update_descriptor(new_id)
         self.dirty_points.add(new_id)
 
     def erase_keyframe(self, kf_id: int) -> None:
@@ -345,6 +348,113 @@ class Map:
         p.max_dist = dist * self.pyramid.scale_factors[level]
         p.min_dist = p.max_dist / self.pyramid.scale_factors[-1]
         self.dirty_points.add(pt_id)
+
+    # ---- the same maintenance for many points at once (local mapping's point work) ------------
+    def update_descriptors(self, ids) -> None:
+        """update_descriptor for every id; ids not in the map are skipped."""
+        self.update_points(ids, normals=False)
+
+    def update_normals_and_depths(self, ids) -> None:
+        """update_normal_and_depth for every id; ids not in the map are skipped."""
+        self.update_points(ids, descriptors=False)
+
+    def update_points(self, ids, descriptors: bool = True, normals: bool = True) -> None:
+        """update_descriptor and/or update_normal_and_depth for many points, as array code with the
+        same results (the same medoid and ties; normals equal to rounding). The observations are read
+        once for both; ids not in the map, or without an observation in a live keyframe, are skipped
+        (the per-point methods raise / return for them)."""
+        pts, counts, obs_kf, obs_idx = self.observation_arrays(ids)
+        if not pts:
+            return
+        first = np.r_[0, np.cumsum(counts)[:-1]]  # each point's first observation row
+        if descriptors:
+            self._set_medoid_descriptors(pts, counts, first, self.keyframe_rows(obs_kf, obs_idx, "desc"))
+        if normals:
+            self._set_normals_and_depths(pts, counts, first, obs_kf)
+        self.dirty_points.update(p.id for p in pts)
+
+    def observation_arrays(self, ids) -> tuple[list[MapPoint], np.ndarray, np.ndarray, np.ndarray]:
+        """The points of ids with an observation in a live keyframe, and their observations in the
+        point's dict order (the order the per-point methods see): (points, count per point, keyframe
+        id per observation, keypoint index per observation)."""
+        kfs, points = self.keyframes, self.points
+        live = kfs.keys()
+        pts, counts, obs_kf, obs_idx = [], [], [], []
+        for pid in dict.fromkeys(int(i) for i in ids):
+            p = points.get(pid)
+            if p is None:
+                continue
+            obs = p.observations
+            if live >= obs.keys():  # the usual case: every observing keyframe is in the map
+                if not obs:
+                    continue
+                obs_kf.extend(obs)
+                obs_idx.extend(obs.values())
+                counts.append(len(obs))
+            else:
+                kept = [(k, i) for k, i in obs.items() if k in kfs]
+                if not kept:
+                    continue
+                obs_kf.extend(k for k, _ in kept)
+                obs_idx.extend(i for _, i in kept)
+                counts.append(len(kept))
+            pts.append(p)
+        return pts, np.array(counts, np.int64), np.array(obs_kf, np.int64), np.array(obs_idx, np.int64)
+
+    def keyframe_rows(self, obs_kf: np.ndarray, obs_idx: np.ndarray, field: str) -> np.ndarray:
+        """keyframes[obs_kf[j]].<field>[obs_idx[j]] for every j: one fancy index per keyframe involved."""
+        order = np.argsort(obs_kf, kind="stable")
+        kf_sorted = obs_kf[order]
+        starts = np.flatnonzero(np.r_[True, kf_sorted[1:] != kf_sorted[:-1]])
+        ends = np.r_[starts[1:], len(order)]
+        sample = getattr(self.keyframes[int(kf_sorted[0])], field)
+        out = np.empty((len(order),) + sample.shape[1:], sample.dtype)
+        for a, b in zip(starts.tolist(), ends.tolist()):
+            rows = order[a:b]
+            out[rows] = getattr(self.keyframes[int(kf_sorted[a])], field)[obs_idx[rows]]
+        return out
+
+    @staticmethod
+    def _set_medoid_descriptors(pts, counts, first, desc) -> None:
+        """ComputeDistinctiveDescriptors for points grouped by observation count: the descriptor with
+        the least median Hamming distance to the others (np.median and the first minimum, as
+        update_descriptor); with one or two observations the first one."""
+        best = first.copy()
+        for n in np.unique(counts[counts > 2]).tolist():
+            sel = np.flatnonzero(counts == n)
+            d = desc[first[sel, None] + np.arange(n)[None, :]].view(np.uint64)  # (G, n, 4)
+            dist = np.bitwise_count(d[:, :, None, :] ^ d[:, None, :, :]).sum(axis=3, dtype=np.int32)
+            best[sel] += np.argmin(np.median(dist, axis=2), axis=1)
+        chosen = desc[best]
+        for p, d in zip(pts, chosen):
+            p.desc = d
+
+    def _set_normals_and_depths(self, pts, counts, first, obs_kf) -> None:
+        """UpdateNormalAndDepth for points grouped by observation count: the mean of the unit rays from
+        the observing keyframes' centres, and the distance range from the reference keyframe's level."""
+        kfs = self.keyframes
+        centers_of = {k: kfs[k].center for k in np.unique(obs_kf).tolist()}
+        centers = np.array([centers_of[k] for k in obs_kf.tolist()])
+        pos = np.array([p.pos for p in pts], np.float64).reshape(-1, 3)
+        rays = np.repeat(pos, counts, axis=0) - centers
+        rays /= np.maximum(np.sqrt(np.einsum("ij,ij->i", rays, rays))[:, None], 1e-12)
+        normal = np.empty((len(pts), 3))
+        for n in np.unique(counts).tolist():
+            sel = np.flatnonzero(counts == n)
+            normal[sel] = rays[first[sel, None] + np.arange(n)[None, :]].mean(axis=1)
+        normal /= np.maximum(np.sqrt(np.einsum("ij,ij->i", normal, normal))[:, None], 1e-12)
+        ref_ids, ref_level = [], []
+        for p, f in zip(pts, first.tolist()):
+            if p.ref_kf not in kfs:
+                p.ref_kf = int(obs_kf[f])
+            ref_ids.append(p.ref_kf)
+            ref_level.append(kfs[p.ref_kf].octave[p.observations[p.ref_kf]])  # ref_kf observes p
+        ref_center = np.array([centers_of[k] for k in ref_ids]).reshape(-1, 3)
+        ref_level = np.array(ref_level, np.int64)
+        max_dist = np.linalg.norm(pos - ref_center, axis=1) * self.pyramid.scale_factors[ref_level]
+        min_dist = max_dist / self.pyramid.scale_factors[-1]
+        for p, nrm, hi, lo in zip(pts, normal, max_dist.tolist(), min_dist.tolist()):
+            p.normal, p.max_dist, p.min_dist = nrm, hi, lo
 
     def point_arrays(self, ids) -> dict[str, np.ndarray]:
         """Gather the state of many points (a list or array of ids, all in the map) into arrays for

@@ -29,11 +29,15 @@ def fuse_into(the_map: Map, kf: KeyFrame, point_ids: list[int], camera: PinholeC
     match, _ = search_by_projection(proj.uv[vis], FUSE_RADIUS * pyr.scale_factors[level], level - 1, level,
                                     arr["desc"][vis], KeypointsView(kf), None, th=TH_LOW,
                                     grid=grid_of(kf, camera.image_bounds()))
+    q_all, idx_all = vis[match >= 0], match[match >= 0]
+    err2 = np.sum((proj.uv[q_all] - kf.uvu[idx_all]) ** 2, axis=1)
+    close = err2 * pyr.inv_level_sigma2[kf.octave[idx_all]] <= 5.99  # ORB-SLAM2's chi2 test, one array
+    # The merges stay sequential (one may remove or re-observe the point of a later match, as in
+    # ORB-SLAM2's loop). Only the merged points' descriptors wait until the end: nothing in the loop
+    # reads a descriptor (arr was gathered before), so the result is that of updating after each merge.
+    merged: list[int] = []
     fused = 0
-    for q, idx in zip(vis[match >= 0], match[match >= 0]):
-        err2 = float(np.sum((proj.uv[q] - kf.uvu[idx]) ** 2))
-        if err2 * pyr.inv_level_sigma2[kf.octave[idx]] > 5.99:
-            continue
+    for q, idx in zip(q_all[close].tolist(), idx_all[close].tolist()):
         pid = the_map.resolve(int(arr["ids"][q]))
         if pid < 0 or kf.id in the_map.points[pid].observations:
             continue
@@ -43,12 +47,15 @@ def fuse_into(the_map: Map, kf: KeyFrame, point_ids: list[int], camera: PinholeC
                 continue
             # keep the point seen more often (ORB-SLAM2)
             if the_map.points[pid].n_obs > the_map.points[other].n_obs:
-                the_map.replace_point(other, pid)
+                the_map.replace_point(other, pid, update_descriptor=False)
+                merged.append(pid)
             else:
-                the_map.replace_point(pid, other)
+                the_map.replace_point(pid, other, update_descriptor=False)
+                merged.append(other)
         else:
             the_map.add_observation(pid, kf.id, int(idx))
         fused += 1
+    the_map.update_descriptors(merged)  # those merged away since are skipped
     return fused
 
 
@@ -68,9 +75,5 @@ def search_in_neighbours(the_map: Map, kf: KeyFrame, camera: PinholeCamera) -> i
         if k in the_map.keyframes:
             candidates.extend(int(p) for p in the_map.keyframes[k].tracked_points())
     fused += fuse_into(the_map, kf, candidates, camera)
-    for pid in kf.tracked_points():
-        pid = int(pid)
-        if pid in the_map.points:
-            the_map.update_descriptor(pid)
-            the_map.update_normal_and_depth(pid)
+    the_map.update_points(kf.tracked_points())
     return fused

@@ -111,9 +111,7 @@ class LocalMapper:
             if pid in self.map.points:
                 self.map.points[pid].found += n
         self.map.add_keyframe(kf)
-        for pid in kf.tracked_points():
-            self.map.update_normal_and_depth(int(pid))
-            self.map.update_descriptor(int(pid))
+        self.map.update_points(kf.tracked_points())
         t1 = time.perf_counter()
         cull_recent_points(self.map, self.recent, kf.id)
         for pid in create_new_points(self.map, kf, self.camera, self.point_ids):

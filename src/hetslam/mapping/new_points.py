@@ -6,7 +6,7 @@ import numpy as np
 
 from hetslam.camera import PinholeCamera
 from hetslam.errors import DegenerateGeometryError
-from hetslam.features.triangulation_search import search_for_triangulation_knn
+from hetslam.features.triangulation_search import search_for_triangulation
 from hetslam.geometry import fundamental_from_poses, triangulate
 from hetslam.map import IdAllocator, KeyFrame, Map, MapPoint
 from hetslam.map.entities import KeypointsView
@@ -15,6 +15,7 @@ from hetslam.map.entities import KeypointsView
 # neighbour costs a dense descriptor search here, and 10 kept the KITTI accuracy (docs/architecture.md).
 N_NEIGHBOURS = 10
 MAX_COS_PARALLAX = 0.9998
+NN_RATIO = 0.6
 
 
 def median_depth(kf: KeyFrame, the_map: Map) -> float:
@@ -44,8 +45,8 @@ def create_new_points(the_map: Map, kf: KeyFrame, camera: PinholeCamera, point_i
         if abs(ep[2]) < 1e-12:
             continue
         epipole = ep[:2] / ep[2]
-        pairs = search_for_triangulation_knn(KeypointsView(kf), KeypointsView(kf2), F12, epipole, pyr.level_sigma2, pyr.scale_factors,
-                                         kf.point_ids < 0, kf2.point_ids < 0)
+        pairs = search_for_triangulation(KeypointsView(kf), KeypointsView(kf2), F12, epipole, pyr.level_sigma2,
+                                         pyr.scale_factors, kf.point_ids < 0, kf2.point_ids < 0, nn_ratio=NN_RATIO)
         if len(pairs) == 0:
             continue
         i1, i2 = pairs[:, 0], pairs[:, 1]
@@ -57,9 +58,10 @@ def create_new_points(the_map: Map, kf: KeyFrame, camera: PinholeCamera, point_i
             the_map.add_point(MapPoint(pid, x, kf.desc[a].copy(), kf.id, kf.id))
             the_map.add_observation(pid, kf.id, int(a))
             the_map.add_observation(pid, kf2.id, int(b))
-            the_map.update_descriptor(pid)
-            the_map.update_normal_and_depth(pid)
             created.append(pid)
+    # descriptor and normal of the new points in one batch: nothing above reads them (median_depth
+    # reads positions only), so the results are those of updating each point as it is created
+    the_map.update_points(created)
     return created
 
 

@@ -1,5 +1,6 @@
-"""The epipolar-gated triangulation search: its candidate pairs are exactly the dense band test's, and
-its matches those of a brute-force loop over all pairs (nearest in-band, ratio test, one per target)."""
+"""The triangulation search: its band candidates are exactly the dense band test's, and its matches
+those of a brute-force loop over all pairs (nearest in band [and same vocabulary node], ratio test
+or none, one per target)."""
 
 from __future__ import annotations
 
@@ -39,11 +40,13 @@ def test_band_pairs_are_the_dense_band_test(epipole):
     assert np.array_equal(q[order], dq) and np.array_equal(c[order], dc)
 
 
-def _brute_force(uv1, desc1, uv2, desc2, oct2, F12, e, th=50, ratio=0.6):
+def _brute_force(uv1, desc1, uv2, desc2, oct2, F12, e, th=50, ratio=0.6, nodes1=None, nodes2=None):
     far = ((uv2 - e) ** 2).sum(1) >= EPIPOLE_MIN_DIST2 * SCALE[oct2]
     lines = np.column_stack([uv1, np.ones(len(uv1))]) @ F12
     num = lines @ np.column_stack([uv2, np.ones(len(uv2))]).T
     ok = (num ** 2 < CHI2_EPIPOLAR * LEVEL_SIGMA2[oct2][None, :] * (lines[:, :2] ** 2).sum(1)[:, None]) & far[None, :]
+    if nodes1 is not None:
+        ok &= (nodes1[:, None] == nodes2[None, :]) & (nodes1[:, None] >= 0)
     d = hamming_matrix(desc1, desc2).astype(np.int64)
     best = {}
     for i in range(len(uv1)):
@@ -53,13 +56,14 @@ def _brute_force(uv1, desc1, uv2, desc2, oct2, F12, e, th=50, ratio=0.6):
         order = js[np.lexsort((js, d[i, js]))]
         b = order[0]
         second = d[i, order[1]] if len(order) > 1 else np.iinfo(np.int64).max
-        if d[i, b] <= th and d[i, b] < ratio * second:
+        if d[i, b] <= th and (ratio is None or d[i, b] < ratio * second):
             if b not in best or d[i, b] < d[best[b], b]:  # lower query index wins ties
                 best[b] = i
     return sorted((i, j) for j, i in best.items())
 
 
-def test_matches_equal_a_brute_force_loop():
+@pytest.mark.parametrize("with_nodes", [False, True])
+def test_matches_equal_a_brute_force_loop(with_nodes):
     rng = np.random.default_rng(3)
     K = np.array([[700.0, 0, 620], [0, 700.0, 188], [0, 0, 1]])
     R = np.eye(3)
@@ -84,7 +88,14 @@ def test_matches_equal_a_brute_force_loop():
     kp1 = Keypoints(uv=uv1, octave=np.zeros(1500, np.int32), angle=0 * ones, response=ones, size=31 * ones, desc=desc1)
     kp2 = Keypoints(uv=uv2, octave=oct2.astype(np.int32), angle=0 * ones, response=ones, size=31 * ones, desc=desc2)
     free = np.ones(1500, bool)
-    got = search_for_triangulation(kp1, kp2, F12, e, LEVEL_SIGMA2, SCALE, free, free)
-    want = _brute_force(uv1, desc1, uv2, desc2, oct2, F12, e)
+    if with_nodes:  # vocabulary nodes: the true partner shares its node 90 % of the time; -1: no node
+        nodes1 = rng.integers(-1, 12, 1500)
+        nodes2 = np.where(rng.random(1500) < 0.9, nodes1, rng.integers(-1, 12, 1500))
+        got = search_for_triangulation(kp1, kp2, F12, e, LEVEL_SIGMA2, SCALE, free, free, nn_ratio=None,
+                                       nodes1=nodes1, nodes2=nodes2)
+        want = _brute_force(uv1, desc1, uv2, desc2, oct2, F12, e, ratio=None, nodes1=nodes1, nodes2=nodes2)
+    else:
+        got = search_for_triangulation(kp1, kp2, F12, e, LEVEL_SIGMA2, SCALE, free, free)
+        want = _brute_force(uv1, desc1, uv2, desc2, oct2, F12, e)
     assert len(want) > 300
     assert [tuple(p) for p in got.tolist()] == want

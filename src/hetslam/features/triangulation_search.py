@@ -135,14 +135,35 @@ def epipolar_band_pairs(lines: np.ndarray, p2: np.ndarray, band2: np.ndarray, ep
     return qi[keep], pj[keep]
 
 
+def same_node_pairs(node1: np.ndarray, node2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All pairs (i, j) with node1[i] == node2[j] >= 0 (keypoints under one vocabulary node)."""
+    node1, node2 = np.asarray(node1, np.int64), np.asarray(node2, np.int64)
+    order = np.argsort(node2, kind="stable")
+    s = node2[order]
+    lo = np.searchsorted(s, node1, side="left")
+    hi = np.searchsorted(s, node1, side="right")
+    cnt = np.where(node1 >= 0, hi - lo, 0)
+    tot = int(cnt.sum())
+    if tot == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    q = np.repeat(np.arange(len(node1)), cnt)
+    pos = np.arange(tot) + np.repeat(lo - np.r_[0, np.cumsum(cnt)[:-1]], cnt)
+    return q, order[pos]
+
+
 def search_for_triangulation(kp1, kp2, F12: np.ndarray, epipole_in_2: np.ndarray, level_sigma2: np.ndarray,
                              scale_factors: np.ndarray, free1: np.ndarray, free2: np.ndarray, th: int = TH_LOW,
-                             nn_ratio: float | None = 0.6, check_orientation: bool = False) -> np.ndarray:
-    """Pairs (K,2) of indices into kp1, kp2 that satisfy x1' F12 x2 = 0 within the ORB-SLAM2 band:
-    the epipolar test first (epipolar_band_pairs: only plausible pairs), then one Hamming distance
-    per pair. For each free keypoint of kp1 the nearest in-band free keypoint of kp2 (away from the
-    epipole, as ORB-SLAM2) within th; nn_ratio: also below nn_ratio times the second nearest in-band
-    one; each kp2 keypoint kept for its nearest kp1 keypoint."""
+                             nn_ratio: float | None = 0.6, check_orientation: bool = False,
+                             nodes1: np.ndarray | None = None, nodes2: np.ndarray | None = None) -> np.ndarray:
+    """Pairs (K,2) of indices into kp1, kp2 that satisfy x1' F12 x2 = 0 within the ORB-SLAM2 band.
+
+    Candidates: with nodes1 / nodes2 (each keypoint's vocabulary node of the direct index, -1 for
+    none) only keypoints under the same node, as ORB-SLAM2's SearchForTriangulation, then the band
+    test; without them every keypoint in the band (epipolar_band_pairs, no dense pass). One Hamming
+    distance per candidate. For each free keypoint of kp1 the nearest candidate among the free
+    keypoints of kp2 away from the epipole (as ORB-SLAM2) within th; nn_ratio: also below nn_ratio
+    times the second nearest candidate (ORB-SLAM2: None); each kp2 keypoint kept for its nearest
+    kp1 keypoint."""
     F12 = np.asarray(F12, np.float64)
     if F12.shape != (3, 3):
         raise FeatureError(f"search_for_triangulation: F12 must be (3,3), got {F12.shape}")
@@ -157,7 +178,14 @@ def search_for_triangulation(kp1, kp2, F12: np.ndarray, epipole_in_2: np.ndarray
         return empty
     lines = np.column_stack([kp1.points[i1], np.ones(len(i1))]) @ F12  # (a, b, c) of the line in image 2
     band2 = CHI2_EPIPOLAR * np.asarray(level_sigma2, np.float64)[kp2.octave[i2]]
-    q, c = epipolar_band_pairs(lines, kp2.points[i2], band2, e)
+    if nodes1 is None or nodes2 is None:
+        q, c = epipolar_band_pairs(lines, kp2.points[i2], band2, e)
+    else:
+        q, c = same_node_pairs(np.asarray(nodes1)[i1], np.asarray(nodes2)[i2])
+        lq, pc = lines[q], kp2.points[i2[c]]
+        num = lq[:, 0] * pc[:, 0] + lq[:, 1] * pc[:, 1] + lq[:, 2]
+        keep = num * num < band2[c] * (lq[:, 0] ** 2 + lq[:, 1] ** 2)
+        q, c = q[keep], c[keep]
     if len(q) == 0:
         return empty
     dist = hamming_rows(kp1.desc, i1[q], kp2.desc, i2[c])

@@ -16,7 +16,8 @@ FUSE_RADIUS = 3.0
 
 def fuse_into(the_map: Map, kf: KeyFrame, point_ids: list[int], camera: PinholeCamera) -> int:
     """Project points into kf; a match on a keypoint that has a point merges the two, else adds an observation."""
-    ids = [p for p in dict.fromkeys(point_ids) if p in the_map.points and kf.id not in the_map.points[p].observations]
+    points, me = the_map.points, kf.id
+    ids = [p for p in dict.fromkeys(point_ids) if (q := points.get(p)) is not None and me not in q.observations]
     if not ids:
         return 0
     pyr = the_map.pyramid
@@ -69,11 +70,11 @@ def search_in_neighbours(the_map: Map, kf: KeyFrame, camera: PinholeCamera) -> i
                 targets.append(k2)
     fused = 0
     for k in targets:
-        fused += fuse_into(the_map, the_map.keyframes[k], [int(p) for p in kf.tracked_points()], camera)
+        fused += fuse_into(the_map, the_map.keyframes[k], kf.tracked_points().tolist(), camera)  # merges change them
     candidates: list[int] = []
     for k in targets:
         if k in the_map.keyframes:
-            candidates.extend(int(p) for p in the_map.keyframes[k].tracked_points())
+            candidates.extend(the_map.keyframes[k].tracked_points().tolist())
     fused += fuse_into(the_map, kf, candidates, camera)
     the_map.update_points(kf.tracked_points())
     return fused

@@ -62,6 +62,16 @@ class LocalMapper:
         if self.loop_closer is not None:
             self.loop_closer.adopt(the_map, loop_edges)
 
+    def _vocabulary(self):
+        """The loop closer's vocabulary, else the shipped one (triangulation matching uses its nodes)."""
+        if self.loop_closer is not None and getattr(self.loop_closer, "vocab", None) is not None:
+            return self.loop_closer.vocab
+        if getattr(self, "_own_vocab", None) is None:
+            from hetslam.vocab.fileformat import load_default_vocabulary
+
+            self._own_vocab = load_default_vocabulary()
+        return self._own_vocab
+
     @property
     def idle(self) -> bool:
         return not self.queue and not self.busy
@@ -114,7 +124,7 @@ class LocalMapper:
         self.map.update_points(kf.tracked_points())
         t1 = time.perf_counter()
         cull_recent_points(self.map, self.recent, kf.id)
-        for pid in create_new_points(self.map, kf, self.camera, self.point_ids):
+        for pid in create_new_points(self.map, kf, self.camera, self.point_ids, vocab=self._vocabulary()):
             self.recent[pid] = kf.id
         if not self.queue:
             search_in_neighbours(self.map, kf, self.camera)

@@ -11,24 +11,42 @@ from hetslam.geometry import fundamental_from_poses, triangulate
 from hetslam.map import IdAllocator, KeyFrame, Map, MapPoint
 from hetslam.map.entities import KeypointsView
 
-# ORB-SLAM2 triangulates against 20 neighbours in monocular mode; without a vocabulary each
-# neighbour costs a dense descriptor search here, and 10 kept the KITTI accuracy (docs/architecture.md).
+# ORB-SLAM2 triangulates against 20 neighbours in monocular mode. With the vocabulary-node search 20
+# cost ~1.7x the time of 10 for ~9 % more points and the same KITTI accuracy (ATE 0.310 % vs 0.320 %,
+# docs/architecture.md), so 10 stay, for local mapping's time budget.
 N_NEIGHBOURS = 10
 MAX_COS_PARALLAX = 0.9998
-NN_RATIO = 0.6
+NN_RATIO = 0.6  # only without a vocabulary: candidates are then every keypoint in the band
 
 
 def median_depth(kf: KeyFrame, the_map: Map) -> float:
-    ids = [int(i) for i in kf.tracked_points() if int(i) in the_map.points]
-    if not ids:
+    points = the_map.points
+    pos = [p.pos for i in kf.tracked_points().tolist() if (p := points.get(i)) is not None]
+    if not pos:
         return 0.0
-    pos = np.array([the_map.points[i].pos for i in ids])
+    pos = np.array(pos)
     return float(np.median(pos @ kf.T_cw[2, :3] + kf.T_cw[2, 3]))
 
 
-def create_new_points(the_map: Map, kf: KeyFrame, camera: PinholeCamera, point_ids: IdAllocator) -> list[int]:
-    """Triangulate free keypoints of kf against its best covisible keyframes; returns the new point ids."""
+def direct_index_nodes(kf: KeyFrame, vocab) -> np.ndarray:
+    """Each keypoint's node of the vocabulary's direct index (ORB-SLAM2's FeatureVector), -1 where its
+    word has weight 0 (the FeatureVector leaves those out); computed once per keyframe and vocabulary."""
+    cached = kf.__dict__.get("_direct_index")
+    if cached is None or cached[0] != id(vocab):
+        words, nodes = vocab.descend(kf.desc)
+        cached = (id(vocab), np.where(vocab.idf[words] > 0, nodes, -1))
+        kf.__dict__["_direct_index"] = cached
+    return cached[1]
+
+
+def create_new_points(the_map: Map, kf: KeyFrame, camera: PinholeCamera, point_ids: IdAllocator,
+                      vocab=None) -> list[int]:
+    """Triangulate free keypoints of kf against its best covisible keyframes; returns the new point ids.
+
+    vocab: compare only keypoints under the same vocabulary node, as ORB-SLAM2 (no ratio test then);
+    None: every keypoint in the epipolar band, with a 0.6 ratio test."""
     pyr = the_map.pyramid
+    nodes1 = direct_index_nodes(kf, vocab) if vocab is not None else None
     K = camera.K
     created: list[int] = []
     for k2 in the_map.best_covisibles(kf.id, N_NEIGHBOURS):
@@ -46,7 +64,9 @@ def create_new_points(the_map: Map, kf: KeyFrame, camera: PinholeCamera, point_i
             continue
         epipole = ep[:2] / ep[2]
         pairs = search_for_triangulation(KeypointsView(kf), KeypointsView(kf2), F12, epipole, pyr.level_sigma2,
-                                         pyr.scale_factors, kf.point_ids < 0, kf2.point_ids < 0, nn_ratio=NN_RATIO)
+                                         pyr.scale_factors, kf.point_ids < 0, kf2.point_ids < 0,
+                                         nn_ratio=NN_RATIO if vocab is None else None, nodes1=nodes1,
+                                         nodes2=direct_index_nodes(kf2, vocab) if vocab is not None else None)
         if len(pairs) == 0:
             continue
         i1, i2 = pairs[:, 0], pairs[:, 1]

@@ -1,0 +1,125 @@
+"""Local mapping's batched point work on a real map (KITTI 07, the first 40 frames mapped in sync):
+Map.update_points gives what update_descriptor / update_normal_and_depth give point by point, and
+keyframe culling's array count what ORB-SLAM2's loop over the observations counts."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from hetslam.io import load_settings, open_dataset
+from hetslam.map import MapPoint
+from hetslam.map.persistence import load_map
+from hetslam.mapping.culling import redundant_points
+from hetslam.mapping.fusion import fuse_into
+from hetslam.system.run import resolve_settings, run_dataset
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def real_map(kitti07, tmp_path_factory):
+    root = tmp_path_factory.mktemp("batched")
+    run_dataset(kitti07, root / "run", settings="KITTI04-12", mode="sync", progress=False, max_frames=40,
+                loop_closing=False, save_map=root / "map.hsmap")
+    cfg = load_settings(resolve_settings(kitti07, "KITTI04-12")).with_image_size(*open_dataset(kitti07).image_size)
+    return load_map(root / "map.hsmap").map, cfg.camera
+
+
+def _assert_points_equal(a, b, ids):
+    for pid in ids:
+        pa, pb = a.points[pid], b.points[pid]
+        assert np.array_equal(pa.desc, pb.desc), pid
+        np.testing.assert_allclose(pb.normal, pa.normal, rtol=0, atol=1e-12)
+        assert pa.ref_kf == pb.ref_kf
+        assert pb.max_dist == pytest.approx(pa.max_dist, rel=1e-12)
+        assert pb.min_dist == pytest.approx(pa.min_dist, rel=1e-12)
+
+
+def test_update_points_equals_the_per_point_updates(real_map):
+    m0, _ = real_map
+    ids = sorted(m0.points)
+    assert len(ids) > 1000 and max(p.n_obs for p in m0.points.values()) > 3  # medoids of many sizes
+    a = copy.deepcopy(m0)
+    for p in a.points.values():  # stale state, so that the updates have something to change
+        p.desc, p.normal, p.min_dist, p.max_dist = p.desc ^ 0xFF, -p.normal, 0.0, 0.0
+    b = copy.deepcopy(a)
+    for pid in ids:
+        a.update_normal_and_depth(pid)
+        a.update_descriptor(pid)
+    b.update_points(ids + [10**9])  # an unknown id is skipped
+    _assert_points_equal(a, b, ids)
+    assert b.dirty_points >= set(ids)
+
+
+def test_update_points_with_a_keyframe_gone_from_a_replica(real_map):
+    """A replica drops keyframes without touching ref_kf: the batched update falls back as the per-point one."""
+    m0, _ = real_map
+    a = copy.deepcopy(m0)
+    gone = sorted(a.keyframes)[len(a.keyframes) // 2]
+    seen = [pid for pid, p in a.points.items() if gone in p.observations]
+    a.keyframes.pop(gone)  # observations still name it
+    b = copy.deepcopy(a)
+    for pid in seen:
+        a.update_normal_and_depth(pid)
+        a.update_descriptor(pid)
+    b.update_points(seen)
+    assert seen
+    _assert_points_equal(a, b, seen)
+
+
+def _redundant_by_loop(the_map, k):
+    """ORB-SLAM2 KeyFrameCulling's count, observation by observation (the code before the arrays)."""
+    cand = the_map.keyframes[k]
+    n_points = redundant = 0
+    for idx in np.flatnonzero(cand.point_ids >= 0):
+        p = the_map.points.get(int(cand.point_ids[idx]))
+        if p is None:
+            continue
+        n_points += 1
+        if p.n_obs <= 3:
+            continue
+        seen = sum(1 for k2, i2 in p.observations.items()
+                   if k2 != k and k2 in the_map.keyframes and the_map.keyframes[k2].octave[i2] <= cand.octave[idx] + 1)
+        redundant += seen >= 3
+    return n_points, redundant
+
+
+def test_keyframe_culling_count_equals_the_loop(real_map):
+    m0, _ = real_map
+    counts = [redundant_points(m0, k) for k in sorted(m0.keyframes)]
+    assert counts == [_redundant_by_loop(m0, k) for k in sorted(m0.keyframes)]
+    assert any(r > 0 for _, r in counts)
+
+
+def test_fusion_leaves_merged_points_with_fresh_descriptors(real_map):
+    """fuse_into updates the descriptors of the points it merged into once at its end: they must be
+    the medoids of their final observations, as after updating at every merge."""
+    m0, camera = real_map
+    m = copy.deepcopy(m0)
+    newest = m.keyframes[max(m.keyframes)]
+    targets = m.best_covisibles(newest.id, 10)
+    # the mapped map is already fused: split observations off into duplicates for fusion to find
+    next_id = max(m.points) + 1
+    for k in targets:
+        split = [p for p in newest.tracked_points().tolist() if m.points[p].n_obs >= 4 and k in m.points[p].observations]
+        for pid in split[:15]:
+            p, idx = m.points[pid], m.points[pid].observations[k]
+            m.erase_observation(pid, k)
+            m.add_point(MapPoint(next_id, p.pos.copy(), m.keyframes[k].desc[idx].copy(), k, k, p.normal.copy(),
+                                 p.min_dist, p.max_dist))
+            m.add_observation(next_id, k, idx)
+            next_id += 1
+    merged_total = 0
+    for k in targets:
+        before = set(m.replaced)
+        fuse_into(m, m.keyframes[k], [int(p) for p in newest.tracked_points()], camera)
+        survivors = {m.resolve(o) for o in set(m.replaced) - before} - {-1}
+        merged_total += len(survivors)
+        ref = copy.deepcopy(m)
+        for pid in survivors:
+            ref.update_descriptor(pid)
+            assert np.array_equal(ref.points[pid].desc, m.points[pid].desc), pid
+    assert merged_total > 0

@@ -32,7 +32,7 @@ def fuse_into(the_map: Map, kf: KeyFrame, point_ids: list[int], camera: PinholeC
                                     grid=grid_of(kf, camera.image_bounds()))
     q_all, idx_all = vis[match >= 0], match[match >= 0]
     err2 = np.sum((proj.uv[q_all] - kf.uvu[idx_all]) ** 2, axis=1)
-    close = err2 * pyr.inv_level_sigma2[kf.octave[idx_all]] <= 5.99  # ORB-SLAM2's chi2 test, one array
+    close = ~(err2 * pyr.inv_level_sigma2[kf.octave[idx_all]] > 5.99)  # ORB-SLAM2's chi2 test, one array
     # The merges stay sequential (one may remove or re-observe the point of a later match, as in
     # ORB-SLAM2's loop). Only the merged points' descriptors wait until the end: nothing in the loop
     # reads a descriptor (arr was gathered before), so the result is that of updating after each merge.

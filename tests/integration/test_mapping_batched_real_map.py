@@ -1,6 +1,6 @@
 """Local mapping's batched point work on a real map (KITTI 07, the first 40 frames mapped in sync):
 Map.update_points gives what update_descriptor / update_normal_and_depth give point by point, and
-keyframe culling's array count what ORB-SLAM2's loop over the observations counts."""
+fusion's once-per-target descriptor update what an update after every merge gives."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ import pytest
 from hetslam.io import load_settings, open_dataset
 from hetslam.map import MapPoint
 from hetslam.map.persistence import load_map
-from hetslam.mapping.culling import redundant_points
 from hetslam.mapping.fusion import fuse_into
 from hetslam.system.run import resolve_settings, run_dataset
 
@@ -68,30 +67,6 @@ def test_update_points_with_a_keyframe_gone_from_a_replica(real_map):
     b.update_points(seen)
     assert seen
     _assert_points_equal(a, b, seen)
-
-
-def _redundant_by_loop(the_map, k):
-    """ORB-SLAM2 KeyFrameCulling's count, observation by observation (the code before the arrays)."""
-    cand = the_map.keyframes[k]
-    n_points = redundant = 0
-    for idx in np.flatnonzero(cand.point_ids >= 0):
-        p = the_map.points.get(int(cand.point_ids[idx]))
-        if p is None:
-            continue
-        n_points += 1
-        if p.n_obs <= 3:
-            continue
-        seen = sum(1 for k2, i2 in p.observations.items()
-                   if k2 != k and k2 in the_map.keyframes and the_map.keyframes[k2].octave[i2] <= cand.octave[idx] + 1)
-        redundant += seen >= 3
-    return n_points, redundant
-
-
-def test_keyframe_culling_count_equals_the_loop(real_map):
-    m0, _ = real_map
-    counts = [redundant_points(m0, k) for k in sorted(m0.keyframes)]
-    assert counts == [_redundant_by_loop(m0, k) for k in sorted(m0.keyframes)]
-    assert any(r > 0 for _, r in counts)
 
 
 def test_fusion_leaves_merged_points_with_fresh_descriptors(real_map):

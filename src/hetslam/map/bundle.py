@@ -38,43 +38,6 @@ def _gather_observations(the_map: Map, pids: list[int]):
     return kf_arr, pt_arr, uv, octave
 
 
-def _update_normals_and_depths(the_map: Map, pids) -> None:
-    """Map.update_normal_and_depth for many points at once, same results: mean viewing direction
-    from the observing keyframes' centres and the scale-invariance distance range from the reference
-    keyframe (UpdateNormalAndDepth). The rays of all points are normalized and summed in one pass."""
-    keyframes, points, pyramid = the_map.keyframes, the_map.points, the_map.pyramid
-    todo, obs_kf, counts = [], [], []
-    for pid in pids:
-        p = points.get(pid)
-        if p is None:
-            continue
-        ks = [k for k in p.observations if k in keyframes]
-        if not ks:
-            continue
-        if p.ref_kf not in keyframes:
-            p.ref_kf = ks[0]
-        todo.append(p)
-        obs_kf.extend(ks)
-        counts.append(len(ks))
-    if not todo:
-        return
-    kf_u, kf_inv = np.unique(np.array(obs_kf, np.int64), return_inverse=True)
-    centers = np.stack([keyframes[k].center for k in kf_u.tolist()])
-    counts = np.array(counts)
-    pos = np.stack([p.pos for p in todo])
-    rays = np.repeat(pos, counts, axis=0) - centers[kf_inv]
-    rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-12)
-    n = np.add.reduceat(rays, np.concatenate([[0], np.cumsum(counts)[:-1]]), axis=0) / counts[:, None]
-    normals = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    ref_centers = np.stack([keyframes[p.ref_kf].center for p in todo])
-    levels = np.array([keyframes[p.ref_kf].octave[p.observations[p.ref_kf]] for p in todo], np.int64)
-    max_dist = np.linalg.norm(pos - ref_centers, axis=1) * pyramid.scale_factors[levels]
-    min_dist = max_dist / pyramid.scale_factors[-1]
-    for p, nrm, hi, lo in zip(todo, normals, max_dist.tolist(), min_dist.tolist()):
-        p.normal, p.max_dist, p.min_dist = nrm.copy(), hi, lo
-    the_map.dirty_points.update(p.id for p in todo)
-
-
 def optimize_map(the_map: Map, camera: PinholeCamera, fixed: set[int], iterations: int, kf_subset=None,
                  robust: bool = True, remove_outliers: bool = True,
                  should_stop: Callable[[], bool] | None = None) -> int:
@@ -125,5 +88,5 @@ def optimize_map(the_map: Map, camera: PinholeCamera, fixed: set[int], iteration
             if pid in points and k in points[pid].observations:
                 the_map.erase_observation(pid, k)
                 removed += 1
-    _update_normals_and_depths(the_map, pids)
+    the_map.update_normals_and_depths(pids)  # skips the points the outlier removal culled
     return removed

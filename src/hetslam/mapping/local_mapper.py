@@ -47,6 +47,10 @@ class LocalMapper:
         # an Event shared with the tracker's process in the concurrent modes, None: never interrupted)
         self.abort_ba = None
         self.interrupted_ba = 0
+        # ORB-SLAM2's tracker sees new points as soon as CreateNewMapPoints made them (one shared map);
+        # here they cross as a MapUpdate, so where tracking runs beside mapping (the concurrent modes,
+        # the services) one goes out before local BA too, not only after it. Off in sync (repeatable).
+        self.early_update = False
         # Loop closing (hetslam.loop.LoopCloser; None: off) runs inline after each keyframe (sync mode)
         # unless loop_queue is set: then each processed keyframe is handed to it and step() goes on
         # (hetslam.system.loop_thread.LoopClosingThread, ORB-SLAM2's LoopClosing::InsertKeyFrame).
@@ -162,6 +166,8 @@ class LocalMapper:
             self.recent[pid] = kf.id
         if not self.queue:
             search_in_neighbours(self.map, kf, self.camera)
+        if self.early_update:
+            self.emit(self.map.take_update())  # processed_keyframe -1: the keyframe is not done yet
         t2 = time.perf_counter()
         # a keyframe arrived, or the tracker wants one, since this keyframe began: no local BA now
         # (ORB-SLAM2 skips it when CheckNewKeyFrames(), and stops a running one on mbAbortBA)

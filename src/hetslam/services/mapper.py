@@ -109,6 +109,7 @@ class RunMapper:
             s = s.with_image_size(width, height)
         mapper = self.service.components.local_mapper(s, self._emit, run=self.run)
         mapper.abort_ba = self.abort_ba
+        mapper.early_update = True  # new points reach the trackers before the local BA, as in-process
         if mapper.loop_closer is not None:
             self.stop_switch = LocalMappingStop()
             self.loop_thread = LoopClosingThread(mapper, self.stop_switch, on_loop=self._record_loop,

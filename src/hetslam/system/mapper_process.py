@@ -25,6 +25,7 @@ def _serve(mapper, inbox, outbox, processed, abort_ba) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     mapper.emit = outbox.put
     mapper.abort_ba = abort_ba
+    mapper.early_update = True  # the tracker runs beside this process: new points before the local BA
     stop = LocalMappingStop()
     loop = LoopClosingThread(mapper, stop) if mapper.loop_closer is not None else None
     try:

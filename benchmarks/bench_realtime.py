@@ -159,6 +159,7 @@ def main() -> int:
     ap.add_argument("--kitti", default=str(DEFAULT), help="KITTI subset folder")
     ap.add_argument("--sim", default="orbit", help="simulator scenario (640x480, 30 fps)")
     ap.add_argument("--only", choices=["kitti", "sim"])
+    ap.add_argument("--live-only", action="store_true", help="only the live runs (each run's outcome printed)")
     args = ap.parse_args()
     if not Path(args.kitti).exists():
         print(f"dataset not found: {args.kitti}", file=sys.stderr)
@@ -179,15 +180,18 @@ def main() -> int:
         for r in range(args.rounds):
             for name, (path, settings) in sequences.items():
                 for t in (("old", "new") if r % 2 == 0 else ("new", "old")):
-                    for kind in ("offline", "live"):
+                    for kind in (("live",) if args.live_only else ("offline", "live")):
                         res = run(trees[t], kind, path, settings, work)
                         results[name][t][kind].append(res)
                         print(f"round {r + 1} {name} {t} {kind}: wall {res['wall_s']:.1f} s"
-                              + (f", taken {res['taken']} dropped {res['dropped']} OK {res['tracked_ok']}"
+                              + (f", taken {res['taken']} dropped {res['dropped']} OK {res['tracked_ok']}, "
+                                 f"keyframes {res['keyframes']}, ATE % {res['ate_percent']}"
                                  if kind == "live" else ""), file=sys.stderr)
             orb.append(cv2_orb_ms(args.kitti))
     print(f"# Real time before and after ({cpu_model()}, {os.cpu_count()} cores)\n")
     print(f"cv2 ORB 2000/1.2/8 on the first KITTI frame (yardstick): {float(np.median(orb)):.2f} ms")
+    if args.live_only:
+        return 0  # the per-run lines above are the result
     for name in sequences:
         report(name, results[name], args.old)
     return 0

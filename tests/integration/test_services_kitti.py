@@ -111,7 +111,12 @@ def test_full_run_matches_the_in_process_run_and_uses_both_workers(world):
     print(f"\nATE services {services['ate_rmse_m']:.4f} m ({services['ate_percent']:.3f} %, {services['matched_poses']} poses) "
           f"vs in-process {ref['ate_rmse_m']:.4f} m ({ref['ate_percent']:.3f} %, {ref['tracked']} tracked); "
           f"services {summary.fps:.2f} frames/s")  # fmt: skip
-    assert services["ate_rmse_m"] <= 1.10 * ref["ate_rmse_m"]
+    # Both runs are concurrent (the in-process one offline), so neither repeats frame for frame: the
+    # in-process ATE alone varies 0.31-0.37 % between runs of one tree on this subset. The services
+    # must meet the accuracy the in-process run is held to (at most 0.4 % of the path, ORB-SLAM2's
+    # 0.30-0.37 % on these frames) and stay near this run's in-process figure.
+    assert services["ate_percent"] <= 0.40, services
+    assert services["ate_rmse_m"] <= 1.25 * ref["ate_rmse_m"], (services["ate_rmse_m"], ref["ate_rmse_m"])
     assert services["matched_poses"] >= 0.95 * ref["tracked"]
 
     workers = {w["worker_id"]: w for w in world["api"].get("/workers").json()}

@@ -22,6 +22,19 @@ CHI2_EPIPOLAR = 3.84  # chi-square 95 %, 1 dof (CheckDistEpipolarLine)
 EPIPOLE_MIN_DIST2 = 100.0  # ORB-SLAM2: reject kp2 with |kp2 - e|^2 < 100 * scaleFactor[octave]
 
 
+def _candidates(caller: str, kp2, F12, epipole_in_2, scale_factors, free1, free2):
+    """Both matchers' inputs: F12 checked, the epipole, the free keypoints of kp1 (i1) and those of kp2
+    away from the epipole (i2; ORB-SLAM2 rejects |kp2 - e|^2 < 100 * scaleFactor[octave])."""
+    F12 = np.asarray(F12, np.float64)
+    if F12.shape != (3, 3):
+        raise FeatureError(f"{caller}: F12 must be (3,3), got {F12.shape}")
+    e = np.asarray(epipole_in_2, np.float64).reshape(2)
+    i1 = np.flatnonzero(np.asarray(free1, bool))
+    i2 = np.flatnonzero(np.asarray(free2, bool))
+    far = ((kp2.points[i2] - e) ** 2).sum(1) >= EPIPOLE_MIN_DIST2 * np.asarray(scale_factors)[kp2.octave[i2]]
+    return F12, e, i1, i2[far]
+
+
 def search_for_triangulation_knn(kp1, kp2, F12: np.ndarray, epipole_in_2: np.ndarray, level_sigma2: np.ndarray,
                                  scale_factors: np.ndarray, free1: np.ndarray, free2: np.ndarray, th: int = TH_LOW,
                                  nn_ratio: float | None = 0.6, check_orientation: bool = False,
@@ -29,15 +42,7 @@ def search_for_triangulation_knn(kp1, kp2, F12: np.ndarray, epipole_in_2: np.nda
     """Pairs (K,2) of indices into kp1, kp2 that satisfy x1' F12 x2 = 0 within the ORB-SLAM2 band.
 
     The ratio test compares the best and second best candidates that pass the geometric tests."""
-    F12 = np.asarray(F12, np.float64)
-    if F12.shape != (3, 3):
-        raise FeatureError(f"search_for_triangulation_knn: F12 must be (3,3), got {F12.shape}")
-    e = np.asarray(epipole_in_2, np.float64).reshape(2)
-    i1 = np.flatnonzero(np.asarray(free1, bool))
-    i2 = np.flatnonzero(np.asarray(free2, bool))
-    p2 = kp2.points[i2]
-    far = ((p2 - e) ** 2).sum(1) >= EPIPOLE_MIN_DIST2 * np.asarray(scale_factors)[kp2.octave[i2]]
-    i2 = i2[far]
+    F12, _, i1, i2 = _candidates("search_for_triangulation_knn", kp2, F12, epipole_in_2, scale_factors, free1, free2)
     empty = np.zeros((0, 2), np.int64)
     if len(i1) == 0 or len(i2) == 0:
         return empty
@@ -164,15 +169,7 @@ def search_for_triangulation(kp1, kp2, F12: np.ndarray, epipole_in_2: np.ndarray
     keypoints of kp2 away from the epipole (as ORB-SLAM2) within th; nn_ratio: also below nn_ratio
     times the second nearest candidate (ORB-SLAM2: None); each kp2 keypoint kept for its nearest
     kp1 keypoint."""
-    F12 = np.asarray(F12, np.float64)
-    if F12.shape != (3, 3):
-        raise FeatureError(f"search_for_triangulation: F12 must be (3,3), got {F12.shape}")
-    e = np.asarray(epipole_in_2, np.float64).reshape(2)
-    i1 = np.flatnonzero(np.asarray(free1, bool))
-    i2 = np.flatnonzero(np.asarray(free2, bool))
-    p2 = kp2.points[i2]
-    far = ((p2 - e) ** 2).sum(1) >= EPIPOLE_MIN_DIST2 * np.asarray(scale_factors)[kp2.octave[i2]]
-    i2 = i2[far]
+    F12, e, i1, i2 = _candidates("search_for_triangulation", kp2, F12, epipole_in_2, scale_factors, free1, free2)
     empty = np.zeros((0, 2), np.int64)
     if len(i1) == 0 or len(i2) == 0:
         return empty

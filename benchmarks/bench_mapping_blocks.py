@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -30,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_tracking_blocks import DEFAULT, RUNNER, cv2_orb_ms, export_tree  # noqa: E402
+from bench_tracking_blocks import DEFAULT, cv2_orb_ms, export_tree, run_child  # noqa: E402
 
 MAPPING_ROWS = ("new_keyframe_processing", "map_point_culling_new_points", "local_ba", "keyframe_culling",
                 "local_mapping_total")
@@ -42,13 +40,7 @@ PAPER = {"new_keyframe_processing": 16.87, "map_point_culling_new_points": 103.3
 
 
 def run_tree(src: Path, dataset: str, mode: str, frames: int, work: Path) -> dict:
-    out = Path(tempfile.mkdtemp(prefix="run-", dir=work))
-    env = dict(os.environ, PYTHONPATH=str(src))
-    proc = subprocess.run([sys.executable, "-c", RUNNER, dataset, str(out), mode, str(frames)], env=env,
-                          capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise SystemExit(f"run with {src} failed:\n{proc.stderr[-3000:]}")
-    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    summary, out = run_child(src, dataset, mode, frames, work)
     timing = json.loads((out / "timing.json").read_text())
     blocks = {}
     for section, rows in (("local_mapping", MAPPING_ROWS), ("loop_closing", LOOP_ROWS)):

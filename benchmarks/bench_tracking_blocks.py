@@ -61,14 +61,19 @@ def export_tree(ref: str, dest: Path) -> Path:
     return dest / "src"
 
 
-def run_tree(src: Path, dataset: str, mode: str, frames: int, work: Path) -> dict:
+def run_child(src: Path, dataset: str, mode: str, frames: int, work: Path) -> tuple[dict, Path]:
+    """One RUNNER run with src first on PYTHONPATH -> (its summary line, its output folder)."""
     out = Path(tempfile.mkdtemp(prefix="run-", dir=work))
     env = dict(os.environ, PYTHONPATH=str(src))
     proc = subprocess.run([sys.executable, "-c", RUNNER, dataset, str(out), mode, str(frames)], env=env,
                           capture_output=True, text=True)
     if proc.returncode != 0:
         raise SystemExit(f"run with {src} failed:\n{proc.stderr[-3000:]}")
-    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    return json.loads(proc.stdout.strip().splitlines()[-1]), out
+
+
+def run_tree(src: Path, dataset: str, mode: str, frames: int, work: Path) -> dict:
+    summary, out = run_child(src, dataset, mode, frames, work)
     timing = json.loads((out / "timing.json").read_text())["tracking"]
     summary["blocks"] = {r: (timing[r]["median_ms"], timing[r]["mean_ms"]) for r in ROWS}
     return summary

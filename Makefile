@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	@PYTHON=$(PYTHON) .ci/system-packages.sh check
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[test,services,dev]"
+	$(BIN)/python -m pip install --quiet -e ".[test,services,dev,viewer,ros]"
 	touch $(STAMP)
 
 setup: $(STAMP)

@@ -303,11 +303,21 @@ def _open_folder(root: Path, fps: float | None) -> Dataset:
     return ImageListDataset("folder", root, np.arange(len(paths)) / fps, paths)
 
 
-def open_dataset(path: str | os.PathLike, fps: float | None = None) -> Dataset:
-    """Detect the layout of `path` and open it. fps sets the frame rate of image folders (default 30)."""
+def open_dataset(path: str | os.PathLike, fps: float | None = None, topic: str | None = None,
+                 camera_info_topic: str | None = None) -> Dataset:
+    """Detect the layout of `path` and open it. fps sets the frame rate of image folders (default 30).
+    A ROS bag (.bag, .mcap, .db3, a rosbag2 folder) needs its image topic (hetslam.ros.bag_dataset)."""
     path = Path(path)
     if not path.exists():
         raise DatasetError(f"{path}: no such file or folder")
+    from hetslam.ros.bag_dataset import is_bag  # rosbags itself only once a bag is opened
+
+    if is_bag(path):
+        from hetslam.ros.bag_dataset import open_bag
+
+        return open_bag(path, topic, camera_info_topic)
+    if topic is not None:
+        raise DatasetError(f"{path}: --topic {topic} applies to ROS bags (.bag, .mcap, .db3, a rosbag2 folder)")
     if path.is_file():
         if path.name == "rgb.txt":
             return _open_tum(path.parent)

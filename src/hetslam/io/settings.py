@@ -12,7 +12,7 @@ import os
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Mapping
 
 import cv2
 
@@ -104,12 +104,24 @@ def _read_header(path: Path) -> None:
         raise SettingsError(f"{path}: line 1: expected the OpenCV FileStorage header '%YAML:1.0', got '{shown}'")
 
 
-def _node_value(path: Path, fs: cv2.FileStorage, spec: _Field):
+class MissingSettingError(SettingsError):
+    """A required field is not in the file (`key` names it): a caller with another source for it
+    (a ROS bag's CameraInfo) can say where else it looked."""
+
+    def __init__(self, message: str, key: str):
+        super().__init__(message)
+        self.key = key
+
+
+def _node_value(path: Path, fs: cv2.FileStorage, spec: _Field, fallback: Mapping[str, float] | None = None,
+                fallback_source: str = ""):
     node = fs.getNode(spec.key)
     where = f"{path}: {spec.key}"
     if node.isNone():
+        if fallback is not None and spec.key in fallback:
+            return _checked_fallback(spec, fallback[spec.key], f"{fallback_source or 'camera'}: {spec.key}")
         if spec.required:
-            raise SettingsError(f"{where}: missing")
+            raise MissingSettingError(f"{where}: missing", spec.key)
         return spec.default
     if node.isString():
         raise SettingsError(f"{where}: expected a number, got '{node.string()}'")
@@ -127,8 +139,20 @@ def _node_value(path: Path, fs: cv2.FileStorage, spec: _Field):
     return value
 
 
-def load_settings(path: str | os.PathLike) -> Settings:
-    """Read and validate an ORB-SLAM2 settings file. Raises SettingsError naming the file and field."""
+def _checked_fallback(spec: _Field, value, where: str):
+    if spec.kind in ("int", "flag"):
+        value = int(value)
+    if spec.check is not None and not spec.check(value):
+        raise SettingsError(f"{where}: {spec.rule}, got {value:g}")
+    return value
+
+
+def load_settings(path: str | os.PathLike, camera_fallback: Mapping[str, float] | None = None,
+                  fallback_source: str = "") -> Settings:
+    """Read and validate an ORB-SLAM2 settings file. Raises SettingsError naming the file and field.
+
+    camera_fallback: values for fields the file lacks ({"Camera.fx": ...}, from a ROS bag's
+    CameraInfo, which fallback_source names in errors); a field the file has wins."""
     path = Path(path)
     _read_header(path)
     try:
@@ -140,7 +164,7 @@ def load_settings(path: str | os.PathLike) -> Settings:
     if not fs.isOpened():
         raise SettingsError(f"{path}: OpenCV cannot open it as a FileStorage YAML file")
     try:
-        v = {spec.key: _node_value(path, fs, spec) for spec in _FIELDS}
+        v = {spec.key: _node_value(path, fs, spec, camera_fallback, fallback_source) for spec in _FIELDS}
     finally:
         fs.release()
     if v["ORBextractor.minThFAST"] > v["ORBextractor.iniThFAST"]:

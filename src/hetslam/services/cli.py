@@ -29,6 +29,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--max-frames", type=int)
     f.add_argument("--encoding", choices=["png", "raw"], default="png")
     f.add_argument("--frame-timeout-s", type=float, default=300.0)
+    f.add_argument("--topic", help="a ROS bag's image topic (the ros extra; the tracker's settings give the camera)")
     f.set_defaults(func=cmd_feed)
 
     u = sub.add_parser("up", help="start router, workers, mapper, tracker and REST API on loopback; Ctrl-C stops all")
@@ -45,6 +46,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="max (default): every frame tracked; realtime: at the dataset's timestamps, stale frames "
                         "dropped (`hetslam run --services --mode live`)")
     r.add_argument("--max-frames", type=int)
+    r.add_argument("--topic", help="a ROS bag's image topic (the ros extra; --settings must give the camera)")
     r.add_argument("--keep", action="store_true", help="a fresh topology stays up until Ctrl-C after the run")
     r.add_argument("--out", help="write the run's results from the REST API there as `hetslam run` names them "
                                  "(trajectory.tum, keyframes.tum, map.ply, status.json)")
@@ -101,7 +103,8 @@ def cmd_feed(args) -> int:
     try:
         s = feed(session, args.source, args.run or default_run_name(args.source),
                  rate=args.rate or default_rate(args.source), max_frames=args.max_frames,
-                 encoding=args.encoding, frame_timeout_s=args.frame_timeout_s, progress=_progress)  # fmt: skip
+                 encoding=args.encoding, frame_timeout_s=args.frame_timeout_s, progress=_progress,
+                 topic=args.topic)  # fmt: skip
     finally:
         session.close()
     for line in summary_lines(s):
@@ -153,7 +156,7 @@ def cmd_run_services(args) -> int:
     if args.eval:
         from hetslam.io import open_dataset
 
-        groundtruth = open_dataset(args.dataset).groundtruth_path
+        groundtruth = open_dataset(args.dataset, topic=args.topic).groundtruth_path
         if groundtruth is None:
             raise DatasetError(f"{args.dataset}: no ground truth found to evaluate against")
     run = args.run or default_run_name(args.dataset)
@@ -169,7 +172,7 @@ def cmd_run_services(args) -> int:
         session = open_session("client", [endpoint])
         try:
             s = feed(session, args.dataset, run, rate=args.rate, max_frames=args.max_frames,
-                     progress=None if args.no_progress else _progress)
+                     progress=None if args.no_progress else _progress, topic=args.topic)
         finally:
             session.close()
         for line in summary_lines(s):

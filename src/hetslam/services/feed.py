@@ -48,14 +48,14 @@ class FeedSummary:
         return self.sent / self.wall_s if self.wall_s > 0 else 0.0
 
 
-def source_frames(source: str, fps: float | None = None) -> tuple[Iterator, float | None]:
-    """(index, timestamp, image) of a dataset folder, a video file, or a camera ("camera:N" or "N":
-    a cv2.VideoCapture index). -> (iterator, number of frames or None for a camera)."""
+def source_frames(source: str, fps: float | None = None, topic: str | None = None) -> tuple[Iterator, float | None]:
+    """(index, timestamp, image) of a dataset folder, a video file, a ROS bag's image topic, or a
+    camera ("camera:N" or "N": a cv2.VideoCapture index). -> (iterator, number of frames or None for a camera)."""
     if is_camera(source):
         return _camera(int(source.split(":")[-1])), None
     from hetslam.io import open_dataset
 
-    ds = open_dataset(source, fps=fps)
+    ds = open_dataset(source, fps=fps, topic=topic)
 
     def frames():
         it = iter(ds)
@@ -125,18 +125,20 @@ class _Outcomes:
 
 
 def feed(session, source: str, run: str, rate: str = "max", max_frames: int | None = None, encoding: str = "png",
-         frame_timeout_s: float = 300.0, wait_tracker_s: float = 30.0, progress=None) -> FeedSummary:
+         frame_timeout_s: float = 300.0, wait_tracker_s: float = 30.0, progress=None,
+         topic: str | None = None) -> FeedSummary:
     """Publish `source` as run `run`; -> FeedSummary with every frame's outcome.
 
     max: waits up to frame_timeout_s for each frame's pose (ServiceUnavailableError past it).
     realtime / native: paces by the source's timestamps and, at the end, waits for the last frame's pose.
-    progress: optional callable(summary, index, state) called after each frame."""
+    progress: optional callable(summary, index, state) called after each frame.
+    topic: a ROS bag's image topic (the tracker takes the camera from its own settings)."""
     from hetslam.services.health import wait_for_service
 
     if rate not in RATES:
         raise DatasetError(f"rate {rate!r} is not one of {', '.join(RATES)}")
     keys.check_segment("run", run)
-    frames, _ = source_frames(source)
+    frames, _ = source_frames(source, topic=topic)
     wait_for_service(session, "tracker", wait_tracker_s)  # its frames subscriber is declared by then
     summary = FeedSummary(run, rate)
     outcomes = _Outcomes(session, run, summary)

@@ -15,7 +15,8 @@ from hetslam.tracking.extraction import ORB_BACKENDS
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run monocular SLAM on a dataset (TUM, KITTI, EuRoC, image folder, video)")
-    p.add_argument("dataset", help="dataset folder or video file")
+    p.add_argument("dataset", help="dataset folder, video file, or ROS bag (.bag, .mcap, .db3, rosbag2 folder; "
+                                   "with --topic)")
     p.add_argument("--settings", help="ORB-SLAM2 settings YAML, or a shipped name (KITTI04-12, TUM1, ...); "
                                       "default: the dataset's own settings.yaml")
     p.add_argument("--out", default="out/run", help="output folder (default: out/run)")
@@ -46,6 +47,14 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--load-map", metavar="FILE", help="start from a map saved with --save-map")
     p.add_argument("--localize-only", action="store_true",
                    help="track against the loaded map without mapping: no new keyframes or points (needs --load-map)")
+    # ROS (the ros extra; docs/ros.md)
+    p.add_argument("--topic", help="a ROS bag's image topic (sensor_msgs/Image mono8 | rgb8 | bgr8, or CompressedImage)")
+    p.add_argument("--camera-info", metavar="TOPIC",
+                   help="a ROS bag's sensor_msgs/CameraInfo topic for the camera fields the settings file lacks "
+                        "(default: the image topic's sibling camera_info, or the bag's only one)")
+    p.add_argument("--rosbag2", metavar="DIR",
+                   help="also write the run as a rosbag2 (MCAP) into the new folder DIR: /tf, PoseStamped, Path, "
+                        "PointCloud2 map (needs the ros extra)")
     p.set_defaults(func=cmd_run)
 
     d = sub.add_parser("demo", help="render a simulator sequence, run SLAM on it, evaluate, print where outputs are")
@@ -74,13 +83,15 @@ SERVICE_REFUSED = {
     "load_map": ("--load-map", "the services start every run from an empty map"),
     "localize_only": ("--localize-only", "it needs --load-map"),
     "stop_on_bad_frame": ("--stop-on-bad-frame", "the feed skips an unreadable frame and counts it"),
+    "rosbag2": ("--rosbag2", "fetch GET /runs/{run}/trajectory?format=rosbag2 from the REST API instead"),
+    "camera_info": ("--camera-info", "the services take the camera from their settings file"),
 }
 
 
 def services_argv(args) -> list[str]:
     """`hetslam run --services ...` as `hetslam run-services ...` argv; HetslamError names every flag
     that cannot be honoured there."""
-    refused = [f"{flag} ({why})" for dest, (flag, why) in SERVICE_REFUSED.items() if getattr(args, dest)]
+    refused = [f"{flag} ({why})" for dest, (flag, why) in SERVICE_REFUSED.items() if getattr(args, dest, None)]
     if getattr(args, "speed", 1.0) != 1.0:
         refused.append("--speed (the feed plays a dataset at its own timestamps)")
     if args.mode == "sync":
@@ -94,6 +105,7 @@ def services_argv(args) -> list[str]:
     argv = ["run-services", args.dataset, "--invoked-as", "hetslam run --services", "--settings",
             str(settings.resolve()), "--out", args.out, "--accel", args.accel]
     argv += ["--max-frames", str(args.max_frames)] if args.max_frames else []
+    argv += ["--topic", args.topic] if getattr(args, "topic", None) else []
     # offline: the tracker waits for the mapper; live: also the feed at the dataset's timestamps
     argv += ["--realtime"] if args.mode in ("realtime", "live") else []
     argv += ["--rate", "realtime"] if args.mode == "live" else []
@@ -116,7 +128,8 @@ def cmd_run(args) -> int:
                     max_frames=args.max_frames, stop_on_bad_frame=args.stop_on_bad_frame,
                     progress=not args.no_progress, loop_closing=not args.no_loop_closing,
                     relocalization=not args.no_relocalization, vocabulary=args.vocabulary, save_map=args.save_map,
-                    load_map=args.load_map, localize_only=args.localize_only, accel=args.accel)
+                    load_map=args.load_map, localize_only=args.localize_only, accel=args.accel,
+                    topic=args.topic, camera_info_topic=args.camera_info, rosbag2=args.rosbag2)
     _print_summary(s)
     if args.eval:
         if s.groundtruth is None:

@@ -10,7 +10,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from hetslam.errors import FrameError, HetslamError, SettingsError
-from hetslam.io import find_settings, load_settings, open_dataset
+from hetslam.io import Settings, find_settings, load_settings, open_dataset
+from hetslam.io.settings import MissingSettingError
 from hetslam.system.components import DEFAULTS, SlamOptions
 from hetslam.system.live import DroppedFrame, LiveCamera
 from hetslam.system.outputs import write_outputs
@@ -44,6 +45,18 @@ def resolve_settings(dataset_root: Path, settings: str | None) -> Path:
                         "such as KITTI04-12")
 
 
+def load_dataset_settings(settings_path: Path, ds) -> Settings:
+    """The settings file, with the fields it lacks from a ROS bag's CameraInfo (when the dataset has one)."""
+    camera = getattr(ds, "camera_settings", None)
+    try:
+        return load_settings(settings_path, camera_fallback=camera,
+                             fallback_source=f"{ds.root}: {getattr(ds, 'camera_info_topic', '')}")
+    except MissingSettingError as exc:
+        if hasattr(ds, "missing_camera_error") and camera is None and exc.key.startswith("Camera."):
+            raise ds.missing_camera_error(settings_path, exc.key) from None
+        raise
+
+
 def _frames_or_errors(ds, n: int):
     """The first n frames of ds, an unreadable one as its FrameError (the run decides: skip or stop)."""
     it = iter(ds)
@@ -61,18 +74,25 @@ def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = Non
                 run_job=None, loop_closing: bool = DEFAULTS.loop_closing, relocalization: bool = DEFAULTS.relocalization,
                 vocabulary=None, save_map: str | Path | None = None, load_map: str | Path | None = None,
                 localize_only: bool = False, accel: str = DEFAULTS.accel, speed: float = 1.0,
+                topic: str | None = None, camera_info_topic: str | None = None, rosbag2: str | Path | None = None,
                 **tracker_overrides) -> RunSummary:
     """mode live: frames released at their timestamps, played `speed` times faster (system/live.py);
     vocabulary: a .hsv file (default: the shipped one); save_map: write the final map there;
     load_map: start from a saved map; localize_only: track against it without mapping (needs load_map).
+    topic / camera_info_topic: a ROS bag's image and CameraInfo topics (hetslam.ros.bag_dataset);
+    rosbag2: also write the run as a rosbag2 (MCAP) folder there (hetslam.ros.bag_output).
     The defaults are the services' too (system/components.py)."""
     if not speed > 0:
         raise HetslamError(f"speed must be > 0, got {speed!r}")
     if localize_only and load_map is None:
         raise HetslamError("--localize-only tracks against a saved map: pass --load-map FILE")
-    ds = open_dataset(dataset)
+    if rosbag2 is not None:
+        from hetslam.ros.bag_output import check_bag_target
+
+        check_bag_target(rosbag2)  # before the run, not after it
+    ds = open_dataset(dataset, topic=topic, camera_info_topic=camera_info_topic)
     settings_path = resolve_settings(Path(dataset), settings)
-    cfg = load_settings(settings_path)
+    cfg = load_dataset_settings(settings_path, ds)
     width, height = ds.image_size
     cfg = cfg.with_image_size(width, height)
     options = SlamOptions(relocalization=relocalization, loop_closing=loop_closing, accel=accel,
@@ -116,6 +136,11 @@ def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = Non
         bar.close()
         system.close()
         files = write_outputs(out, system)  # whatever was computed reaches the disk, also on an error
+    if rosbag2 is not None:
+        from hetslam.ros.bag_output import write_rosbag2
+
+        stamps, poses = system.frame_poses()
+        files["rosbag2"] = write_rosbag2(rosbag2, system.run, stamps, poses, system.map_points()[1])
     if save_map is not None:
         from hetslam.map.persistence import save_map as write_map
 

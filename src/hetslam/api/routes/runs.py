@@ -32,12 +32,15 @@ def _check_window(t0: float | None, t1: float | None) -> None:
     "/{run}/trajectory",
     summary="camera poses T_wc of a run",
     response_model=TrajectoryJson,
-    responses={200: {"content": {"text/plain": {}}, "description": "tum | kitti | euroc text, or JSON"}},
+    responses={200: {"content": {"text/plain": {}, "application/x-mcap": {}},
+                      "description": "tum | kitti | euroc text, JSON, or a rosbag2 MCAP file (docs/ros.md)"}},
 )
 def trajectory(
     store: StoreDep,
     run: RunName,
-    format: Annotated[Literal["tum", "kitti", "euroc", "json"], Query(description="tum | kitti | euroc | json")] = "tum",
+    format: Annotated[Literal["tum", "kitti", "euroc", "json", "rosbag2"],
+                      Query(description="tum | kitti | euroc | json | rosbag2 (an MCAP file: /tf, PoseStamped, Path, "
+                                        "the map as PointCloud2; needs the ros extra)")] = "tum",
     keyframes: Annotated[bool, Query(description="keyframe poses (after BA) instead of every frame's")] = False,
     t0: Annotated[float | None, Query(description="first timestamp (s), inclusive", allow_inf_nan=False)] = None,
     t1: Annotated[float | None, Query(description="last timestamp (s), inclusive", allow_inf_nan=False)] = None,
@@ -64,7 +67,21 @@ def trajectory(
         ]  # fmt: skip
     if format == "json":
         return TrajectoryJson(run=run, keyframes=keyframes, count=len(items), poses=items)
+    if format == "rosbag2":
+        return _rosbag2_response(store, run, stamps, poses)
     return PlainTextResponse(trajectory_text(format, stamps, poses))
+
+
+def _rosbag2_response(store: SqliteStore, run: str, stamps, poses) -> Response:
+    from hetslam.ros.extra import ros_extra_missing, INSTALL
+
+    if ros_extra_missing():
+        raise HTTPException(status_code=501, detail=f"format=rosbag2 needs the ros extra on the API's host: {INSTALL}")
+    from hetslam.ros.bag_output import rosbag2_mcap_bytes
+
+    _, xyz = store.map_points(run)
+    return Response(rosbag2_mcap_bytes(run, stamps, poses, xyz), media_type="application/x-mcap",
+                    headers={"Content-Disposition": f'attachment; filename="{run}.mcap"'})
 
 
 @router.get("/{run}/keyframes", response_model=KeyframesJson, summary="keyframes with their latest poses")

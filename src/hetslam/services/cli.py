@@ -19,7 +19,8 @@ from hetslam.transport.session import DEFAULT_ROUTER
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     f = sub.add_parser("feed", help="publish a dataset, video or camera as the frames of a run (to a running topology)")
-    f.add_argument("source", help="dataset folder, video file, or camera index (N or camera:N)")
+    f.add_argument("source", nargs="?", help="dataset folder, video file, ROS bag (with --topic), or camera index "
+                                             "(N or camera:N); none with --ros2-in")
     f.add_argument("--run", help="run name (default: the source's name)")
     f.add_argument("--rate", choices=RATES,
                    help="realtime (the default for a camera): the source's frame rate, stale frames dropped "
@@ -30,6 +31,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--encoding", choices=["png", "raw"], default="png")
     f.add_argument("--frame-timeout-s", type=float, default=300.0)
     f.add_argument("--topic", help="a ROS bag's image topic (the ros extra; the tracker's settings give the camera)")
+    f.add_argument("--ros2-in", metavar="TOPIC",
+                   help="take the frames from a ROS 2 camera topic (sensor_msgs/Image) through zenoh-bridge-ros2dds "
+                        "(Zenoh key = TOPIC without its '/'); ends when no image came for --ros2-idle-s (docs/ros.md)")
+    f.add_argument("--ros2-compressed", action="store_true", help="--ros2-in carries sensor_msgs/CompressedImage")
+    f.add_argument("--ros2-idle-s", type=float, default=10.0, help="--ros2-in: end after this long without an image")
     f.set_defaults(func=cmd_feed)
 
     u = sub.add_parser("up", help="start router, workers, mapper, tracker and REST API on loopback; Ctrl-C stops all")
@@ -71,6 +77,9 @@ def _topology_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--accel", choices=ORB_BACKENDS, default="auto",
                    help="where the tracker service extracts ORB (default auto: the fastest backend it finds)")
     p.add_argument("--vocabulary", help="ORB vocabulary file (.hsv) of the tracker and mapper (default: the shipped one)")
+    p.add_argument("--ros2", action="store_true", help="tracker and mapper also publish ROS 2 messages for "
+                                                       "zenoh-bridge-ros2dds: /hetslam/<run>/pose|path|tf|map_points "
+                                                       "(docs/ros.md; needs the ros extra)")
 
 
 def _topology(args):
@@ -84,6 +93,9 @@ def _topology(args):
     if args.vocabulary:
         tracker_args += ("--vocabulary", args.vocabulary)
         mapper_args += ("--vocabulary", args.vocabulary)
+    if getattr(args, "ros2", False):
+        tracker_args += ("--ros2",)
+        mapper_args += ("--ros2",)
     return Topology(workdir, workers=args.workers, router_port=args.router_port, api_port=args.api_port,
                     settings=args.settings, worker_backends=args.backends, tracker_args=tracker_args,
                     mapper_args=mapper_args)
@@ -99,12 +111,18 @@ def cmd_feed(args) -> int:
     from hetslam.services.feed import default_run_name, feed, summary_lines
     from hetslam.transport.session import open_session
 
+    if (args.source is None) == (args.ros2_in is None):
+        raise HetslamError("hetslam feed: give a SOURCE or --ros2-in TOPIC (one of them)")
+    ros2_in = None
+    if args.ros2_in:
+        ros2_in = dict(topic=args.ros2_in, compressed=args.ros2_compressed, idle_s=args.ros2_idle_s)
+    source = args.source or f"ros2:{args.ros2_in}"
     session = open_session("client", [args.connect])
     try:
-        s = feed(session, args.source, args.run or default_run_name(args.source),
-                 rate=args.rate or default_rate(args.source), max_frames=args.max_frames,
+        s = feed(session, source, args.run or default_run_name(source),
+                 rate=args.rate or ("realtime" if ros2_in else default_rate(source)), max_frames=args.max_frames,
                  encoding=args.encoding, frame_timeout_s=args.frame_timeout_s, progress=_progress,
-                 topic=args.topic)  # fmt: skip
+                 topic=args.topic, ros2_in=ros2_in)  # fmt: skip
     finally:
         session.close()
     for line in summary_lines(s):

@@ -126,19 +126,26 @@ class _Outcomes:
 
 def feed(session, source: str, run: str, rate: str = "max", max_frames: int | None = None, encoding: str = "png",
          frame_timeout_s: float = 300.0, wait_tracker_s: float = 30.0, progress=None,
-         topic: str | None = None) -> FeedSummary:
+         topic: str | None = None, ros2_in: dict | None = None) -> FeedSummary:
     """Publish `source` as run `run`; -> FeedSummary with every frame's outcome.
 
     max: waits up to frame_timeout_s for each frame's pose (ServiceUnavailableError past it).
     realtime / native: paces by the source's timestamps and, at the end, waits for the last frame's pose.
     progress: optional callable(summary, index, state) called after each frame.
-    topic: a ROS bag's image topic (the tracker takes the camera from its own settings)."""
+    topic: a ROS bag's image topic (the tracker takes the camera from its own settings).
+    ros2_in: frames from a ROS 2 camera through zenoh-bridge-ros2dds instead of `source`: the
+    keyword arguments of hetslam.services.ros2_topics.Ros2ImageSource (topic, compressed, idle_s, ...)."""
     from hetslam.services.health import wait_for_service
 
     if rate not in RATES:
         raise DatasetError(f"rate {rate!r} is not one of {', '.join(RATES)}")
     keys.check_segment("run", run)
-    frames, _ = source_frames(source, topic=topic)
+    if ros2_in is not None:
+        from hetslam.services.ros2_topics import Ros2ImageSource
+
+        frames = Ros2ImageSource(session, **ros2_in).frames()
+    else:
+        frames, _ = source_frames(source, topic=topic)
     wait_for_service(session, "tracker", wait_tracker_s)  # its frames subscriber is declared by then
     summary = FeedSummary(run, rate)
     outcomes = _Outcomes(session, run, summary)

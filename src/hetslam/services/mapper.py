@@ -76,6 +76,9 @@ class MapperServiceConfig(BaseModel):
     local_ba: bool = Field(DEFAULTS.local_ba, description="local bundle adjustment after each keyframe")
     loop_closing: bool = Field(DEFAULTS.loop_closing, description="detect and close loops after each keyframe (as `hetslam run`)")
     vocabulary: str = Field("", description="ORB vocabulary (.hsv) for loop detection; empty: the shipped one")
+    ros2: bool = Field(False, description="also publish each run's map points as a ROS 2 PointCloud2 (CDR) on the key "
+                                          "zenoh-bridge-ros2dds maps to /hetslam/<run>/map_points (docs/ros.md; "
+                                          "needs the ros extra)")
     log_level: str = "INFO"
 
 
@@ -97,6 +100,11 @@ class RunMapper:
         self.loop_unchecked = 0  # keyframes culled by local mapping before loop detection saw them
         self._publish_lock = threading.Lock()  # local mapping and loop closing both publish
         self._map_key = keys.map_updates(run)
+        self.ros2 = None
+        if service.config.ros2:
+            from hetslam.services.ros2_topics import Ros2MapPublisher
+
+            self.ros2 = Ros2MapPublisher(service.session, run)
         self._thread = threading.Thread(target=self._loop, name=f"map-{run}", daemon=True)
         self._thread.start()
 
@@ -164,6 +172,8 @@ class RunMapper:
         rel = self.mapper.map.culled_rel
         culled = {int(k): (int(rel[k][0]), np.asarray(rel[k][1])) for k in upd.removed_keyframes if k in rel}
         self.service.recorder.record("map", self.run, upd, culled=culled)
+        if self.ros2 is not None:
+            self.ros2.publish(self.mapper.map)  # emit holds the map: the cloud is this update's state
 
     def _loop(self) -> None:
         while True:
@@ -248,6 +258,10 @@ class MapperService:
         self.service_id = config.service_id or f"mapper-{socket.gethostname()}-{os.getpid()}"
         keys.check_segment("service id", self.service_id)
         self.settings = load_settings(find_settings(config.settings))  # a file path as is, or a shipped name
+        if config.ros2:
+            from hetslam.ros.extra import require_ros_extra
+
+            require_ros_extra("the mapper's ros2 setting")  # at start, not in the first run's thread
         # the same components as an in-process run (system/components.py); the vocabulary once per
         # process: every run's LoopCloser shares it (read-only)
         self.components = SlamComponents(SlamOptions(loop_closing=config.loop_closing, local_ba=config.local_ba,
@@ -334,6 +348,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-loop-closing", dest="loop_closing", action="store_const", const=False,
                    help="do not detect and close loops")
     p.add_argument("--vocabulary", help="ORB vocabulary file (.hsv) for loop detection (default: the shipped one)")
+    p.add_argument("--ros2", dest="ros2", action="store_const", const=True,
+                   help="also publish map points as a ROS 2 PointCloud2 for zenoh-bridge-ros2dds (docs/ros.md)")
     p.add_argument("--log-level")
     return p
 

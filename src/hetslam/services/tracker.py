@@ -79,6 +79,9 @@ class TrackerServiceConfig(BaseModel):
         DEFAULTS.accel, description="where ORB extraction runs: in this process (auto | numpy | opencl | cuda) or on "
                                     "the accelerator workers (pool: one job per frame, the pool's retry and fallback)")
     vocabulary: str = Field("", description="ORB vocabulary (.hsv) for relocalization; empty: the shipped one")
+    ros2: bool = Field(False, description="also publish each run's pose, path and tf as ROS 2 messages (CDR) on the "
+                                          "keys zenoh-bridge-ros2dds maps to /hetslam/<run>/... (docs/ros.md; "
+                                          "needs the ros extra)")
     log_level: str = "INFO"
 
 
@@ -109,6 +112,11 @@ class RunTracker:
             mapper_backlog=self._mapper_backlog,
         )  # fmt: skip
         self._keys = {s: keys.run_key(run, s) for s in ("keyframes", "poses", "status")}
+        self.ros2 = None
+        if cfg.ros2:
+            from hetslam.services.ros2_topics import Ros2PosePublisher
+
+            self.ros2 = Ros2PosePublisher(service.session, run)
         self._thread = threading.Thread(target=self._loop, name=f"track-{run}", daemon=True)
         self._thread.start()
 
@@ -172,6 +180,8 @@ class RunTracker:
 
     def _publish_pose(self, rec: PoseRecord) -> None:
         self.service.put(self._keys["poses"], sm.pose_to_proto(self.run, rec))
+        if self.ros2 is not None:
+            self.ros2.publish(rec)
 
     def status(self) -> RunStatus:
         t = self.tracker
@@ -282,6 +292,10 @@ class TrackerService:
         self.service_id = config.service_id or f"tracker-{socket.gethostname()}-{os.getpid()}"
         keys.check_segment("service id", self.service_id)
         self.settings = load_settings(find_settings(config.settings))  # a file path as is, or a shipped name
+        if config.ros2:
+            from hetslam.ros.extra import require_ros_extra
+
+            require_ros_extra("the tracker's ros2 setting")  # at start, not in the first run's thread
         self.stopping = threading.Event()
         self.rejected: Counter = Counter()  # (stream, code) -> messages dropped
         self.runs: dict[str, RunTracker] = {}
@@ -401,6 +415,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vocabulary", help="ORB vocabulary file (.hsv) for relocalization (default: the shipped one)")
     p.add_argument("--accel", choices=ORB_BACKENDS + (POOL,),
                    help="where ORB extraction runs: in this process (default auto) or on the workers (pool)")
+    p.add_argument("--ros2", dest="ros2", action="store_const", const=True,
+                   help="also publish pose, path and tf as ROS 2 messages for zenoh-bridge-ros2dds (docs/ros.md)")
     p.add_argument("--log-level")
     return p
 

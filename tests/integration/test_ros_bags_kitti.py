@@ -73,6 +73,8 @@ def test_bag_runs_to_the_folders_trajectory(kitti07, folder_run, tmp_path, case)
     out = _run(bag, tmp_path / "out", "--topic", TOPIC, "--settings", settings, "--rosbag2", tmp_path / "run_bag")
 
     result = evaluate(out / "trajectory.tum", folder_run / "trajectory.tum")
+    print(f"\n{case}: ATE vs the folder's trajectory {result['ate_rmse_m']:.4f} m ({result['ate_percent']:.3f} % of "
+          f"{result['path_length_m']:.1f} m, {result['matched_poses']} poses)")
     assert result["matched_poses"] >= N - 12, result
     assert result["ate_percent"] <= 1.0, result  # the folder's trajectory as the reference
     if kind == "mono8":  # the same pixels: the same run, pose for pose

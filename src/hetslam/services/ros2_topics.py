@@ -26,7 +26,7 @@ from hetslam.ros import messages as rm
 from hetslam.ros.extra import require_ros_extra
 from hetslam.ros.names import bridge_key, run_topic
 
-# the Path grows with the run (2.5 ms of CDR per 1000 poses here): at most one per second of frame time
+# the Path grows with the run and so does its CDR: at most one per second of frame time (and per keyframe)
 PATH_PERIOD_S = 1.0
 
 

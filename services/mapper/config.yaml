@@ -9,4 +9,5 @@ settings: KITTI04-12      # ORB-SLAM2 settings (shipped name or YAML path) of ev
 local_ba: true
 loop_closing: true        # detect and close loops after each keyframe (as `hetslam run`)
 vocabulary: ""            # ORB vocabulary (.hsv) for loop detection; empty: the shipped one
+ros2: false               # also publish the map as a ROS 2 PointCloud2 for zenoh-bridge-ros2dds (docs/ros.md; ros extra)
 log_level: INFO

@@ -13,4 +13,5 @@ device_type: ""           # preferred worker device type: cpu | gpu | fpga; empt
 worker_fallback: true     # run a job in-process when no worker serves it
 relocalization: true      # a LOST run relocalizes on its map (as `hetslam run`); false: it stays LOST
 vocabulary: ""            # ORB vocabulary (.hsv) for relocalization; empty: the shipped one
+ros2: false               # also publish pose, path, tf as ROS 2 CDR for zenoh-bridge-ros2dds (docs/ros.md; ros extra)
 log_level: INFO

@@ -59,6 +59,11 @@ def test_rosbag2_download_reads_back_as_the_tum_poses(client, tmp_path, keyframe
     np.testing.assert_allclose(got["tf"][1], T, atol=2e-6)
     np.testing.assert_allclose(got["path"][0][1], T, atol=2e-6)
     np.testing.assert_allclose(got["map_points"][0], np.random.default_rng(0).normal(size=(50, 3)), atol=1e-6)
+    # as ros2 bag record writes MCAP (what Foxglove and ros2 bag play expect): CDR messages, .msg schemas
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([tmp_path / "run.mcap"]) as reader:
+        assert {(c.ext.serialization_format, c.msgdef.format.name) for c in reader.connections} == {("cdr", "MSG")}
 
 
 def test_rosbag2_without_the_extra_says_what_to_install(client, monkeypatch):

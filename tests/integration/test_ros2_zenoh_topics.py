@@ -2,7 +2,8 @@
 run here): a real topology (router, mapper, tracker, REST API as processes on loopback) with `ros2`
 on publishes CDR messages on hetslam/<run>/pose | tf | path | map_points; taken off those keys and
 decoded with rosbags' typestore (an independent CDR implementation) they equal the run's poses and
-map; and sensor_msgs/Image put on a camera topic's key becomes a run's frames (feed --ros2-in)."""
+map (the run fed from a ROS 2 bag: feed BAG --topic); and sensor_msgs/Image put on a camera
+topic's key becomes a run's frames (feed --ros2-in)."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ pytest.importorskip("rosbags", reason="rosbags (the 'ros' extra) is not installe
 
 from hetslam.io import open_dataset  # noqa: E402
 from hetslam.ros import messages as rm  # noqa: E402
+from hetslam.ros.bag_images import write_image_bag  # noqa: E402
 from hetslam.services.feed import feed  # noqa: E402
 from hetslam.services.topology import Topology  # noqa: E402
 
@@ -66,11 +68,14 @@ class _Taken:
             s.undeclare()
 
 
-def test_published_ros2_messages_decode_to_the_runs_poses_and_map(world):
+def test_published_ros2_messages_decode_to_the_runs_poses_and_map(world, tmp_path):
+    # the frames come from a ROS 2 bag (hetslam feed BAG --topic): its header stamps are the run's
+    ds = open_dataset(world["kitti"])
+    bag = write_image_bag(((ds[i].timestamp, ds[i].image) for i in range(N)), tmp_path / "bag", topic=CAMERA_TOPIC)
     keys = {s: f"hetslam/{TOKEN}/{s}" for s in ("pose", "tf", "path", "map_points")}
     taken = _Taken(world["session"], list(keys.values()))
     try:
-        summary = feed(world["session"], str(world["kitti"]), RUN, rate="max", max_frames=N)
+        summary = feed(world["session"], str(bag), RUN, rate="max", topic=CAMERA_TOPIC)
         assert summary.sent == N
         api = world["api"]
         # the mapper's last updates (and their clouds) reach the store and the subscriber
@@ -89,6 +94,7 @@ def test_published_ros2_messages_decode_to_the_runs_poses_and_map(world):
         taken.close()
 
     by_stamp = {round(p["timestamp"], 6): np.array(p["T_wc"]) for p in raw}
+    assert set(by_stamp) <= {round(t, 6) for t in ds.timestamps[:N]}
     poses = taken.decoded(keys["pose"], rm.POSE_STAMPED)
     assert len(poses) == len(raw) >= N - 10  # one per posed frame (the reference frame's comes late)
     for m in poses:

@@ -56,3 +56,20 @@ def test_run_services_takes_the_topic_and_refuses_rosbag2(kitti07):
     assert argv[argv.index("--topic") + 1] == "/cam"
     with pytest.raises(Exception, match=r"--rosbag2 \(fetch GET /runs/\{run\}/trajectory\?format=rosbag2"):
         services_argv(_run_args(str(kitti07), "--settings", "KITTI04-12", "--services", "--rosbag2", "x"))
+
+
+def test_feed_takes_a_source_or_ros2_in_and_services_need_the_camera_in_settings(tmp_path, capsys):
+    from hetslam.cli import main
+
+    pytest.importorskip("zenoh", reason="eclipse-zenoh (the 'services' extra) is not installed")
+    for argv in (["feed"], ["feed", "somewhere", "--ros2-in", "/camera/image_raw"]):
+        proc = subprocess.run([sys.executable, "-m", "hetslam.cli", *argv], capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2 and proc.stderr.strip().splitlines() == [
+            "hetslam: error: hetslam feed: give a SOURCE or --ros2-in TOPIC (one of them)"], proc.stderr
+    orb_only = tmp_path / "orb_only.yaml"
+    orb_only.write_text("%YAML:1.0\nORBextractor.nFeatures: 1000\nORBextractor.scaleFactor: 1.2\n"
+                        "ORBextractor.nLevels: 8\nORBextractor.iniThFAST: 20\nORBextractor.minThFAST: 7\n")
+    assert main(["run-services", str(tmp_path), "--topic", "/cam", "--settings", str(orb_only)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the services take the camera from --settings only" in err[0], err
+    assert f"{orb_only}: Camera.fx: missing" in err[0]

@@ -170,6 +170,8 @@ def cmd_run_services(args) -> int:
 
     if args.eval and not args.out:
         raise HetslamError(f"{args.invoked_as} --eval evaluates the fetched trajectory: pass --out DIR")
+    if args.topic and not args.connect:
+        _check_camera_in_settings(args)
     groundtruth = None
     if args.eval:
         from hetslam.io import open_dataset
@@ -208,6 +210,20 @@ def cmd_run_services(args) -> int:
         if t is not None:
             t.stop()
     return 0
+
+
+def _check_camera_in_settings(args) -> None:
+    """The services take the camera from their settings file only (frames carry no intrinsics): a
+    bag's CameraInfo cannot stand in for it there, as it does for `hetslam run BAG`."""
+    from hetslam.io import find_settings, load_settings
+    from hetslam.io.settings import MissingSettingError
+
+    try:
+        load_settings(find_settings(args.settings))
+    except MissingSettingError as exc:
+        raise HetslamError(f"{args.invoked_as} {args.dataset} --topic {args.topic}: the services take the camera from "
+                           f"--settings only ({exc}); a bag's CameraInfo does not reach them: put the camera into the "
+                           "settings file, or run without --services") from None
 
 
 def _write_outputs(api: str, run: str, summary, out: Path, groundtruth: Path | None) -> None:

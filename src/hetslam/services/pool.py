@@ -13,6 +13,11 @@ Failure: zero replies (the worker died mid-job or is not routable yet), a Zenoh 
 retryable error reply (BUSY, INTERNAL, SHUTTING_DOWN, WRONG_VERSION) -> the next worker, up to
 max_attempts; with no worker left the job runs in-process (numpy) unless fallback is off.
 A BAD_JOB reply raises AccelJobError at once: every worker validates the same way.
+Checks (docs/protocol.md, "Checked workers"): every result is checked against its job on this host
+before it is used (accel/result_checks.py: the best models re-scored, a few iterations re-fitted,
+ORB keypoints' counts and bounds); a wrong answer, a timeout, a lost job or an undecodable reply
+opens the worker's circuit breaker (services/breaker.py): it gets no job until its backoff has
+passed, then one probe; its job goes to the next worker or to the local fallback.
 
 The path of a job (docs/protocol.md, "Accelerator jobs"): the job is packed once (AccelJob v2, its
 arrays copied once into one buffer; a KITTI frame's 450 kB go through Zenoh's shared memory on one
@@ -30,11 +35,14 @@ import time
 from dataclasses import asdict, dataclass, field
 
 from hetslam.accel import AccelJobError
+from hetslam.accel.errors import AccelResultError
+from hetslam.accel.result_checks import check_result
 from hetslam.transport import accel_messages as am
 from hetslam.transport import codec, keys
 from hetslam.transport.errors import BadKeyError, WireError, WorkerPoolError
 from hetslam.transport.proto_gen import accel_pb2
 from hetslam.services.accel_worker import RETRYABLE_CODES
+from hetslam.services.breaker import CircuitBreaker
 
 log = logging.getLogger("hetslam.services.pool")
 
@@ -49,9 +57,11 @@ class WorkerLoad:
     lost: int = 0  # zero replies: died mid-job or no route
     timeouts: int = 0
     errors: int = 0  # retryable error replies and undecodable replies
+    wrong: int = 0  # results that failed the checks (accel/result_checks.py)
     in_flight: int = 0
     total_ms: float = 0.0  # round trips of ok jobs
     suspect_until: float = 0.0  # monotonic time; after a loss or timeout, others are preferred until then
+    breaker: CircuitBreaker = field(default_factory=CircuitBreaker)
 
     @property
     def mean_ms(self) -> float:
@@ -89,6 +99,9 @@ class WorkerPool:
         fallback: bool = True,
         fallback_backend: str = "numpy",
         suspect_s: float = 10.0,
+        check_results: bool = True,
+        breaker_base_s: float = 2.0,
+        breaker_max_s: float = 120.0,
     ):
         import zenoh
 
@@ -100,6 +113,8 @@ class WorkerPool:
         self.fallback = fallback
         self.fallback_backend = fallback_backend
         self.suspect_s = suspect_s
+        self.check_results = check_results
+        self._breaker = (breaker_base_s, breaker_max_s)
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
         self._workers: dict[str, _Worker] = {}
@@ -121,7 +136,11 @@ class WorkerPool:
             return
         with self._changed:
             if sample.kind == self._zenoh.SampleKind.PUT:
-                load = self._loads.setdefault(wid, WorkerLoad())
+                load = self._loads.get(wid)
+                if load is None:
+                    load = self._loads[wid] = WorkerLoad(breaker=CircuitBreaker(*self._breaker))
+                elif wid not in self._workers:
+                    load.breaker.came_back()  # a restarted worker: probe it at once
                 w = self._workers.setdefault(wid, _Worker(wid, {}, load))
                 w.devices[slug] = backend
             else:
@@ -151,11 +170,11 @@ class WorkerPool:
     # -- routing ------------------------------------------------------------------------------
     def _choose(self, exclude: set[str], device_type: str, backend: str) -> _Worker | None:
         with self._lock:
-            live = [w for wid, w in self._workers.items() if wid not in exclude]
+            now = time.monotonic()
+            # quarantined workers (breaker open, or half-open with its probe out) get nothing
+            live = [w for wid, w in self._workers.items() if wid not in exclude and w.load.breaker.allows(now)]
             if not live:
                 return None
-
-            now = time.monotonic()
 
             def rank(w: _Worker):
                 miss = (bool(device_type) and device_type not in w.device_types()) + (bool(backend) and backend not in w.backends())
@@ -164,6 +183,7 @@ class WorkerPool:
             best = min(live, key=rank)
             best.load.in_flight += 1
             best.load.sent += 1
+            best.load.breaker.begin()
             return best
 
     def run_job(self, job, backend: str | None = None, device: str | None = None):
@@ -188,7 +208,7 @@ class WorkerPool:
             if attempt:
                 with self._lock:
                     self.retries += 1
-            result = self._attempt(w, op, job_id, payload, encoding)
+            result = self._attempt(w, op, job_id, payload, encoding, job)
             if result is not None:
                 return result
         if not self.fallback:
@@ -200,11 +220,12 @@ class WorkerPool:
         log.info("%s job %s runs in-process (%s): tried workers %s", op, job_id, self.fallback_backend, sorted(tried))
         return run_job(job, backend=self.fallback_backend)
 
-    def _attempt(self, w: _Worker, op: str, job_id: str, payload: bytes, encoding: str):
-        """One try on one worker: the result, or None when the next worker should try."""
+    def _attempt(self, w: _Worker, op: str, job_id: str, payload: bytes, encoding: str, job=None):
+        """One try on one worker: the result (checked against job), or None when the next worker should try."""
         load = w.load
         t0 = time.perf_counter()
         outcome = "lost"
+        reason = ""
         try:
             replies = self._session.get(w.job_key(op), payload=payload, encoding=encoding, timeout=self.timeout_s,
                                         consolidation=self._no_consolidation)  # fmt: skip
@@ -215,8 +236,15 @@ class WorkerPool:
                         _, result = am.unpack_result(ok.payload, ok.encoding)
                     except WireError as exc:
                         log.warning("worker %s sent an undecodable result for %s: %s", w.worker_id, job_id, exc)
-                        outcome = "error"
+                        outcome = "undecodable"
                         continue
+                    if self.check_results and job is not None:
+                        try:
+                            check_result(job, result)
+                        except (AccelResultError, AccelJobError) as exc:
+                            log.warning("worker %s answered %s job %s wrong: %s", w.worker_id, op, job_id, exc)
+                            outcome, reason = "wrong", str(exc)
+                            continue
                     outcome = "ok"
                     return result
                 outcome, exc = self._on_error_reply(w, job_id, reply.err)
@@ -225,23 +253,32 @@ class WorkerPool:
             return None
         finally:
             ms = (time.perf_counter() - t0) * 1e3
+            backoff = None
             with self._lock:
                 load.in_flight -= 1
-                if outcome in ("lost", "timeout", "error"):
+                if outcome in ("lost", "timeout", "error", "undecodable", "wrong"):
                     load.suspect_until = time.monotonic() + self.suspect_s
                 if outcome == "ok":
                     load.ok += 1
                     load.total_ms += ms
+                    load.breaker.success()
                 elif outcome == "bad_job":
                     load.bad_job += 1
                 elif outcome == "timeout":
                     load.timeouts += 1
                 elif outcome == "lost":
                     load.lost += 1
+                elif outcome == "wrong":
+                    load.wrong += 1
                 else:
                     load.errors += 1
-            if outcome in ("lost", "timeout", "error"):
-                log.warning("%s job %s on worker %s: %s after %.1f ms, trying another", op, job_id, w.worker_id, outcome, ms)
+                if outcome in ("lost", "timeout", "undecodable", "wrong"):  # wrong or late: quarantined
+                    backoff = load.breaker.failure(time.monotonic(), f"{outcome}: {reason}" if reason else outcome)
+                elif outcome != "ok":
+                    load.breaker.neutral()
+            if outcome in ("lost", "timeout", "error", "undecodable", "wrong"):
+                log.warning("%s job %s on worker %s: %s after %.1f ms, trying another%s", op, job_id, w.worker_id, outcome,
+                            ms, "" if backoff is None else f"; quarantined for {backoff:.0f} s")  # fmt: skip
 
     @staticmethod
     def _on_error_reply(w: _Worker, job_id: str, err) -> tuple[str, Exception | None]:
@@ -268,6 +305,7 @@ class WorkerPool:
             def view(wid: str, load: WorkerLoad) -> dict:
                 d = asdict(load)
                 d["suspect"] = d.pop("suspect_until") > now
+                d["breaker"] = load.breaker.view(now)
                 return dict(d, mean_ms=load.mean_ms, live=wid in self._workers)
 
             return {

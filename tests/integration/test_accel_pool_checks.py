@@ -173,3 +173,59 @@ def test_breaker_states(events, state):
         assert b.allows(100.0)
         b.begin()
         assert not b.allows(100.0), "one probe at a time"
+
+
+def test_under_the_services_fake_workers_are_listed_quarantined_and_the_run_initializes(tmp_path, kitti07):
+    """The issue's setting: a topology with one real worker (`hetslam up --workers 1`), the fakes
+    beside it, a KITTI run fed at rate max. /workers lists all five (the fakes from the tracker's
+    pool view, they answer no capabilities query), the fakes that got a job are quarantined and
+    counted in /metrics, and the run initializes at the frame and with the poses of a run made
+    before the fakes came."""
+    httpx = pytest.importorskip("httpx", reason="httpx is not installed")
+    from hetslam.services.feed import feed
+    from hetslam.services.topology import Topology
+
+    n = 15
+    topo = Topology(tmp_path / "topo", workers=1, router_port=0, api_port=0, tracker_args=("--pool-timeout-s", str(TIMEOUT_S)))
+    fakes = {}
+    try:
+        topo.start()
+        session = topo.session()
+        api = httpx.Client(base_url=topo.api_url, timeout=30)
+        try:
+            before = feed(session, str(kitti07), "alone", rate="max", max_frames=n)
+            fakes = _start_fakes(tmp_path, topo.endpoint)
+            deadline = time.monotonic() + 30
+            while len(api.get("/workers").json()) < 5 and time.monotonic() < deadline:
+                time.sleep(0.3)
+            time.sleep(0.5)
+            after = feed(session, str(kitti07), "with-fakes", rate="max", max_frames=n)
+            workers = {w["worker_id"]: w for w in api.get("/workers").json()}
+            metrics = api.get("/metrics").text
+            raw = {r: api.get(f"/runs/{r}/trajectory", params={"format": "json", "all_frames": True, "raw": True}).json()["poses"]
+                   for r in ("alone", "with-fakes")}  # fmt: skip
+        finally:
+            api.close()
+            session.close()
+    finally:
+        for p in fakes.values():
+            p.stop()
+        topo.stop()
+    assert set(workers) == {"w0", *FAKES}, workers
+    tried = [w for w in FAKES if workers[w]["pool"]["tracker"]["sent"] > 0]
+    assert tried, workers
+    for wid in tried:
+        w = workers[wid]
+        assert w["quarantined"] and w["status"] == "no capabilities answer", w
+        view = w["pool"]["tracker"]
+        assert view["ok"] == 0 and view["wrong"] + view["timeouts"] >= 1 and view["quarantines"] >= 1, view
+        assert f'hetslam_worker_quarantined{{worker="{wid}"}} 1' in metrics
+    assert not workers["w0"]["quarantined"] and workers["w0"]["pool"]["tracker"]["ok"] >= 1
+    assert "hetslam_workers 5" in metrics and "hetslam_worker_wrong_results_total" in metrics
+    assert before.states == after.states, (before.states, after.states)
+    first_ok = [min(i for i, s in r.outcomes.items() if s == "OK") for r in (before, after)]
+    assert first_ok[0] == first_ok[1]
+    init = {r: [p for p in raw[r] if p["frame_index"] <= first_ok[0]] for r in raw}
+    assert [p["state"] for p in init["alone"]] == [p["state"] for p in init["with-fakes"]]
+    for a, b in zip(init["alone"], init["with-fakes"]):
+        assert (a["T_wc"] is None and b["T_wc"] is None) or np.allclose(a["T_wc"], b["T_wc"], atol=1e-9), (a, b)

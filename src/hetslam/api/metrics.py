@@ -72,4 +72,15 @@ def render_metrics(app, store) -> str:
             ("hetslam_worker_in_flight", "in_flight", "gauge", "jobs running or waiting on the worker"),
         ):
             _family(out, name, kind, help_, [({"worker": w["worker_id"]}, w[key]) for w in workers])
+        # the trackers' pools' view (summed over trackers): checked answers and the circuit breaker
+        _family(out, "hetslam_worker_quarantined", "gauge", "1 while some pool's circuit breaker for the worker is not closed",
+                [({"worker": w["worker_id"]}, int(w.get("quarantined", False))) for w in workers])
+        for name, key, help_ in (
+            ("hetslam_worker_wrong_results_total", "wrong", "answers that failed the pool's checks"),
+            ("hetslam_worker_timeouts_total", "timeouts", "jobs a pool gave up waiting for"),
+            ("hetslam_worker_lost_jobs_total", "lost", "jobs that ended with no reply"),
+            ("hetslam_worker_quarantines_total", "quarantines", "times a pool's circuit breaker opened"),
+        ):
+            _family(out, name, "counter", help_,
+                    [({"worker": w["worker_id"]}, sum(v.get(key, 0) for v in w.get("pool", {}).values())) for w in workers])
     return "\n".join(out) + "\n"

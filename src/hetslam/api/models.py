@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 
 
 class RunItem(BaseModel):
@@ -89,6 +89,23 @@ class DeviceItem(BaseModel):
     kernel_variant: str
 
 
+class PoolView(BaseModel):
+    """One tracker's worker pool's view of a worker (docs/protocol.md, "Checked workers")."""
+
+    live: bool
+    breaker: str  # closed | open | half_open
+    quarantines: int
+    open_s_left: float
+    last_reason: str
+    sent: int
+    ok: int
+    wrong: int  # answers that failed the checks
+    timeouts: int
+    lost: int
+    errors: int
+    bad_job: int
+
+
 class WorkerItem(BaseModel):
     worker_id: str
     host: str
@@ -107,6 +124,8 @@ class WorkerItem(BaseModel):
     served_by_op: dict[str, int]
     failed_by_code: dict[str, int]
     schemas: dict[str, str]
+    quarantined: bool = Field(False, description="some tracker's pool holds this worker's circuit breaker open or half-open")
+    pool: dict[str, PoolView] = Field(default_factory=dict, description="per tracker id: that pool's view of the worker")
 
 
 class HealthJson(BaseModel):

@@ -122,6 +122,11 @@ class LocalMapper:
             self.map.add_keyframe(keyframe_from_state(ks))
             self.map.parent[ks.id] = ks.parent
         self.first_kf = msg.keyframes[0].id
+        # A map resent by the tracker (this mapper restarted) holds points an earlier mapper made:
+        # new ids continue past them. Without this a restarted mapper's new points took ids of
+        # existing ones, and a keyframe's observations then named points that were gone (KeyError
+        # 1099511627777 = MAPPER << 40 | 1 in the next local BA, every keyframe from then on).
+        self.point_ids.skip_past(self.map.points)
         self.map._reset_changes()
 
     def step(self) -> bool:

@@ -133,3 +133,5 @@ class HealthJson(BaseModel):
     store: str
     runs: int
     zenoh: str
+    restarts: dict[str, int] | None = Field(None, description="restarts per service under a supervisor (`hetslam up`); "
+                                                          "null when none answers")

@@ -68,3 +68,12 @@ class ZenohWorkers:
                 self._value = merge_workers(caps, pool_views(query_health(self.session, "tracker", self.timeout_s)))
                 self._at = time.monotonic()
             return list(self._value)
+
+    def restarts(self) -> dict[str, int] | None:
+        """Restarts per service from a supervisor (`hetslam up`), None when none answers."""
+        from hetslam.services.health import query_health
+
+        found = query_health(self.session, "supervisor", self.timeout_s)
+        if not found:
+            return None
+        return {name: int(s.get("restarts", 0)) for name, s in (found[0].get("services") or {}).items()}

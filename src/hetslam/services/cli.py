@@ -33,6 +33,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
     u = sub.add_parser("up", help="start router, workers, mapper, tracker and REST API on loopback; Ctrl-C stops all")
     _topology_args(u)
+    u.add_argument("--no-restart", action="store_true",
+                   help="stop every process when one dies (default: restart it after a backoff, docs/deploy.md)")
     u.set_defaults(func=cmd_up)
 
     r = sub.add_parser("run-services", help="drive a dataset through a running (or freshly started) service topology "
@@ -109,11 +111,14 @@ def cmd_feed(args) -> int:
     return 0
 
 
-def _wait_for_stop(topology) -> None:
+def _wait_for_stop(topology, supervised: bool = False) -> None:
+    """Until SIGTERM / Ctrl-C; unsupervised, also until a child dies (supervised: it is restarted)."""
     from hetslam.services.process import StopSignal
 
     stop = StopSignal()
     while not stop.wait(1.0):
+        if supervised:
+            continue
         dead = [n for n, s in topology.services.items() if not s.alive()]
         if dead:
             print(f"hetslam up: {dead[0]} exited (see {topology.services[dead[0]].log_path}); stopping", file=sys.stderr)
@@ -134,8 +139,12 @@ def cmd_up(args) -> int:
     t.start()
     try:
         _print_topology(t)
-        print("Ctrl-C or SIGTERM stops every process", flush=True)
-        _wait_for_stop(t)
+        supervised = not args.no_restart
+        if supervised:
+            t.start_supervisor()
+        print("Ctrl-C or SIGTERM stops every process" + ("; a process that dies is restarted" if supervised else ""),
+              flush=True)  # fmt: skip
+        _wait_for_stop(t, supervised)
     finally:
         codes = t.stop()
     print("stopped: " + ", ".join(f"{n} {c}" for n, c in codes.items()))

@@ -8,6 +8,12 @@ Rates:
 - "realtime" (the default for a camera; "native" is its earlier name): at the source's own frame rate
   (timestamps), never waiting; frames the tracker could not take in time are replaced by fresher ones
   (state DROPPED, counted in the status).
+
+A tracker that restarts (supervised by `hetslam up`) loses the frame it was tracking: at rate max,
+while a frame's pose is late the feeder asks the tracker's health every RESEND_CHECK_S, and when a
+tracker process with a new start time answers, sends that frame again (counted in `resent`), so
+every frame gets an outcome (docs/deploy.md, "Supervision"). At the realtime rate frames sent while
+no tracker ran have no outcome; the summary says how many.
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ class FeedSummary:
     outcomes: dict[int, str] = field(default_factory=dict)  # frame index -> state of its latest Pose
     reasons: dict[int, str] = field(default_factory=dict)
     wall_s: float = 0.0
+    resent: int = 0  # frames sent again to a restarted tracker
 
     @property
     def states(self) -> Counter:
@@ -124,6 +131,17 @@ class _Outcomes:
         self._sub.undeclare()
 
 
+RESEND_CHECK_S = 3.0
+
+
+def _tracker_started(session) -> tuple | None:
+    """The start times of the tracker processes that answer now (None: none answers)."""
+    from hetslam.services.health import query_health
+
+    found = query_health(session, "tracker", timeout_s=1.0)
+    return tuple(sorted(float(h.get("started_at", 0.0)) for h in found)) if found else None
+
+
 def feed(session, source: str, run: str, rate: str = "max", max_frames: int | None = None, encoding: str = "png",
          frame_timeout_s: float = 300.0, wait_tracker_s: float = 30.0, progress=None) -> FeedSummary:
     """Publish `source` as run `run`; -> FeedSummary with every frame's outcome.
@@ -138,6 +156,7 @@ def feed(session, source: str, run: str, rate: str = "max", max_frames: int | No
     keys.check_segment("run", run)
     frames, _ = source_frames(source)
     wait_for_service(session, "tracker", wait_tracker_s)  # its frames subscriber is declared by then
+    trackers = _tracker_started(session)
     summary = FeedSummary(run, rate)
     outcomes = _Outcomes(session, run, summary)
     import zenoh
@@ -165,7 +184,10 @@ def feed(session, source: str, run: str, rate: str = "max", max_frames: int | No
             publisher.put(payload, encoding=enc)
             summary.sent += 1
             last_index = index
-            if rate == "max" and not outcomes.wait_for(index, frame_timeout_s):
+            if rate == "max":
+                trackers, arrived = _wait_or_resend(session, outcomes, publisher, index, payload, enc, trackers,
+                                                    frame_timeout_s, summary)  # fmt: skip
+            if rate == "max" and not arrived:
                 raise ServiceUnavailableError(f"run {run}: no pose for frame {index} within {frame_timeout_s:.0f} s "
                                               "(is the tracker running?)")  # fmt: skip
             if progress is not None:
@@ -180,12 +202,31 @@ def feed(session, source: str, run: str, rate: str = "max", max_frames: int | No
     return summary
 
 
+def _wait_or_resend(session, outcomes, publisher, index, payload, enc, trackers, timeout_s, summary):
+    """Wait for frame `index`'s pose; while it is late, resend the frame once to each tracker
+    process that started since (a restart lost it). -> (tracker start times seen, arrived)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        left = deadline - time.monotonic()
+        if outcomes.wait_for(index, min(RESEND_CHECK_S, max(left, 0.0))):
+            return trackers, True
+        if left <= 0:
+            return trackers, False
+        now = _tracker_started(session)
+        if now is not None and now != trackers:
+            if trackers is not None:  # a tracker process that was not there when the frame went out
+                publisher.put(payload, encoding=enc)
+                summary.resent += 1
+            trackers = now
+
+
 def summary_lines(s: FeedSummary) -> list[str]:
     states = ", ".join(f"{k} {v}" for k, v in sorted(s.states.items()))
     missing = s.sent - len(s.outcomes)
     return [f"run {s.run}: {s.sent} frames sent at rate {s.rate} in {s.wall_s:.1f} s ({s.fps:.2f} frames/s); "
             f"outcomes: {states or 'none'}" + (f"; {missing} without an outcome" if missing > 0 else "")
-            + (f"; {s.bad_frames} unreadable frames skipped" if s.bad_frames else "")]  # fmt: skip
+            + (f"; {s.bad_frames} unreadable frames skipped" if s.bad_frames else "")
+            + (f"; {s.resent} frames sent again to a restarted tracker" if s.resent else "")]  # fmt: skip
 
 
 def default_run_name(source: str) -> str:

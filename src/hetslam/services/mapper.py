@@ -16,6 +16,11 @@ Wiring (docs/architecture.md "services"), the mapper half of hetslam.system.slam
 - a RunRecorder on poses and status writes the tracker's per-frame records;
 - a NewKeyframe for a run whose map this process does not hold (it restarted) is answered with a
   MapUpdate carrying map_missing, and the tracker sends its map again as an InitialMap;
+- at start, the runs of the store updated in the last RECOVER_WINDOW_S get one such map_missing
+  update at once (seq 0, not recorded): a tracker that holds the run sends its map, forgets the
+  keyframes it was waiting on (the dead mapper's queue is gone) and publishes its recent poses
+  again (the dead mapper's recorder may not have committed them); the store has no descriptors or
+  observations, so the map itself comes from the tracker's replica (docs/deploy.md, "Supervision");
 - loop closing (on by default, as `hetslam run`): each run's LocalMapper hands every keyframe it
   processed to the run's loop-closing thread (hetslam.system.loop_thread, ORB-SLAM2 LoopClosing, as
   in the in-process concurrent modes) and goes on; a correction pauses the run's local mapping
@@ -54,6 +59,7 @@ from hetslam.transport.proto_gen import slam_pb2
 from hetslam.transport.session import DEFAULT_ROUTER
 
 ENV_PREFIX = "HETSLAM_MAPPER_"
+RECOVER_WINDOW_S = 3600.0  # runs of the store updated this recently are asked for at start
 _STOP = object()
 
 
@@ -265,8 +271,23 @@ class MapperService:
     def start(self) -> None:
         self._sub = self.session.declare_subscriber(keys.all_runs("keyframes"), self._on_keyframes)
         self._health = HealthQueryable(self.session, "mapper", self.service_id, self.describe)
+        self._ask_for_recent_maps()
         log_event(self.log, "ready", service_id=self.service_id, db=self.config.db, settings=str(self.settings.path),
                   loop_closing=self.config.loop_closing, vocabulary=self.config.vocabulary or "shipped")  # fmt: skip
+
+    def _ask_for_recent_maps(self) -> None:
+        """A restarted mapper recovers its runs: the store names them, their trackers hold the maps."""
+        import time
+
+        now = time.time()
+        runs = [r.run for r in self.store.list_runs() if now - r.updated_at <= RECOVER_WINDOW_S]
+        for run in runs:
+            wire = sm.map_message_to_proto(MapUpdate(run, 0))
+            wire.map_missing = True
+            self.put(keys.map_updates(run), wire)
+        if runs:
+            log_event(self.log, "asked trackers for the maps of the store's recent runs", runs=len(runs),
+                      window_s=RECOVER_WINDOW_S)  # fmt: skip
 
     def put(self, key: str, msg) -> None:
         """Publish with congestion control BLOCK: Zenoh's default (DROP) loses messages when a queue

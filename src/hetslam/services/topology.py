@@ -4,6 +4,12 @@ N accelerator workers, the mapper (with the store), the tracker and the REST API
 Each is a child process of its own (`python -m <module>`), with OPENBLAS_NUM_THREADS=1 (the services
 share few cores; BLAS threads would fight them), JSON logs to <workdir>/logs/<name>.log, stopped by
 its PID: SIGTERM in reverse start order, SIGKILL for one that has not exited after a grace time.
+
+Supervision (`hetslam up`, start_supervisor()): a child that dies is started again with the same
+arguments after a backoff (1, 2, 4, ... up to 30 s; back to 1 s once it had run for a minute),
+instead of stopping everything; each restart is a status line and counted, per service, in the
+supervisor's health (hetslam/health/supervisor/up, and so the REST API's /health). What a
+restarted service does to catch up is its own (docs/deploy.md, "Supervision").
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +55,7 @@ class Service:
     args: list[str]
     log_path: Path
     popen: subprocess.Popen = field(repr=False)
+    started: float = field(default_factory=time.monotonic)
 
     @property
     def pid(self) -> int:
@@ -104,6 +112,15 @@ class Topology:
         self.mapper_args = tuple(mapper_args)
         self.env = env or {}
         self.services: dict[str, Service] = {}
+        # supervision: restarts per service name, the time a dead one is due to start again
+        self.restarts: dict[str, int] = {}
+        self.last_exit: dict[str, int] = {}
+        self._backoff_n: dict[str, int] = {}
+        self._due: dict[str, float] = {}
+        self._stopping = threading.Event()
+        self._supervisor: threading.Thread | None = None
+        self._supervisor_session = None
+        self._supervisor_health = None
 
     # -- the processes -------------------------------------------------------------------------
     def _spawn(self, name: str, args: list[str]) -> Service:
@@ -190,15 +207,93 @@ class Topology:
             return starters[name]()
         return self._spawn(name, old.args)
 
+    # -- supervision ---------------------------------------------------------------------------
+    BACKOFF_BASE_S = 1.0
+    BACKOFF_MAX_S = 30.0
+    STABLE_S = 60.0  # a child that ran this long before it died starts again after the base backoff
+
+    def supervise(self, now: float | None = None) -> list[str]:
+        """One pass: schedule a restart for each child that died, start those that are due;
+        -> status lines (one per death, one per restart)."""
+        now = time.monotonic() if now is None else now
+        lines = []
+        for name, svc in list(self.services.items()):
+            if self._stopping.is_set() or svc.alive():
+                continue
+            if name not in self._due:
+                code = svc.popen.returncode
+                self.last_exit[name] = code
+                if now - svc.started >= self.STABLE_S:
+                    self._backoff_n[name] = 0
+                n = self._backoff_n.get(name, 0)
+                delay = min(self.BACKOFF_MAX_S, self.BACKOFF_BASE_S * 2**n)
+                self._backoff_n[name] = n + 1
+                self._due[name] = now + delay
+                lines.append(f"{name} exited with {code} (pid {svc.pid}); restart {self.restarts.get(name, 0) + 1} "
+                             f"in {delay:.0f} s; log {svc.log_path}")  # fmt: skip
+            elif now >= self._due[name]:
+                del self._due[name]
+                try:
+                    new = self._respawn(name)
+                except ServiceUnavailableError as exc:  # it died again while starting: the next pass reschedules
+                    lines.append(f"{name} did not start again: {exc}")
+                    continue
+                self.restarts[name] = self.restarts.get(name, 0) + 1
+                lines.append(f"{name} restarted (restart {self.restarts[name]}, pid {new.pid})")
+        return lines
+
+    def _respawn(self, name: str) -> Service:
+        starters = {"router": self.start_router, "mapper": self.start_mapper, "tracker": self.start_tracker,
+                    "api": self.start_api}  # fmt: skip
+        return starters[name]() if name in starters else self._spawn(name, self.services[name].args)
+
+    def supervision(self) -> dict:
+        """The supervisor's health: per service its pid, whether it runs, restarts and last exit code."""
+        return {"state": "stopping" if self._stopping.is_set() else "supervising",
+                "services": {n: {"pid": s.pid, "alive": s.alive(), "restarts": self.restarts.get(n, 0),
+                                 "last_exit": self.last_exit.get(n), "restart_due": n in self._due}
+                             for n, s in list(self.services.items())}}  # fmt: skip
+
+    def start_supervisor(self, interval_s: float = 0.5, on_line=None) -> None:
+        """Supervise in a thread of this process, every interval_s; on_line(str) gets each status
+        line (default: stderr). Its health answers at hetslam/health/supervisor/up."""
+        from hetslam.services.health import HealthQueryable
+
+        say = on_line or (lambda line: print(f"hetslam up: {line}", file=sys.stderr, flush=True))
+        self._supervisor_session = self.session()
+        self._supervisor_health = HealthQueryable(self._supervisor_session, "supervisor", "up", self.supervision)
+
+        def loop():
+            while not self._stopping.wait(interval_s):
+                for line in self.supervise():
+                    say(line)
+
+        self._supervisor = threading.Thread(target=loop, name="supervisor", daemon=True)
+        self._supervisor.start()
+
+    def _stop_supervisor(self) -> None:
+        self._stopping.set()
+        if self._supervisor is not None:
+            self._supervisor.join(60)
+            self._supervisor = None
+        if self._supervisor_health is not None:
+            self._supervisor_health.close()
+            self._supervisor_health = None
+        if self._supervisor_session is not None:
+            self._supervisor_session.close()
+            self._supervisor_session = None
+
     def stop(self, grace_s: float = 20.0) -> dict[str, int]:
         """Every process, in reverse start order; -> exit codes."""
+        self._stop_supervisor()
         codes = {}
         for name in reversed(list(self.services)):
             codes[name] = self.services[name].stop(grace_s)
         return codes
 
     def describe(self) -> list[str]:
-        return [f"  {n:10s} pid {s.pid:7d}  log {s.log_path}" for n, s in self.services.items()]
+        return [f"  {n:10s} pid {s.pid:7d}  restarts {self.restarts.get(n, 0)}  log {s.log_path}"
+                for n, s in self.services.items()]  # fmt: skip
 
     def __enter__(self) -> "Topology":
         return self.start()

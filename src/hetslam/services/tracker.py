@@ -19,7 +19,12 @@ hetslam.system.slam.SlamSystem:
   weak and fewer than 3 are pending (the in-process rule; the InterruptBA signal does not cross to the
   mapper service yet).
 - a MapUpdate with map_missing (the mapper restarted and lost its map) makes the run send its
-  whole map again as an InitialMap.
+  whole map again as an InitialMap, forget the keyframes it waited on (the dead mapper's queue is
+  gone), and publish its last REPUBLISH_POSES pose records again (same records: the store's rows
+  stay as they were; those the dead mapper had not committed arrive now).
+- a restarted tracker (this process is new) that gets frames of a run the mapper holds a map of
+  cannot resume it (its replica is gone; rebuilding it from the mapper's map is not implemented):
+  every frame of that run is recorded DROPPED with the reason, none is lost silently.
 - relocalization (on by default, as `hetslam run`): a LOST run relocalizes against its replica of
   the map (ORB-SLAM2 Tracking::Relocalization, hetslam.tracking.relocalization); the replica's
   keyframes arrive with their descriptors (the tracker's own, and every MapUpdate), so each run's
@@ -57,6 +62,7 @@ from hetslam.transport.proto_gen import frames_pb2, slam_pb2
 from hetslam.transport.session import DEFAULT_ROUTER
 
 ENV_PREFIX = "HETSLAM_TRACKER_"
+REPUBLISH_POSES = 2000  # pose records a run keeps to publish again for a restarted mapper
 
 
 class TrackerServiceConfig(BaseModel):
@@ -94,6 +100,9 @@ class RunTracker:
         self._ring: collections.deque = collections.deque()
         self._updates: list = []
         self._resend_map = False
+        self._republish = False
+        self._recent_poses: collections.deque = collections.deque(maxlen=REPUBLISH_POSES)
+        self.orphaned: str | None = None  # None: not checked yet; "": tracked here; else why frames are dropped
         self.pending_kfs: set[int] = set()  # sent to the mapper, not yet processed
         self.frames_seen = self.frames_lost = self.frames_dropped = 0
         self.last_state, self.last_reason, self.last_index, self.last_timestamp = "NOT_INITIALIZED", "", -1, 0.0
@@ -131,7 +140,8 @@ class RunTracker:
             self._updates.append(upd)
             self.pending_kfs.discard(int(upd.processed_keyframe))
             if map_missing:
-                self._resend_map = True
+                self._resend_map = self._republish = True
+                self.pending_kfs.clear()  # a restarted mapper will never answer for these
             self._cond.notify_all()
 
     # -- mapper state, as the Tracker asks for it ----------------------------------------------
@@ -171,7 +181,16 @@ class RunTracker:
         self.service.put(self._keys["keyframes"], wire)
 
     def _publish_pose(self, rec: PoseRecord) -> None:
+        with self._cond:
+            self._recent_poses.append(rec)
         self.service.put(self._keys["poses"], sm.pose_to_proto(self.run, rec))
+
+    def _republish_poses(self) -> None:
+        with self._cond:
+            recs = list(self._recent_poses)
+        for rec in recs:
+            self.service.put(self._keys["poses"], sm.pose_to_proto(self.run, rec))
+        log_event(self.log, "published recent poses again for a restarted mapper", run=self.run, poses=len(recs))
 
     def status(self) -> RunStatus:
         t = self.tracker
@@ -194,10 +213,13 @@ class RunTracker:
             frame = self._ring.popleft()
             updates, self._updates = self._updates, []
             resend, self._resend_map = self._resend_map, False
+            republish, self._republish = self._republish, False
         for upd in updates:
             self.tracker.on_map_update(upd)
         if resend:
             self._resend_whole_map()
+        if republish:
+            self._republish_poses()
         return frame
 
     def _resend_whole_map(self) -> None:
@@ -215,12 +237,44 @@ class RunTracker:
             frame = self._next_frame()
             if frame is None:
                 continue
+            if self.orphaned is None:
+                self.orphaned = self._orphan_reason()
             try:
-                self._track(frame)
+                if self.orphaned:
+                    self._drop(frame, self.orphaned)
+                else:
+                    self._track(frame)
             except Exception as exc:  # one bad frame must not end the run's thread
                 self.service.rejected[("frames", "TRACKING_FAILED")] += 1
                 log_event(self.log, "tracking a frame failed", logging.ERROR, run=self.run, frame=frame.index, error=repr(exc))
                 self._publish_pose(PoseRecord(frame.index, frame.timestamp, None, "LOST", f"tracking failed: {exc}"))
+
+    def _orphan_reason(self) -> str:
+        """"" when this process may track the run; else why not: the mapper holds a map of it that
+        an earlier tracker process built (this one restarted and has no replica of it)."""
+        from hetslam.services.health import query_health
+
+        try:
+            mappers = query_health(self.service.session, "mapper", timeout_s=2.0)
+        except Exception as exc:  # no answer: nothing says the run is someone else's
+            log_event(self.log, "mapper health query failed", logging.WARNING, run=self.run, error=repr(exc))
+            return ""
+        held = [h.get("id") for h in mappers if (h.get("runs") or {}).get(self.run, {}).get("has_map")]
+        if not held:
+            return ""
+        reason = (f"tracker restarted: the mapper holds run {self.run}'s map, which this tracker process has no replica of "
+                  "(resuming a run from the mapper's map is not implemented); frame dropped")  # fmt: skip
+        log_event(self.log, "run started by an earlier tracker process: its frames are recorded DROPPED", logging.WARNING,
+                  run=self.run, mappers=held)  # fmt: skip
+        return reason
+
+    def _drop(self, frame: sm.WireFrame, reason: str) -> None:
+        self.frames_seen += 1
+        self.frames_dropped += 1
+        self.last_state, self.last_reason = "DROPPED", reason
+        self.last_index, self.last_timestamp = frame.index, frame.timestamp
+        self._publish_pose(PoseRecord(frame.index, frame.timestamp, None, "DROPPED", reason))
+        self.service.put(self._keys["status"], sm.status_to_proto(self.status()))
 
     def _track(self, frame: sm.WireFrame) -> None:
         import cv2

@@ -23,8 +23,10 @@ def workers(source=Depends(get_workers_source)):
 @router.get("/health", response_model=HealthJson)
 def health(request: Request, store: Annotated[SqliteStore, Depends(get_store)]):
     runs = len(store.list_runs())  # a store that cannot be read fails here with a 500
-    zenoh = "configured" if request.app.state.workers_source is not None else "not configured"
-    return HealthJson(status="ok", store=str(store.path), runs=runs, zenoh=zenoh)
+    source = request.app.state.workers_source
+    zenoh = "configured" if source is not None else "not configured"
+    restarts = source.restarts() if hasattr(source, "restarts") else None  # a supervisor's counters, if one runs
+    return HealthJson(status="ok", store=str(store.path), runs=runs, zenoh=zenoh, restarts=restarts)
 
 
 @router.get("/metrics", response_class=PlainTextResponse, summary="Prometheus text exposition")

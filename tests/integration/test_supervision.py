@@ -1,0 +1,134 @@
+"""Supervision: under `hetslam up`'s supervisor (Topology.start_supervisor) a service killed with
+SIGKILL mid-run is started again, and the run finishes with every frame either tracked or recorded
+as dropped, and the pose rows the store held before the kill unchanged.
+
+One topology (router, one worker, mapper, tracker, API: real processes on loopback) serves the
+module; each test feeds its own run of the KITTI subset's first frames at rate max and kills one
+service once KILL_AT frames have an outcome:
+- the worker: its jobs go to the local fallback meanwhile, and the restarted worker is back in the pool;
+- the mapper: the restarted one asks the trackers for the store's recent runs at start; the tracker
+  sends its map and its recent poses again, and mapping goes on (no KeyError: the id fix);
+- the tracker: the frame it held is sent again by the feeder to the new process, which records the
+  run's remaining frames DROPPED with the reason (it has no replica of the run's map).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from needs import import_or_skip
+
+import_or_skip("zenoh", "zenoh", "eclipse-zenoh (the 'services' extra) is not installed")
+httpx = pytest.importorskip("httpx", reason="httpx is not installed")
+
+from hetslam.services.feed import feed  # noqa: E402
+from hetslam.services.health import query_health  # noqa: E402
+from hetslam.services.topology import Topology  # noqa: E402
+
+pytestmark = pytest.mark.slow
+N_FRAMES = 60
+KILL_AT = 25
+STATES = {"OK", "LOST", "NOT_INITIALIZED", "INITIALIZING", "DROPPED"}
+
+
+@pytest.fixture(scope="module")
+def world(kitti07, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("supervision")
+    # loop closing off: a shorter mapper start-up (no vocabulary to load); 60 frames close no loop
+    topo = Topology(tmp / "topo", workers=1, router_port=0, api_port=0, mapper_args=("--no-loop-closing",),
+                    tracker_args=("--pool-timeout-s", "3"))  # fmt: skip
+    lines: list[str] = []
+    try:
+        topo.start()
+        topo.start_supervisor(interval_s=0.2, on_line=lines.append)
+        session = topo.session()
+        api = httpx.Client(base_url=topo.api_url, timeout=30)
+        try:
+            yield {"topo": topo, "session": session, "api": api, "lines": lines, "kitti": kitti07}
+        finally:
+            api.close()
+            session.close()
+    finally:
+        topo.stop()
+
+
+def _rows(api, run: str) -> dict[int, dict]:
+    r = api.get(f"/runs/{run}/trajectory", params={"format": "json", "all_frames": True, "raw": True, "limit": 10000})
+    if r.status_code == 404:
+        return {}
+    assert r.status_code == 200, r.text
+    return {p["frame_index"]: p for p in r.json()["poses"]}
+
+
+@pytest.mark.parametrize("service", ["worker-w0", "mapper", "tracker"])
+def test_a_killed_service_is_restarted_and_the_run_finishes_with_every_frame_accounted_for(world, service):
+    topo, api, session = world["topo"], world["api"], world["session"]
+    run = f"kill-{service}"
+    restarts_before = topo.restarts.get(service, 0)
+    result: dict = {}
+    seen = threading.Event()
+
+    def progress(summary, index, state):
+        if len(summary.outcomes) >= KILL_AT:
+            seen.set()
+
+    def go():
+        try:
+            result["summary"] = feed(session, str(world["kitti"]), run, rate="max", max_frames=N_FRAMES, progress=progress,
+                                     frame_timeout_s=120)  # fmt: skip
+        except Exception as exc:  # surfaced below
+            result["error"] = exc
+        seen.set()
+
+    t = threading.Thread(target=go)
+    t.start()
+    assert seen.wait(180), "the run did not reach the kill point"
+    assert "error" not in result, result
+    time.sleep(1.0)  # the recorder commits what it got so far
+    before = _rows(api, run)
+    assert len(before) >= KILL_AT - 2, sorted(before)
+    victim = topo.services[service]
+    victim.kill()  # SIGKILL: no orderly stop
+    t.join(300)
+    assert not t.is_alive(), "the feed did not finish"
+    assert "error" not in result, f"{result['error']!r}; supervisor: {world['lines']}"
+    summary = result["summary"]
+    assert summary.sent == N_FRAMES and sorted(summary.outcomes) == list(range(N_FRAMES)), summary
+
+    deadline = time.monotonic() + 30  # the store catches up (a restarted mapper gets the poses again)
+    while len(after := _rows(api, run)) < N_FRAMES and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert sorted(after) == list(range(N_FRAMES)), f"frames without a stored record: {set(range(N_FRAMES)) - set(after)}"
+    for i, row in after.items():
+        assert row["state"] in STATES, row
+        assert (row["T_wc"] is not None) == (row["state"] == "OK"), row
+        if row["state"] != "OK":
+            assert row["reason"], f"frame {i} is {row['state']} without a reason"
+    for i, row in before.items():  # committed before the kill: the same after
+        assert after[i] == row, (i, row, after[i])
+
+    assert topo.restarts.get(service, 0) == restarts_before + 1, world["lines"]
+    assert topo.services[service].alive() and topo.services[service].pid != victim.pid
+    assert any(f"{service} restarted" in line for line in world["lines"])
+    assert api.get("/health").json()["restarts"][service] == restarts_before + 1
+    states = [after[i]["state"] for i in range(N_FRAMES)]
+    if service == "tracker":
+        dropped = [i for i, s in enumerate(states) if s == "DROPPED"]
+        assert dropped and dropped == list(range(dropped[0], N_FRAMES)), states  # from the kill on
+        assert "tracker restarted" in after[dropped[0]]["reason"]
+    else:
+        # worker or mapper: tracking went on (the worker's jobs ran locally; the mapper came back)
+        assert states.count("OK") >= 0.9 * N_FRAMES, states
+        (tracker,) = query_health(session, "tracker")
+        if service == "mapper":
+            (mapper,) = query_health(session, "mapper")
+            assert mapper["runs"][run]["has_map"] and mapper["runs"][run]["processed_keyframes"] >= 1, mapper["runs"][run]
+            assert not any(k.endswith("MAPPING_FAILED") for k in mapper["rejected"]), mapper["rejected"]
+        else:
+            deadline = time.monotonic() + 20
+            while not tracker["pool"]["workers"]["w0"]["live"] and time.monotonic() < deadline:
+                time.sleep(0.5)
+                (tracker,) = query_health(session, "tracker")
+            assert tracker["pool"]["workers"]["w0"]["live"], tracker["pool"]

@@ -132,3 +132,46 @@ def test_a_killed_service_is_restarted_and_the_run_finishes_with_every_frame_acc
                 time.sleep(0.5)
                 (tracker,) = query_health(session, "tracker")
             assert tracker["pool"]["workers"]["w0"]["live"], tracker["pool"]
+
+
+def test_hetslam_up_restarts_a_killed_child_and_says_so(tmp_path):
+    """The command itself: `hetslam up` (a real process) restarts a worker killed with SIGKILL,
+    prints the status lines, shows the counter in its process table line and in REST /health."""
+    import os
+    import re
+    import signal
+    import subprocess
+    import sys
+
+    from zenoh_procs import free_port, wait_port
+
+    rport, aport = free_port(), free_port()
+    workdir = tmp_path / "up"
+    err = open(tmp_path / "up.err", "w+")
+    up = subprocess.Popen([sys.executable, "-m", "hetslam.cli", "up", "--workers", "1", "--workdir", str(workdir),
+                           "--router-port", str(rport), "--api-port", str(aport), "--no-loop-closing"],
+                          stdout=subprocess.PIPE, stderr=err, text=True)  # fmt: skip
+    try:
+        lines = []
+        for line in up.stdout:
+            lines.append(line)
+            if line.startswith("Ctrl-C"):
+                break
+        assert "a process that dies is restarted" in lines[-1], lines
+        (pid,) = [int(m.group(1)) for m in (re.search(r"worker-w0\s+pid\s+(\d+)\s+restarts 0", x) for x in lines) if m]
+        wait_port(aport)
+        os.kill(pid, signal.SIGKILL)
+        deadline = time.monotonic() + 30
+        text = ""
+        while "worker-w0 restarted (restart 1" not in text and time.monotonic() < deadline:
+            time.sleep(0.3)
+            err.seek(0)
+            text = err.read()
+        assert "worker-w0 exited with -9" in text and "worker-w0 restarted (restart 1" in text, text
+        health = httpx.get(f"http://127.0.0.1:{aport}/health", timeout=10).json()
+        assert health["restarts"]["worker-w0"] == 1 and health["restarts"]["mapper"] == 0, health
+    finally:
+        up.send_signal(signal.SIGTERM)
+        out, _ = up.communicate(timeout=90)
+        err.close()
+    assert up.returncode == 0 and "stopped:" in out

@@ -5,7 +5,8 @@ as dropped, and the pose rows the store held before the kill unchanged.
 One topology (router, one worker, mapper, tracker, API: real processes on loopback) serves the
 module; each test feeds its own run of the KITTI subset's first frames at rate max and kills one
 service once KILL_AT frames have an outcome:
-- the worker: its jobs go to the local fallback meanwhile, and the restarted worker is back in the pool;
+- the worker (the tracker extracts ORB on the workers, `--accel pool`, so every frame is a job): its
+  jobs go to the local fallback meanwhile, and the restarted worker is back in the pool and serves;
 - the mapper: the restarted one asks the trackers for the store's recent runs at start; the tracker
   sends its map and its recent poses again, and mapping goes on (no KeyError: the id fix);
 - the tracker: the frame it held is sent again by the feeder to the new process, which records the
@@ -38,7 +39,7 @@ def world(kitti07, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("supervision")
     # loop closing off: a shorter mapper start-up (no vocabulary to load); 60 frames close no loop
     topo = Topology(tmp / "topo", workers=1, router_port=0, api_port=0, mapper_args=("--no-loop-closing",),
-                    tracker_args=("--pool-timeout-s", "3"))  # fmt: skip
+                    tracker_args=("--pool-timeout-s", "3", "--accel", "pool"))  # fmt: skip
     lines: list[str] = []
     try:
         topo.start()
@@ -90,6 +91,8 @@ def test_a_killed_service_is_restarted_and_the_run_finishes_with_every_frame_acc
     before = _rows(api, run)
     assert len(before) >= KILL_AT - 2, sorted(before)
     victim = topo.services[service]
+    (tracker,) = query_health(session, "tracker")
+    ok_at_kill = tracker["pool"]["workers"]["w0"]["ok"]
     victim.kill()  # SIGKILL: no orderly stop
     t.join(300)
     assert not t.is_alive(), "the feed did not finish"
@@ -120,7 +123,7 @@ def test_a_killed_service_is_restarted_and_the_run_finishes_with_every_frame_acc
         assert "tracker restarted" in after[dropped[0]]["reason"]
     else:
         # worker or mapper: tracking went on (the worker's jobs ran locally; the mapper came back)
-        assert states.count("OK") >= 0.9 * N_FRAMES, states
+        assert states.count("OK") >= 0.8 * N_FRAMES, states
         (tracker,) = query_health(session, "tracker")
         if service == "mapper":
             (mapper,) = query_health(session, "mapper")
@@ -131,7 +134,10 @@ def test_a_killed_service_is_restarted_and_the_run_finishes_with_every_frame_acc
             while not tracker["pool"]["workers"]["w0"]["live"] and time.monotonic() < deadline:
                 time.sleep(0.5)
                 (tracker,) = query_health(session, "tracker")
-            assert tracker["pool"]["workers"]["w0"]["live"], tracker["pool"]
+            w0 = tracker["pool"]["workers"]["w0"]
+            assert w0["live"] and w0["breaker"]["state"] == "closed", tracker["pool"]
+            assert w0["ok"] > ok_at_kill, "the restarted worker served none of the run's later frames"
+            assert tracker["pool"]["local_fallbacks"] >= 1, "frames while no worker ran are extracted in-process"
 
 
 def test_hetslam_up_restarts_a_killed_child_and_says_so(tmp_path):

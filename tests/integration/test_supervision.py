@@ -9,8 +9,8 @@ service once KILL_AT frames have an outcome:
   jobs go to the local fallback meanwhile, and the restarted worker is back in the pool and serves;
 - the mapper: the restarted one asks the trackers for the store's recent runs at start; the tracker
   sends its map and its recent poses again, and mapping goes on (no KeyError: the id fix);
-- the tracker: the frame it held is sent again by the feeder to the new process, which records the
-  run's remaining frames DROPPED with the reason (it has no replica of the run's map).
+- the tracker: the frame it held is sent again by the feeder to the new process, which resumes the
+  run from the mapper's map (its snapshot queryable), relocalizes on it and tracks on.
 """
 
 from __future__ import annotations
@@ -117,10 +117,23 @@ def test_a_killed_service_is_restarted_and_the_run_finishes_with_every_frame_acc
     assert any(f"{service} restarted" in line for line in world["lines"])
     assert api.get("/health").json()["restarts"][service] == restarts_before + 1
     states = [after[i]["state"] for i in range(N_FRAMES)]
+    # the run's trajectory, on its keyframes' latest poses, still fits the ground truth: one map throughout
+    from hetslam.eval import evaluate
+
+    tum = world["topo"].workdir / f"{run}.tum"
+    tum.write_text(api.get(f"/runs/{run}/trajectory", params={"format": "tum"}).text)
+    ate = evaluate(tum, world["kitti"] / "groundtruth.txt")
+    assert ate["ate_percent"] < 2.0, ate
     if service == "tracker":
-        dropped = [i for i, s in enumerate(states) if s == "DROPPED"]
-        assert dropped and dropped == list(range(dropped[0], N_FRAMES)), states  # from the kill on
-        assert "tracker restarted" in after[dropped[0]]["reason"]
+        assert "DROPPED" not in states, states
+        first_new = min(set(range(N_FRAMES)) - set(before))
+        resumed = [i for i in range(first_new, N_FRAMES) if states[i] == "OK"]
+        assert len(resumed) >= 0.5 * (N_FRAMES - first_new), states  # relocalized on the mapper's map and tracked on
+        (tracker,) = query_health(session, "tracker")
+        assert tracker["runs"][run]["resumed"]["keyframes"] >= 2, tracker["runs"][run]
+        assert tracker["runs"][run]["relocalization"]["relocalizations"] >= 1
+        (mapper,) = query_health(session, "mapper")
+        assert not any(k.endswith("MAPPING_FAILED") for k in mapper["rejected"]), mapper["rejected"]
     else:
         # worker or mapper: tracking went on (the worker's jobs ran locally; the mapper came back)
         assert states.count("OK") >= 0.8 * N_FRAMES, states

@@ -21,6 +21,9 @@ Wiring (docs/architecture.md "services"), the mapper half of hetslam.system.slam
   keyframes it was waiting on (the dead mapper's queue is gone) and publishes its recent poses
   again (the dead mapper's recorder may not have committed them); the store has no descriptors or
   observations, so the map itself comes from the tracker's replica (docs/deploy.md, "Supervision");
+- a queryable on hetslam/run/*/snapshot answers a run's whole map as one MapUpdate (every
+  keyframe with its descriptors and associations, every point; seq = the run's current one): a
+  restarted tracker resumes the run from it;
 - loop closing (on by default, as `hetslam run`): each run's LocalMapper hands every keyframe it
   processed to the run's loop-closing thread (hetslam.system.loop_thread, ORB-SLAM2 LoopClosing, as
   in the in-process concurrent modes) and goes on; a correction pauses the run's local mapping
@@ -211,6 +214,16 @@ class RunMapper:
                 if self.stop_switch is not None:
                     self.stop_switch.pause_if_requested()
 
+    def snapshot(self) -> MapUpdate | None:
+        """The whole map as one MapUpdate (taken with the map held), None when there is none."""
+        m = self.mapper
+        if m is None or m.first_kf < 0:
+            return None
+        with m.map_lock:
+            the_map = m.map
+            return MapUpdate(self.run, self.seq, keyframes=[the_map.keyframe_state(k) for k in sorted(the_map.keyframes)],
+                             points=[the_map.point_state(p) for p in sorted(the_map.points)])  # fmt: skip
+
     def loop_closing_stats(self) -> dict:
         lc = self.mapper.loop_closer if self.mapper is not None else None
         if lc is None:
@@ -266,10 +279,12 @@ class MapperService:
         self._lock = threading.Lock()
         self._put_lock = threading.Lock()
         self._sub = None
+        self._snapshots = None
         self._health: HealthQueryable | None = None
 
     def start(self) -> None:
         self._sub = self.session.declare_subscriber(keys.all_runs("keyframes"), self._on_keyframes)
+        self._snapshots = self.session.declare_queryable(keys.all_runs("snapshot"), self._on_snapshot)
         self._health = HealthQueryable(self.session, "mapper", self.service_id, self.describe)
         self._ask_for_recent_maps()
         log_event(self.log, "ready", service_id=self.service_id, db=self.config.db, settings=str(self.settings.path),
@@ -320,6 +335,25 @@ class MapperService:
         if isinstance(item, NewKeyFrame):
             rm.abort_ba.set()
 
+    def _on_snapshot(self, query) -> None:
+        """A run's whole map for a restarted tracker; an error reply naming why when there is none."""
+        try:
+            run, _ = keys.parse_run_key(query.key_expr)
+            rm = self.runs.get(run)
+            snap = rm.snapshot() if rm is not None else None
+            if snap is None:
+                query.reply_err(f"mapper {self.service_id} holds no map of run {run}".encode())
+                return
+            payload, encoding = codec.encode(sm.map_message_to_proto(snap))
+            query.reply(query.key_expr, payload, encoding=encoding)
+            log_event(self.log, "map snapshot sent", run=run, keyframes=len(snap.keyframes), points=len(snap.points),
+                      bytes=len(payload))  # fmt: skip
+        except Exception as exc:  # a bad query must not end the queryable
+            log_event(self.log, "map snapshot failed", logging.WARNING, key=str(query.key_expr), error=repr(exc))
+            query.reply_err(f"snapshot failed: {exc}".encode())
+        finally:
+            query.drop()
+
     def describe(self) -> dict:
         rec = self.recorder
         rejected = Counter({f"{s}/{c}": n for (s, c), n in self.rejected.items()})
@@ -331,6 +365,8 @@ class MapperService:
         log_event(self.log, "stopping", reason=reason)
         if self._sub is not None:
             self._sub.undeclare()
+        if self._snapshots is not None:
+            self._snapshots.undeclare()
         for rm in list(self.runs.values()):
             rm.stop(30)
         self.recorder.flush(10)

@@ -23,8 +23,11 @@ hetslam.system.slam.SlamSystem:
   gone), and publish its last REPUBLISH_POSES pose records again (same records: the store's rows
   stay as they were; those the dead mapper had not committed arrive now).
 - a restarted tracker (this process is new) that gets frames of a run the mapper holds a map of
-  cannot resume it (its replica is gone; rebuilding it from the mapper's map is not implemented):
-  every frame of that run is recorded DROPPED with the reason, none is lost silently.
+  resumes it from the mapper's map: it asks the mapper's snapshot queryable for the whole map,
+  makes it its replica (Tracker.adopt_map: new ids continue past the map's) and starts LOST, so
+  the next frames relocalize on it and tracking goes on. If the snapshot cannot be had (no answer
+  within SNAPSHOT_TIMEOUT_S, an error reply), every frame of that run is recorded DROPPED with the
+  reason: none is lost silently.
 - relocalization (on by default, as `hetslam run`): a LOST run relocalizes against its replica of
   the map (ORB-SLAM2 Tracking::Relocalization, hetslam.tracking.relocalization); the replica's
   keyframes arrive with their descriptors (the tracker's own, and every MapUpdate), so each run's
@@ -63,6 +66,7 @@ from hetslam.transport.session import DEFAULT_ROUTER
 
 ENV_PREFIX = "HETSLAM_TRACKER_"
 REPUBLISH_POSES = 2000  # pose records a run keeps to publish again for a restarted mapper
+SNAPSHOT_TIMEOUT_S = 30.0  # a restarted tracker's wait for the mapper's map of a run
 
 
 class TrackerServiceConfig(BaseModel):
@@ -103,6 +107,8 @@ class RunTracker:
         self._republish = False
         self._recent_poses: collections.deque = collections.deque(maxlen=REPUBLISH_POSES)
         self.orphaned: str | None = None  # None: not checked yet; "": tracked here; else why frames are dropped
+        self.resumed: dict | None = None  # the map it resumed from, when a restarted tracker did
+        self._resume_hook = None  # services/resume.py, until a resumed run relocalized
         self.pending_kfs: set[int] = set()  # sent to the mapper, not yet processed
         self.frames_seen = self.frames_lost = self.frames_dropped = 0
         self.last_state, self.last_reason, self.last_index, self.last_timestamp = "NOT_INITIALIZED", "", -1, 0.0
@@ -262,11 +268,35 @@ class RunTracker:
         held = [h.get("id") for h in mappers if (h.get("runs") or {}).get(self.run, {}).get("has_map")]
         if not held:
             return ""
-        reason = (f"tracker restarted: the mapper holds run {self.run}'s map, which this tracker process has no replica of "
-                  "(resuming a run from the mapper's map is not implemented); frame dropped")  # fmt: skip
+        try:
+            self._resume_from_snapshot()
+            return ""
+        except (WireError, ValueError) as exc:
+            reason = (f"tracker restarted: the mapper holds run {self.run}'s map, which this tracker process could not "
+                      f"get ({exc}); frame dropped")  # fmt: skip
         log_event(self.log, "run started by an earlier tracker process: its frames are recorded DROPPED", logging.WARNING,
-                  run=self.run, mappers=held)  # fmt: skip
+                  run=self.run, mappers=held, reason=reason)  # fmt: skip
         return reason
+
+    def _resume_from_snapshot(self) -> None:
+        """The mapper's whole map of this run becomes the replica; tracking starts LOST (relocalizes)."""
+        from hetslam.services.resume import ResumeRelocalization, replica_from_snapshot
+
+        replies = list(self.service.session.get(keys.map_snapshot(self.run), timeout=SNAPSHOT_TIMEOUT_S))
+        ok = [r.ok for r in replies if r.ok is not None]
+        if not ok:
+            errs = [r.err.payload.to_string() for r in replies if r.err is not None]
+            raise WireError(f"no snapshot of run {self.run} from the mapper: {'; '.join(errs) or 'no reply'}")
+        upd = sm.map_message_from_proto(codec.decode(ok[0].payload, ok[0].encoding, slam_pb2.MapUpdate))
+        if not isinstance(upd, MapUpdate) or not upd.keyframes:
+            raise ValueError(f"the mapper's snapshot of run {self.run} holds no keyframes")
+        replica = replica_from_snapshot(upd, self.tracker.pyramid, self.run)
+        self.tracker.adopt_map(replica)
+        if self.tracker.relocalize is not None:
+            self._resume_hook = self.tracker.relocalize = ResumeRelocalization(self.tracker.relocalize)
+        self.tracker.reason = "tracker restarted: resuming on the mapper's map, not relocalized yet"
+        self.resumed = {"keyframes": len(replica.keyframes), "points": len(replica.points), "seq": upd.seq}
+        log_event(self.log, "resumed a run from the mapper's map", run=self.run, **self.resumed)
 
     def _drop(self, frame: sm.WireFrame, reason: str) -> None:
         self.frames_seen += 1
@@ -284,6 +314,10 @@ class RunTracker:
             raise MalformedMessageError(f"frame {frame.index} is {img.shape[1]}x{img.shape[0]}, the run's camera "
                                         f"{self.width}x{self.height}")  # fmt: skip
         res = self.tracker.track(frame.index, frame.timestamp, img)
+        if self._resume_hook is not None:  # a resumed run's first relocalization: its motion prior
+            self._resume_hook.after_track(self.tracker)
+            if self._resume_hook.done and self._resume_hook.pending is None:
+                self._resume_hook = None
         if res.state.value == "OK" and self.tracker.last_init is not None:
             # the initialization's reference frame gets its pose only now (as SlamSystem.process)
             ref_index, kf0 = self.tracker.last_init
@@ -415,7 +449,7 @@ class TrackerService:
         return {
             "state": "stopping" if self.stopping.is_set() else "serving",
             "runs": {r: vars(rt.status()) | {"mapper_waits_timed_out": rt.mapper_waits_timed_out,
-                                             "relocalization": rt.relocalization_stats()}
+                                             "relocalization": rt.relocalization_stats(), "resumed": rt.resumed}
                      for r, rt in list(self.runs.items())},
             "rejected": {f"{s}/{c}": n for (s, c), n in self.rejected.items()},
             "pool": self.pool.stats(),

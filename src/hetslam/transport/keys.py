@@ -18,7 +18,7 @@ import re
 from hetslam.transport.errors import BadKeyError
 
 ROOT = "hetslam"
-RUN_STREAMS = ("frames", "keyframes", "map", "poses", "status")
+RUN_STREAMS = ("frames", "keyframes", "map", "poses", "status", "snapshot")  # snapshot: the mapper's queryable
 OPS = ("normalize", "ransac_hf", "orb_extract")
 
 # A chunk is a non-empty key segment without Zenoh's wildcard/verbatim characters or separators.
@@ -50,6 +50,12 @@ def keyframes(run: str) -> str:
 
 def map_updates(run: str) -> str:
     return run_key(run, "map")
+
+
+def map_snapshot(run: str) -> str:
+    """hetslam/run/<run>/snapshot: query (empty) -> the mapper's whole map of the run as one MapUpdate
+    (a restarted tracker resumes the run from it)."""
+    return run_key(run, "snapshot")
 
 
 def poses(run: str) -> str:

@@ -212,11 +212,13 @@ class RunTracker:
     # -- the run's thread ----------------------------------------------------------------------
     def _next_frame(self) -> sm.WireFrame | None:
         with self._cond:
-            while not self._ring and not self.service.stopping.is_set():
+            # a restarted mapper is answered also when no frame comes (the run's last frames went
+            # out while it was down: their poses are published again now, not at a next frame)
+            while not self._ring and not self._republish and not self.service.stopping.is_set():
                 self._cond.wait(0.5)
-            if not self._ring:
+            if not self._ring and not self._republish:
                 return None
-            frame = self._ring.popleft()
+            frame = self._ring.popleft() if self._ring else None
             updates, self._updates = self._updates, []
             resend, self._resend_map = self._resend_map, False
             republish, self._republish = self._republish, False

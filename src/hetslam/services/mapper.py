@@ -16,6 +16,14 @@ Wiring (docs/architecture.md "services"), the mapper half of hetslam.system.slam
 - a RunRecorder on poses and status writes the tracker's per-frame records;
 - a NewKeyframe for a run whose map this process does not hold (it restarted) is answered with a
   MapUpdate carrying map_missing, and the tracker sends its map again as an InitialMap;
+- at start, the runs of the store updated in the last RECOVER_WINDOW_S get one such map_missing
+  update at once (seq 0, not recorded): a tracker that holds the run sends its map, forgets the
+  keyframes it was waiting on (the dead mapper's queue is gone) and publishes its recent poses
+  again (the dead mapper's recorder may not have committed them); the store has no descriptors or
+  observations, so the map itself comes from the tracker's replica (docs/deploy.md, "Supervision");
+- a queryable on hetslam/run/*/snapshot answers a run's whole map as one MapUpdate (every
+  keyframe with its descriptors and associations, every point; seq = the run's current one): a
+  restarted tracker resumes the run from it;
 - loop closing (on by default, as `hetslam run`): each run's LocalMapper hands every keyframe it
   processed to the run's loop-closing thread (hetslam.system.loop_thread, ORB-SLAM2 LoopClosing, as
   in the in-process concurrent modes) and goes on; a correction pauses the run's local mapping
@@ -54,6 +62,7 @@ from hetslam.transport.proto_gen import slam_pb2
 from hetslam.transport.session import DEFAULT_ROUTER
 
 ENV_PREFIX = "HETSLAM_MAPPER_"
+RECOVER_WINDOW_S = 3600.0  # runs of the store updated this recently are asked for at start
 _STOP = object()
 
 
@@ -215,6 +224,16 @@ class RunMapper:
                 if self.stop_switch is not None:
                     self.stop_switch.pause_if_requested()
 
+    def snapshot(self) -> MapUpdate | None:
+        """The whole map as one MapUpdate (taken with the map held), None when there is none."""
+        m = self.mapper
+        if m is None or m.first_kf < 0:
+            return None
+        with m.map_lock:
+            the_map = m.map
+            return MapUpdate(self.run, self.seq, keyframes=[the_map.keyframe_state(k) for k in sorted(the_map.keyframes)],
+                             points=[the_map.point_state(p) for p in sorted(the_map.points)])  # fmt: skip
+
     def loop_closing_stats(self) -> dict:
         lc = self.mapper.loop_closer if self.mapper is not None else None
         if lc is None:
@@ -274,13 +293,30 @@ class MapperService:
         self._lock = threading.Lock()
         self._put_lock = threading.Lock()
         self._sub = None
+        self._snapshots = None
         self._health: HealthQueryable | None = None
 
     def start(self) -> None:
         self._sub = self.session.declare_subscriber(keys.all_runs("keyframes"), self._on_keyframes)
+        self._snapshots = self.session.declare_queryable(keys.all_runs("snapshot"), self._on_snapshot)
         self._health = HealthQueryable(self.session, "mapper", self.service_id, self.describe)
+        self._ask_for_recent_maps()
         log_event(self.log, "ready", service_id=self.service_id, db=self.config.db, settings=str(self.settings.path),
                   loop_closing=self.config.loop_closing, vocabulary=self.config.vocabulary or "shipped")  # fmt: skip
+
+    def _ask_for_recent_maps(self) -> None:
+        """A restarted mapper recovers its runs: the store names them, their trackers hold the maps."""
+        import time
+
+        now = time.time()
+        runs = [r.run for r in self.store.list_runs() if now - r.updated_at <= RECOVER_WINDOW_S]
+        for run in runs:
+            wire = sm.map_message_to_proto(MapUpdate(run, 0))
+            wire.map_missing = True
+            self.put(keys.map_updates(run), wire)
+        if runs:
+            log_event(self.log, "asked trackers for the maps of the store's recent runs", runs=len(runs),
+                      window_s=RECOVER_WINDOW_S)  # fmt: skip
 
     def put(self, key: str, msg) -> None:
         """Publish with congestion control BLOCK: Zenoh's default (DROP) loses messages when a queue
@@ -313,6 +349,25 @@ class MapperService:
         if isinstance(item, NewKeyFrame):
             rm.abort_ba.set()
 
+    def _on_snapshot(self, query) -> None:
+        """A run's whole map for a restarted tracker; an error reply naming why when there is none."""
+        try:
+            run, _ = keys.parse_run_key(query.key_expr)
+            rm = self.runs.get(run)
+            snap = rm.snapshot() if rm is not None else None
+            if snap is None:
+                query.reply_err(f"mapper {self.service_id} holds no map of run {run}".encode())
+                return
+            payload, encoding = codec.encode(sm.map_message_to_proto(snap))
+            query.reply(query.key_expr, payload, encoding=encoding)
+            log_event(self.log, "map snapshot sent", run=run, keyframes=len(snap.keyframes), points=len(snap.points),
+                      bytes=len(payload))  # fmt: skip
+        except Exception as exc:  # a bad query must not end the queryable
+            log_event(self.log, "map snapshot failed", logging.WARNING, key=str(query.key_expr), error=repr(exc))
+            query.reply_err(f"snapshot failed: {exc}".encode())
+        finally:
+            query.drop()
+
     def describe(self) -> dict:
         rec = self.recorder
         rejected = Counter({f"{s}/{c}": n for (s, c), n in self.rejected.items()})
@@ -324,6 +379,8 @@ class MapperService:
         log_event(self.log, "stopping", reason=reason)
         if self._sub is not None:
             self._sub.undeclare()
+        if self._snapshots is not None:
+            self._snapshots.undeclare()
         for rm in list(self.runs.values()):
             rm.stop(30)
         self.recorder.flush(10)

@@ -19,7 +19,15 @@ hetslam.system.slam.SlamSystem:
   weak and fewer than 3 are pending (the in-process rule; the InterruptBA signal does not cross to the
   mapper service yet).
 - a MapUpdate with map_missing (the mapper restarted and lost its map) makes the run send its
-  whole map again as an InitialMap.
+  whole map again as an InitialMap, forget the keyframes it waited on (the dead mapper's queue is
+  gone), and publish its last REPUBLISH_POSES pose records again (same records: the store's rows
+  stay as they were; those the dead mapper had not committed arrive now).
+- a restarted tracker (this process is new) that gets frames of a run the mapper holds a map of
+  resumes it from the mapper's map: it asks the mapper's snapshot queryable for the whole map,
+  makes it its replica (Tracker.adopt_map: new ids continue past the map's) and starts LOST, so
+  the next frames relocalize on it and tracking goes on. If the snapshot cannot be had (no answer
+  within SNAPSHOT_TIMEOUT_S, an error reply), every frame of that run is recorded DROPPED with the
+  reason: none is lost silently.
 - relocalization (on by default, as `hetslam run`): a LOST run relocalizes against its replica of
   the map (ORB-SLAM2 Tracking::Relocalization, hetslam.tracking.relocalization); the replica's
   keyframes arrive with their descriptors (the tracker's own, and every MapUpdate), so each run's
@@ -57,6 +65,8 @@ from hetslam.transport.proto_gen import frames_pb2, slam_pb2
 from hetslam.transport.session import DEFAULT_ROUTER
 
 ENV_PREFIX = "HETSLAM_TRACKER_"
+REPUBLISH_POSES = 2000  # pose records a run keeps to publish again for a restarted mapper
+SNAPSHOT_TIMEOUT_S = 30.0  # a restarted tracker's wait for the mapper's map of a run
 
 
 class TrackerServiceConfig(BaseModel):
@@ -97,6 +107,11 @@ class RunTracker:
         self._ring: collections.deque = collections.deque()
         self._updates: list = []
         self._resend_map = False
+        self._republish = False
+        self._recent_poses: collections.deque = collections.deque(maxlen=REPUBLISH_POSES)
+        self.orphaned: str | None = None  # None: not checked yet; "": tracked here; else why frames are dropped
+        self.resumed: dict | None = None  # the map it resumed from, when a restarted tracker did
+        self._resume_hook = None  # services/resume.py, until a resumed run relocalized
         self.pending_kfs: set[int] = set()  # sent to the mapper, not yet processed
         self.frames_seen = self.frames_lost = self.frames_dropped = 0
         self.last_state, self.last_reason, self.last_index, self.last_timestamp = "NOT_INITIALIZED", "", -1, 0.0
@@ -139,7 +154,8 @@ class RunTracker:
             self._updates.append(upd)
             self.pending_kfs.discard(int(upd.processed_keyframe))
             if map_missing:
-                self._resend_map = True
+                self._resend_map = self._republish = True
+                self.pending_kfs.clear()  # a restarted mapper will never answer for these
             self._cond.notify_all()
 
     # -- mapper state, as the Tracker asks for it ----------------------------------------------
@@ -179,9 +195,18 @@ class RunTracker:
         self.service.put(self._keys["keyframes"], wire)
 
     def _publish_pose(self, rec: PoseRecord) -> None:
+        with self._cond:
+            self._recent_poses.append(rec)
         self.service.put(self._keys["poses"], sm.pose_to_proto(self.run, rec))
         if self.ros2 is not None:
             self.ros2.publish(rec)
+
+    def _republish_poses(self) -> None:
+        with self._cond:
+            recs = list(self._recent_poses)
+        for rec in recs:
+            self.service.put(self._keys["poses"], sm.pose_to_proto(self.run, rec))
+        log_event(self.log, "published recent poses again for a restarted mapper", run=self.run, poses=len(recs))
 
     def status(self) -> RunStatus:
         t = self.tracker
@@ -197,17 +222,22 @@ class RunTracker:
     # -- the run's thread ----------------------------------------------------------------------
     def _next_frame(self) -> sm.WireFrame | None:
         with self._cond:
-            while not self._ring and not self.service.stopping.is_set():
+            # a restarted mapper is answered also when no frame comes (the run's last frames went
+            # out while it was down: their poses are published again now, not at a next frame)
+            while not self._ring and not self._republish and not self.service.stopping.is_set():
                 self._cond.wait(0.5)
-            if not self._ring:
+            if not self._ring and not self._republish:
                 return None
-            frame = self._ring.popleft()
+            frame = self._ring.popleft() if self._ring else None
             updates, self._updates = self._updates, []
             resend, self._resend_map = self._resend_map, False
+            republish, self._republish = self._republish, False
         for upd in updates:
             self.tracker.on_map_update(upd)
         if resend:
             self._resend_whole_map()
+        if republish:
+            self._republish_poses()
         return frame
 
     def _resend_whole_map(self) -> None:
@@ -225,12 +255,68 @@ class RunTracker:
             frame = self._next_frame()
             if frame is None:
                 continue
+            if self.orphaned is None:
+                self.orphaned = self._orphan_reason()
             try:
-                self._track(frame)
+                if self.orphaned:
+                    self._drop(frame, self.orphaned)
+                else:
+                    self._track(frame)
             except Exception as exc:  # one bad frame must not end the run's thread
                 self.service.rejected[("frames", "TRACKING_FAILED")] += 1
                 log_event(self.log, "tracking a frame failed", logging.ERROR, run=self.run, frame=frame.index, error=repr(exc))
                 self._publish_pose(PoseRecord(frame.index, frame.timestamp, None, "LOST", f"tracking failed: {exc}"))
+
+    def _orphan_reason(self) -> str:
+        """"" when this process may track the run; else why not: the mapper holds a map of it that
+        an earlier tracker process built (this one restarted and has no replica of it)."""
+        from hetslam.services.health import query_health
+
+        try:
+            mappers = query_health(self.service.session, "mapper", timeout_s=2.0)
+        except Exception as exc:  # no answer: nothing says the run is someone else's
+            log_event(self.log, "mapper health query failed", logging.WARNING, run=self.run, error=repr(exc))
+            return ""
+        held = [h.get("id") for h in mappers if (h.get("runs") or {}).get(self.run, {}).get("has_map")]
+        if not held:
+            return ""
+        try:
+            self._resume_from_snapshot()
+            return ""
+        except (WireError, ValueError) as exc:
+            reason = (f"tracker restarted: the mapper holds run {self.run}'s map, which this tracker process could not "
+                      f"get ({exc}); frame dropped")  # fmt: skip
+        log_event(self.log, "run started by an earlier tracker process: its frames are recorded DROPPED", logging.WARNING,
+                  run=self.run, mappers=held, reason=reason)  # fmt: skip
+        return reason
+
+    def _resume_from_snapshot(self) -> None:
+        """The mapper's whole map of this run becomes the replica; tracking starts LOST (relocalizes)."""
+        from hetslam.services.resume import ResumeRelocalization, replica_from_snapshot
+
+        replies = list(self.service.session.get(keys.map_snapshot(self.run), timeout=SNAPSHOT_TIMEOUT_S))
+        ok = [r.ok for r in replies if r.ok is not None]
+        if not ok:
+            errs = [r.err.payload.to_string() for r in replies if r.err is not None]
+            raise WireError(f"no snapshot of run {self.run} from the mapper: {'; '.join(errs) or 'no reply'}")
+        upd = sm.map_message_from_proto(codec.decode(ok[0].payload, ok[0].encoding, slam_pb2.MapUpdate))
+        if not isinstance(upd, MapUpdate) or not upd.keyframes:
+            raise ValueError(f"the mapper's snapshot of run {self.run} holds no keyframes")
+        replica = replica_from_snapshot(upd, self.tracker.pyramid, self.run)
+        self.tracker.adopt_map(replica)
+        if self.tracker.relocalize is not None:
+            self._resume_hook = self.tracker.relocalize = ResumeRelocalization(self.tracker.relocalize)
+        self.tracker.reason = "tracker restarted: resuming on the mapper's map, not relocalized yet"
+        self.resumed = {"keyframes": len(replica.keyframes), "points": len(replica.points), "seq": upd.seq}
+        log_event(self.log, "resumed a run from the mapper's map", run=self.run, **self.resumed)
+
+    def _drop(self, frame: sm.WireFrame, reason: str) -> None:
+        self.frames_seen += 1
+        self.frames_dropped += 1
+        self.last_state, self.last_reason = "DROPPED", reason
+        self.last_index, self.last_timestamp = frame.index, frame.timestamp
+        self._publish_pose(PoseRecord(frame.index, frame.timestamp, None, "DROPPED", reason))
+        self.service.put(self._keys["status"], sm.status_to_proto(self.status()))
 
     def _track(self, frame: sm.WireFrame) -> None:
         import cv2
@@ -240,6 +326,10 @@ class RunTracker:
             raise MalformedMessageError(f"frame {frame.index} is {img.shape[1]}x{img.shape[0]}, the run's camera "
                                         f"{self.width}x{self.height}")  # fmt: skip
         res = self.tracker.track(frame.index, frame.timestamp, img)
+        if self._resume_hook is not None:  # a resumed run's first relocalization: its motion prior
+            self._resume_hook.after_track(self.tracker)
+            if self._resume_hook.done and self._resume_hook.pending is None:
+                self._resume_hook = None
         if res.state.value == "OK" and self.tracker.last_init is not None:
             # the initialization's reference frame gets its pose only now (as SlamSystem.process)
             ref_index, kf0 = self.tracker.last_init
@@ -375,7 +465,7 @@ class TrackerService:
         return {
             "state": "stopping" if self.stopping.is_set() else "serving",
             "runs": {r: vars(rt.status()) | {"mapper_waits_timed_out": rt.mapper_waits_timed_out,
-                                             "relocalization": rt.relocalization_stats()}
+                                             "relocalization": rt.relocalization_stats(), "resumed": rt.resumed}
                      for r, rt in list(self.runs.items())},
             "rejected": {f"{s}/{c}": n for (s, c), n in self.rejected.items()},
             "pool": self.pool.stats(),

@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from hetslam.errors import DatasetError, FrameError
+from hetslam.io.image_limits import DEFAULT_LIMITS, ImageHeaderError, ImageLimits, ImageTooLargeError, check_byte_size, check_encoded_image
 
 IMAGE_EXTENSIONS = {".png", ".jpg", ".jpeg", ".bmp", ".pgm", ".ppm", ".tif", ".tiff", ".webp"}
 VIDEO_EXTENSIONS = {".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv", ".flv"}
@@ -44,13 +45,21 @@ def _to_gray(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(image)
 
 
-def read_gray(path: Path) -> np.ndarray:
-    """One image file as (H, W) uint8 gray, or FrameError naming the file and the problem."""
+def read_gray(path: Path, limits: ImageLimits = DEFAULT_LIMITS) -> np.ndarray:
+    """One image file as (H, W) uint8 gray, or FrameError naming the file and the problem. A file
+    over limits.max_bytes, or whose header says more than limits.max_pixels, is refused before it is
+    read whole or decoded (hetslam.io.image_limits)."""
     if not path.exists():
         raise FrameError(f"{path}: image file missing")
     if not path.is_file():
         raise FrameError(f"{path}: not a file")
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    try:
+        check_byte_size(path.stat().st_size, limits, str(path))
+        data = path.read_bytes()
+        check_encoded_image(data, limits, str(path))
+    except (ImageTooLargeError, ImageHeaderError, OSError) as exc:
+        raise FrameError(str(exc)) from None
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None or image.size == 0:
         raise FrameError(f"{path}: cannot decode image (corrupt or not an image)")
     return _to_gray(image)

@@ -31,6 +31,13 @@ class MalformedMessageError(WireError):
     code = "MALFORMED"
 
 
+class FrameTooLargeError(WireError):
+    """A frame's bytes, or the pixels its header claims, are over the receiver's limits
+    (hetslam.io.image_limits): refused before it is decoded."""
+
+    code = "TOO_LARGE"
+
+
 class BadKeyError(WireError):
     """A Zenoh key does not follow the key space (docs/protocol.md)."""
 

@@ -11,10 +11,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hetslam.io.image_limits import (DEFAULT_LIMITS, PNG_SIGNATURE, ImageHeaderError, ImageLimits, ImageTooLargeError,
+                                     check_byte_size, check_encoded_image, check_pixels)
 from hetslam.map.messages import InitialMap, KeyFrameState, MapUpdate, NewKeyFrame, PointState, ResetMap
 from hetslam.store.records import KeyframeRecord, PoseRecord, RunStatus
 from hetslam.transport.arrays import array_from_proto, array_to_proto, transform_from_proto, transform_to_proto
-from hetslam.transport.errors import MalformedMessageError
+from hetslam.transport.errors import FrameTooLargeError, MalformedMessageError
 from hetslam.transport.proto_gen import frames_pb2, slam_pb2
 
 # -- frames --------------------------------------------------------------------------------------
@@ -52,9 +54,24 @@ def frame_to_proto(run: str, index: int, timestamp: float, image: np.ndarray, en
     return msg
 
 
-def frame_from_proto(msg: frames_pb2.Frame) -> WireFrame:
+def frame_from_proto(msg: frames_pb2.Frame, limits: ImageLimits = DEFAULT_LIMITS) -> WireFrame:
+    """A Frame message -> WireFrame. The image's size is checked against `limits` before it is
+    decoded or copied: a PNG by its IHDR header (a small PNG can decode to gigabytes), a raw image by
+    the width and height it claims (FrameTooLargeError, code TOO_LARGE)."""
     im = msg.image
     name = f"frame {msg.index} of run {msg.run!r}"
+    try:
+        if im.encoding == frames_pb2.Image.PNG:
+            if not im.data.startswith(PNG_SIGNATURE):
+                raise MalformedMessageError(f"{name}: PNG data does not decode (no PNG signature)")
+            check_encoded_image(im.data, limits, name, require_header=True)
+        elif im.width and im.height:
+            check_pixels(im.width, im.height, limits, name)
+            check_byte_size(len(im.data), limits, name)
+    except ImageTooLargeError as exc:
+        raise FrameTooLargeError(str(exc)) from None
+    except ImageHeaderError as exc:
+        raise MalformedMessageError(str(exc)) from None
     if im.encoding == frames_pb2.Image.PNG:
         import cv2
 

@@ -124,6 +124,34 @@ class _Outcomes:
         self._sub.undeclare()
 
 
+def tracker_refusal(session, run: str) -> str | None:
+    """Why a tracker refused `run` (over its max_runs, or closed for idleness), from its health; None
+    when no tracker lists it."""
+    from hetslam.services.health import query_health
+
+    for h in query_health(session, "tracker", timeout_s=1.0):
+        for field_name in ("refused_runs", "closed_runs"):
+            why = (h.get(field_name) or {}).get(run)
+            if why:
+                return why
+    return None
+
+
+def _wait_or_refused(session, outcomes: "_Outcomes", run: str, index: int, timeout_s: float, ask_every_s: float = 2.0) -> bool:
+    """Wait for frame `index`'s pose; while it is late, ask the tracker whether it refused the run
+    (ServiceUnavailableError saying why, instead of a silent wait of timeout_s)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return False
+        if outcomes.wait_for(index, min(left, ask_every_s)):
+            return True
+        why = tracker_refusal(session, run)
+        if why is not None:
+            raise ServiceUnavailableError(f"run {run}: the tracker refused frame {index}: {why}")
+
+
 def feed(session, source: str, run: str, rate: str = "max", max_frames: int | None = None, encoding: str = "png",
          frame_timeout_s: float = 300.0, wait_tracker_s: float = 30.0, progress=None) -> FeedSummary:
     """Publish `source` as run `run`; -> FeedSummary with every frame's outcome.
@@ -165,7 +193,7 @@ def feed(session, source: str, run: str, rate: str = "max", max_frames: int | No
             publisher.put(payload, encoding=enc)
             summary.sent += 1
             last_index = index
-            if rate == "max" and not outcomes.wait_for(index, frame_timeout_s):
+            if rate == "max" and not _wait_or_refused(session, outcomes, run, index, frame_timeout_s):
                 raise ServiceUnavailableError(f"run {run}: no pose for frame {index} within {frame_timeout_s:.0f} s "
                                               "(is the tracker running?)")  # fmt: skip
             if progress is not None:

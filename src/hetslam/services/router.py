@@ -1,6 +1,12 @@
 """The Zenoh router of a local topology: a Python session in mode "router" (a full router: it routes between its clients as zenohd does).
 
-    python -m hetslam.services.router --listen tcp/127.0.0.1:7447
+    python -m hetslam.services.router --listen tcp/127.0.0.1:7447 [--max-message-bytes 33554432]
+
+A message larger than max_message_bytes is not reassembled: Zenoh fragments a large message on the
+link and the router's receiver drops one whose fragments add up to more than its
+`transport/link/rx/max_message_size` (Zenoh's default: 1 GiB), so a 64 MB garbage put costs the router
+at most that much memory, briefly, and reaches no subscriber. The drop is Zenoh's own (a trace-level
+line in its log, RUST_LOG=zenoh_transport=trace); this process cannot count it.
 """
 
 from __future__ import annotations
@@ -11,9 +17,15 @@ import sys
 from pydantic import BaseModel, ConfigDict, Field
 
 from hetslam.transport.errors import ServiceConfigError
-from hetslam.transport.session import DEFAULT_ROUTER, open_session
+from hetslam.transport.session import DEFAULT_ROUTER, zenoh_config
 
 ENV_PREFIX = "HETSLAM_ROUTER_"
+# Frames are at most the tracker's max_frame_bytes (24 MiB). The largest other messages carry whole
+# keyframes (~0.17 MB each at 2000 keypoints): a tracker's whole-map resend (InitialMap) or a loop
+# correction's MapUpdate of a map of ~190 keyframes reaches 32 MiB; a longer run needs a larger limit
+# (docs/deploy.md "Limits"). Measured: a 64 MB put raised the router's RSS by 72 MB without a limit,
+# by 32 MB with this one (the fragments held until they pass the limit).
+DEFAULT_MAX_MESSAGE_BYTES = 32 * 1024 * 1024
 
 
 class RouterConfig(BaseModel):
@@ -21,11 +33,20 @@ class RouterConfig(BaseModel):
 
     listen: list[str] = Field(default_factory=lambda: [DEFAULT_ROUTER])
     connect: list[str] = Field(default_factory=list, description="other routers to join")
+    max_message_bytes: int = Field(DEFAULT_MAX_MESSAGE_BYTES, ge=65536,
+                                   description="largest message the router reassembles; larger ones are dropped")
     log_level: str = "INFO"
 
 
 def open_router(config: RouterConfig):
-    return open_session("router", config.connect, config.listen)
+    import zenoh
+
+    cfg = zenoh_config("router", config.connect, config.listen)
+    cfg.insert_json5("transport/link/rx/max_message_size", str(int(config.max_message_bytes)))
+    try:
+        return zenoh.open(cfg)
+    except zenoh.ZError as exc:
+        raise ServiceConfigError(f"cannot open the zenoh router (connect {config.connect}, listen {config.listen}): {exc}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,18 +58,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--config", help="YAML (overridden by HETSLAM_ROUTER_* env, overridden by flags)")
     p.add_argument("--listen", action="append", help="endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
     p.add_argument("--connect", action="append")
+    p.add_argument("--max-message-bytes", type=int,
+                   help=f"largest message reassembled and routed (default {DEFAULT_MAX_MESSAGE_BYTES})")
     p.add_argument("--log-level")
     args = p.parse_args(argv)
     try:
         config = load_config(RouterConfig, args.config, ENV_PREFIX,
-                             {"listen": args.listen, "connect": args.connect, "log_level": args.log_level})  # fmt: skip
+                             {"listen": args.listen, "connect": args.connect, "log_level": args.log_level,
+                              "max_message_bytes": args.max_message_bytes})  # fmt: skip
         log = setup_json_logging("router", config.log_level)
         stop = StopSignal()
         session = open_router(config)
     except ServiceConfigError as exc:
         print(f"hetslam-router: error: {exc}", file=sys.stderr)
         return 2
-    log_event(log, "ready", listen=config.listen, zid=str(session.zid()))
+    log_event(log, "ready", listen=config.listen, zid=str(session.zid()), max_message_bytes=config.max_message_bytes)
     try:
         stop.wait()
     finally:

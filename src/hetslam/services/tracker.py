@@ -26,12 +26,21 @@ hetslam.system.slam.SlamSystem:
   Relocalizer builds its keyframe database from them; the vocabulary is loaded once per process.
   Loop corrections of the mapper reach the replica as ordinary MapUpdates.
 Bad messages on either key are logged, counted by (stream, code) and dropped.
+
+Bounds (docs/deploy.md "Limits"): a frame message over max_frame_bytes, or whose image header says
+more than max_frame_pixels, is refused before it is parsed or decoded (code TOO_LARGE); at most
+max_runs runs are live at once (a frame of one more run is refused, TOO_MANY_RUNS, and the run is
+listed in the health's refused_runs so `hetslam feed` can say why); a run that gets no frame for
+run_idle_timeout_s is closed: its thread ends and its tracker and map replica are freed (its records
+stay in the store), and later frames of it are refused (RUN_CLOSED). Each refusal is one log line
+and a count in `rejected` (the health query).
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
+import itertools
 import logging
 import os
 import socket
@@ -50,13 +59,17 @@ from hetslam.system.components import DEFAULTS, SlamComponents, SlamOptions
 from hetslam.tracking.extraction import ORB_BACKENDS, POOL
 from hetslam.transport import codec, keys
 from hetslam.transport import slam_messages as sm
-from hetslam.transport.errors import BadKeyError, MalformedMessageError, WireError
+from hetslam.io.image_limits import DEFAULT_MAX_BYTES, DEFAULT_MAX_PIXELS, ImageLimits
+from hetslam.transport.errors import BadKeyError, FrameTooLargeError, MalformedMessageError, WireError
 from hetslam.services.health import HealthQueryable
 from hetslam.services.logs import log_event
 from hetslam.transport.proto_gen import frames_pb2, slam_pb2
 from hetslam.transport.session import DEFAULT_ROUTER
 
 ENV_PREFIX = "HETSLAM_TRACKER_"
+DEFAULT_MAX_RUNS = 200
+DEFAULT_RUN_IDLE_TIMEOUT_S = 600.0
+REMEMBERED_RUNS = 10_000  # closed and refused run names kept (bounded: a name is at most a few hundred bytes)
 
 
 class TrackerServiceConfig(BaseModel):
@@ -79,7 +92,37 @@ class TrackerServiceConfig(BaseModel):
         DEFAULTS.accel, description="where ORB extraction runs: in this process (auto | numpy | opencl | cuda) or on "
                                     "the accelerator workers (pool: one job per frame, the pool's retry and fallback)")
     vocabulary: str = Field("", description="ORB vocabulary (.hsv) for relocalization; empty: the shipped one")
+    max_frame_bytes: int = Field(DEFAULT_MAX_BYTES, ge=1, description="largest frame message accepted (bytes)")
+    max_frame_pixels: int = Field(DEFAULT_MAX_PIXELS, ge=1,
+                                  description="largest image accepted (width x height), read from its header before decoding")
+    max_runs: int = Field(DEFAULT_MAX_RUNS, ge=1, description="runs tracked at once; a frame of one more run is refused")
+    run_idle_timeout_s: float = Field(DEFAULT_RUN_IDLE_TIMEOUT_S, gt=0,
+                                      description="a run without a frame for this long is closed (thread and memory freed)")
     log_level: str = "INFO"
+
+
+class RunRefusedError(WireError):
+    """A frame of a run this tracker does not take: over max_runs, or a run closed for idleness."""
+
+    def __init__(self, message: str, code: str):
+        super().__init__(message)
+        self.code = code
+
+
+_NAMES_LOCK = threading.Lock()  # the Zenoh callback threads and the runs' threads write these names
+
+
+def _remember(names: collections.OrderedDict, run: str, why: str) -> None:
+    with _NAMES_LOCK:
+        names[run] = why
+        names.move_to_end(run)
+        while len(names) > REMEMBERED_RUNS:
+            names.popitem(last=False)
+
+
+def _newest(names: collections.OrderedDict, n: int) -> dict[str, str]:
+    with _NAMES_LOCK:
+        return dict(itertools.islice(reversed(names.items()), n))
 
 
 class RunTracker:
@@ -98,6 +141,8 @@ class RunTracker:
         self.frames_seen = self.frames_lost = self.frames_dropped = 0
         self.last_state, self.last_reason, self.last_index, self.last_timestamp = "NOT_INITIALIZED", "", -1, 0.0
         self.mapper_waits_timed_out = 0
+        self.closed = False  # set by the run's thread when it ends for idleness; offer() then refuses
+        self.last_frame_at = time.monotonic()
         cfg = service.config
         # the same components as an in-process run (system/components.py); one relocalizer database
         # per run (it follows that run's replica), one vocabulary per process
@@ -113,9 +158,13 @@ class RunTracker:
         self._thread.start()
 
     # -- inputs (Zenoh callback threads) --------------------------------------------------------
-    def offer(self, frame: sm.WireFrame) -> None:
+    def offer(self, frame: sm.WireFrame) -> bool:
+        """Queue a frame; False when the run has closed (idle) and takes no more frames."""
         dropped = None
         with self._cond:
+            if self.closed:
+                return False
+            self.last_frame_at = time.monotonic()
             if len(self._ring) >= self.service.config.ring_size:
                 dropped = self._ring.popleft()
                 self.frames_dropped += 1
@@ -125,6 +174,7 @@ class RunTracker:
             self._publish_pose(PoseRecord(dropped.index, dropped.timestamp, None, "DROPPED",
                                           f"frame {frame.index} arrived before this one was tracked (ring of "
                                           f"{self.service.config.ring_size}: the freshest frames win)"))  # fmt: skip
+        return True
 
     def on_map_update(self, upd: MapUpdate, map_missing: bool) -> None:
         with self._cond:
@@ -186,9 +236,13 @@ class RunTracker:
 
     # -- the run's thread ----------------------------------------------------------------------
     def _next_frame(self) -> sm.WireFrame | None:
+        idle_s = self.service.config.run_idle_timeout_s
         with self._cond:
             while not self._ring and not self.service.stopping.is_set():
-                self._cond.wait(0.5)
+                if time.monotonic() - self.last_frame_at >= idle_s:
+                    self.closed = True  # under the lock: an offer() after this is refused, none is lost
+                    return None
+                self._cond.wait(min(0.5, idle_s))
             if not self._ring:
                 return None
             frame = self._ring.popleft()
@@ -213,6 +267,9 @@ class RunTracker:
     def _loop(self) -> None:
         while not self.service.stopping.is_set():
             frame = self._next_frame()
+            if self.closed:
+                self.service.close_idle_run(self)
+                return
             if frame is None:
                 continue
             try:
@@ -286,6 +343,11 @@ class TrackerService:
         self.rejected: Counter = Counter()  # (stream, code) -> messages dropped
         self.runs: dict[str, RunTracker] = {}
         self._runs_lock = threading.Lock()
+        self.limits = ImageLimits(config.max_frame_bytes, config.max_frame_pixels)
+        # runs closed for idleness and runs refused (over max_runs): name -> why, oldest dropped first
+        self.closed_runs: collections.OrderedDict[str, str] = collections.OrderedDict()
+        self.refused_runs: collections.OrderedDict[str, str] = collections.OrderedDict()
+        self.runs_opened = self.runs_closed_idle = 0
         self._put_lock = threading.Lock()
         # once per process: every run's Relocalizer shares the vocabulary (read-only)
         self.components = SlamComponents(SlamOptions(relocalization=config.relocalization, accel=config.accel,
@@ -329,22 +391,58 @@ class TrackerService:
 
     def _on_frame(self, sample) -> None:
         try:
+            n = len(sample.payload)
+            if n > self.config.max_frame_bytes:  # before protobuf parses (and copies) it
+                raise FrameTooLargeError(f"frame message of {n} bytes, over the limit of {self.config.max_frame_bytes} "
+                                         "(max_frame_bytes)")  # fmt: skip
             run, msg = self._decode_run_sample(sample, "frames", frames_pb2.Frame)
-            frame = sm.frame_from_proto(msg)
+            self._check_run_open(run)
+            if run not in self.runs:
+                self._check_room(run)  # before decoding: a refused run's frames cost no decode
+            frame = sm.frame_from_proto(msg, self.limits)
             rt = self._run(run, frame)
+            if not rt.offer(frame):  # it closed for idleness between the lookup and the offer
+                raise RunRefusedError(f"run {run!r} was closed (no frame for {self.config.run_idle_timeout_s:g} s, "
+                                      "run_idle_timeout_s); it takes no more frames: start a new run", "RUN_CLOSED")  # fmt: skip
         except (WireError, BadKeyError) as exc:
             self._reject("frames", sample.key_expr, exc)
-            return
-        rt.offer(frame)
+
+    def _check_run_open(self, run: str) -> None:
+        why = self.closed_runs.get(run)
+        if why is not None:
+            raise RunRefusedError(f"run {run!r} was closed ({why}); it takes no more frames: start a new run", "RUN_CLOSED")
 
     def _run(self, run: str, frame: sm.WireFrame) -> RunTracker:
         with self._runs_lock:
             rt = self.runs.get(run)
             if rt is None:
+                self._check_run_open(run)
+                self._check_room(run)
                 h, w = frame.image.shape[:2]
                 rt = self.runs[run] = RunTracker(self, run, self.settings.with_image_size(w, h), w, h)
-                log_event(self.log, "new run", run=run, image=f"{w}x{h}")
+                self.refused_runs.pop(run, None)
+                self.runs_opened += 1
+                log_event(self.log, "new run", run=run, image=f"{w}x{h}", live_runs=len(self.runs))
             return rt
+
+    def _check_room(self, run: str) -> None:
+        if len(self.runs) >= self.config.max_runs:
+            why = f"{len(self.runs)} runs are live, the limit is {self.config.max_runs} (max_runs)"
+            _remember(self.refused_runs, run, why)
+            raise RunRefusedError(f"run {run!r} refused: {why}", "TOO_MANY_RUNS")
+
+    def close_idle_run(self, rt: RunTracker) -> None:
+        """Called by a run's thread as it ends for idleness: forget the run (its Tracker, map replica
+        and relocalizer database go with the RunTracker); the store keeps its records."""
+        with self._runs_lock:
+            if self.runs.get(rt.run) is rt:
+                del self.runs[rt.run]
+            why = f"no frame for {self.config.run_idle_timeout_s:g} s (run_idle_timeout_s)"
+            _remember(self.closed_runs, rt.run, why)
+            self.runs_closed_idle += 1
+            live = len(self.runs)
+        log_event(self.log, "run closed: idle", run=rt.run, frames_seen=rt.frames_seen, live_runs=live,
+                  idle_timeout_s=self.config.run_idle_timeout_s)  # fmt: skip
 
     def _on_map(self, sample) -> None:
         try:
@@ -360,6 +458,14 @@ class TrackerService:
     def describe(self) -> dict:
         return {
             "state": "stopping" if self.stopping.is_set() else "serving",
+            "live_runs": len(self.runs),
+            "threads": threading.active_count(),
+            "limits": {"max_runs": self.config.max_runs, "run_idle_timeout_s": self.config.run_idle_timeout_s,
+                       "max_frame_bytes": self.config.max_frame_bytes, "max_frame_pixels": self.config.max_frame_pixels},
+            "runs_opened": self.runs_opened,
+            "runs_closed_idle": self.runs_closed_idle,
+            "closed_runs": _newest(self.closed_runs, 50),
+            "refused_runs": _newest(self.refused_runs, 50),
             "runs": {r: vars(rt.status()) | {"mapper_waits_timed_out": rt.mapper_waits_timed_out,
                                              "relocalization": rt.relocalization_stats()}
                      for r, rt in list(self.runs.items())},
@@ -401,6 +507,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vocabulary", help="ORB vocabulary file (.hsv) for relocalization (default: the shipped one)")
     p.add_argument("--accel", choices=ORB_BACKENDS + (POOL,),
                    help="where ORB extraction runs: in this process (default auto) or on the workers (pool)")
+    p.add_argument("--max-frame-bytes", type=int, help="largest frame message accepted (bytes)")
+    p.add_argument("--max-frame-pixels", type=int, help="largest image accepted (width x height)")
+    p.add_argument("--max-runs", type=int, help=f"runs tracked at once (default {DEFAULT_MAX_RUNS})")
+    p.add_argument("--run-idle-timeout-s", type=float,
+                   help=f"close a run without a frame for this long (default {DEFAULT_RUN_IDLE_TIMEOUT_S:g} s)")
     p.add_argument("--log-level")
     return p
 

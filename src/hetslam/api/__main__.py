@@ -1,6 +1,8 @@
 """Serve the REST API with uvicorn: YAML config < HETSLAM_API_* environment < CLI flags.
 
     python -m hetslam.api --db runs.db [--connect tcp/127.0.0.1:7447] [--host 127.0.0.1 --port 8000]
+    HETSLAM_API_TOKEN=secret python -m hetslam.api ...        # every route but /health needs the token
+    HETSLAM_API_TOKEN_FILE=secrets/api-token python -m hetslam.api ...   # the token read from a file
 """
 
 from __future__ import annotations
@@ -26,7 +28,26 @@ class ApiConfig(BaseModel):
     connect: list[str] = Field(default_factory=list, description="Zenoh router endpoints; empty: /workers answers 503")
     mode: Literal["client", "peer"] = "client"
     workers_timeout_s: float = Field(1.0, gt=0)
+    token: str = Field("", description="bearer token every route but /health needs (HETSLAM_API_TOKEN); empty: open")
+    token_file: str = Field("", description="a file holding the token (HETSLAM_API_TOKEN_FILE), read at start")
     log_level: str = "INFO"
+
+    def bearer_token(self) -> str | None:
+        """The token to require, or None (open API). ServiceConfigError for an unreadable or empty file,
+        or both token and token_file given."""
+        from hetslam.transport.errors import ServiceConfigError
+
+        if self.token and self.token_file:
+            raise ServiceConfigError("ApiConfig: give token or token_file, not both")
+        if self.token_file:
+            try:
+                text = Path(self.token_file).read_text().strip()
+            except OSError as exc:
+                raise ServiceConfigError(f"ApiConfig: token_file {self.token_file}: cannot read ({exc})") from None
+            if not text:
+                raise ServiceConfigError(f"ApiConfig: token_file {self.token_file} is empty")
+            return text
+        return self.token.strip() or None
 
 
 def _server_class():
@@ -76,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--connect", action="append")
     p.add_argument("--mode", choices=["client", "peer"])
     p.add_argument("--workers-timeout-s", type=float)
+    p.add_argument("--token-file", help="file holding the bearer token (the token itself: HETSLAM_API_TOKEN only, "
+                                        "so it stays out of the process list)")
     p.add_argument("--log-level")
     args = p.parse_args(argv)
     session = None
@@ -85,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         if not Path(cfg.db).exists():
             SqliteStore(cfg.db).close()  # an empty store: the API may start before the mapper
         store = SqliteStore(cfg.db, readonly=True)
+        token = cfg.bearer_token()
         workers = None
         if cfg.connect:
             session = open_session(cfg.mode, cfg.connect)
@@ -92,9 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     except HetslamError as exc:
         print(f"hetslam-api: error: {exc}", file=sys.stderr)
         return 2
-    log_event(log, "ready", host=cfg.host, port=cfg.port, db=cfg.db, connect=cfg.connect)
+    log_event(log, "ready", host=cfg.host, port=cfg.port, db=cfg.db, connect=cfg.connect, token=token is not None)
     try:
-        server = _Server(uvicorn.Config(create_app(store, workers), host=cfg.host, port=cfg.port, log_config=None,
+        server = _Server(uvicorn.Config(create_app(store, workers, token), host=cfg.host, port=cfg.port, log_config=None,
                                         log_level=cfg.log_level.lower()))  # fmt: skip
         server.run()
     finally:

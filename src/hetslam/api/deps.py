@@ -7,7 +7,8 @@ from fastapi import HTTPException, Request
 from hetslam.store import SqliteStore
 
 
-def get_store(request: Request) -> SqliteStore:
+async def get_store(request: Request) -> SqliteStore:
+    # async: FastAPI runs a plain def dependency in its thread pool, a hop per request for a lookup
     return request.app.state.store
 
 

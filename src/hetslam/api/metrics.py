@@ -42,6 +42,21 @@ def render_metrics(app, store) -> str:
     reqs = app.state.request_counter.snapshot()
     _family(out, "hetslam_api_requests_total", "counter", "HTTP requests served",
             [({"route": r, "method": m, "status": s}, n) for (r, m, s), n in sorted(reqs.items())])  # fmt: skip
+    _family(out, "hetslam_api_server_errors_total", "counter", "responses with status 500 or above (unhandled errors included)",
+            [({}, sum(n for (_, _, s), n in reqs.items() if s >= 500))])  # fmt: skip
+    cache = app.state.response_cache
+    stats = cache.stats()
+    _family(out, "hetslam_api_cache_hits_total", "counter", "responses served from the response cache", [({}, stats["hits"])])
+    _family(out, "hetslam_api_cache_builds_total", "counter", "responses built (cache misses)", [({}, stats["builds"])])
+    # the store's part changes only with a write: built once per store version
+    body, _ = cache.get(("metrics", store.store_version()), lambda: (_store_metrics(store).encode(), "text/plain"))
+    out.append(body.decode())
+    _worker_metrics(out, app)
+    return "\n".join(out) + "\n"
+
+
+def _store_metrics(store) -> str:
+    out: list[str] = []
     runs = store.list_runs()
     _family(out, "hetslam_runs", "gauge", "runs in the store", [({}, len(runs))])
     for name, attr, help_ in (
@@ -57,6 +72,10 @@ def render_metrics(app, store) -> str:
         if st is not None:
             lost.append(({"run": r.run}, st.frames_lost))
     _family(out, "hetslam_run_frames_lost", "gauge", "frames the tracker reported LOST", lost)
+    return "\n".join(out)
+
+
+def _worker_metrics(out: list[str], app) -> None:
     source = app.state.workers_source
     if source is not None:
         try:
@@ -72,4 +91,3 @@ def render_metrics(app, store) -> str:
             ("hetslam_worker_in_flight", "in_flight", "gauge", "jobs running or waiting on the worker"),
         ):
             _family(out, name, kind, help_, [({"worker": w["worker_id"]}, w[key]) for w in workers])
-    return "\n".join(out) + "\n"

@@ -111,6 +111,31 @@ class WorkerItem(BaseModel):
 
 class HealthJson(BaseModel):
     status: str
-    store: str
+    store: str  # "readable" (a store that cannot be read answers 500); never its path
     runs: int
     zenoh: str
+
+
+class ErrorJson(BaseModel):
+    """The body of every error the API answers itself (401, 404, 500, 503); 422 bodies are FastAPI's
+    validation errors (HTTPValidationError in the schema)."""
+
+    detail: str
+
+
+ERROR_DESCRIPTIONS = {
+    401: "no bearer token, or a wrong one (only when the API has a token: HETSLAM_API_TOKEN)",
+    404: "unknown run",
+    500: "internal error (the store cannot be read); counted in /metrics",
+    503: "no Zenoh session: the API was started without --connect",
+}
+
+
+def error_responses(*codes: int, json_only: bool = False) -> dict:
+    """`responses=` for a route: each code with the ErrorJson body it really returns. FastAPI files a
+    response model under the route's own media type; a text route (/metrics) passes json_only and gets
+    the schema by reference under application/json (ErrorJson is in the schema through other routes)."""
+    if json_only:
+        schema = {"$ref": "#/components/schemas/ErrorJson"}
+        return {c: {"description": ERROR_DESCRIPTIONS[c], "content": {"application/json": {"schema": schema}}} for c in codes}
+    return {c: {"model": ErrorJson, "description": ERROR_DESCRIPTIONS[c]} for c in codes}

@@ -306,6 +306,17 @@ class SqliteStore:
     def has_run(self, run: str) -> bool:
         return self._conn().execute("SELECT 1 FROM runs WHERE run = ?", (run,)).fetchone() is not None
 
+    def run_version(self, run: str) -> tuple[float, int] | None:
+        """(updated_at, map_seq) of a run, None for an unknown run. Every write to a run's records
+        moves updated_at, so a reader can key a cache of anything derived from the run on it."""
+        row = self._conn().execute("SELECT updated_at, map_seq FROM runs WHERE run = ?", (run,)).fetchone()
+        return None if row is None else (float(row[0]), int(row[1]))
+
+    def store_version(self) -> tuple[int, float]:
+        """(number of runs, latest updated_at): changes with any write to any run."""
+        n, last = self._conn().execute("SELECT COUNT(*), MAX(updated_at) FROM runs").fetchone()
+        return int(n), float(last or 0.0)
+
     def map_seq(self, run: str) -> int:
         row = self._conn().execute("SELECT map_seq FROM runs WHERE run = ?", (run,)).fetchone()
         return int(row[0]) if row else 0

@@ -1,4 +1,5 @@
-"""GET /workers, /health, /metrics."""
+"""GET /workers, /health, /metrics. /health is on `open_router`: it stays open when the API has a
+token (a liveness probe holds none), and says nothing a stranger should learn (no file paths)."""
 
 from __future__ import annotations
 
@@ -9,24 +10,28 @@ from fastapi.responses import PlainTextResponse
 
 from hetslam.api.deps import get_store, get_workers_source
 from hetslam.api.metrics import render_metrics
-from hetslam.api.models import HealthJson, WorkerItem
+from hetslam.api.models import HealthJson, WorkerItem, error_responses
 from hetslam.store import SqliteStore
 
 router = APIRouter(tags=["service"])
+open_router = APIRouter(tags=["service"])
 
 
-@router.get("/workers", response_model=list[WorkerItem], summary="accel workers: devices, jobs served, failures, mean job time")
+@router.get("/workers", response_model=list[WorkerItem], summary="accel workers: devices, jobs served, failures, mean job time",
+            responses=error_responses(500, 503))  # fmt: skip
 def workers(source=Depends(get_workers_source)):
     return source()
 
 
-@router.get("/health", response_model=HealthJson)
-def health(request: Request, store: Annotated[SqliteStore, Depends(get_store)]):
-    runs = len(store.list_runs())  # a store that cannot be read fails here with a 500
+@open_router.get("/health", response_model=HealthJson, summary="liveness: the store is readable (no token needed)",
+                 responses=error_responses(500))  # fmt: skip
+async def health(request: Request, store: Annotated[SqliteStore, Depends(get_store)]):
+    runs, _ = store.store_version()  # a store that cannot be read fails here with a 500
     zenoh = "configured" if request.app.state.workers_source is not None else "not configured"
-    return HealthJson(status="ok", store=str(store.path), runs=runs, zenoh=zenoh)
+    return HealthJson(status="ok", store="readable", runs=runs, zenoh=zenoh)
 
 
-@router.get("/metrics", response_class=PlainTextResponse, summary="Prometheus text exposition")
-def metrics(request: Request, store: Annotated[SqliteStore, Depends(get_store)]):
+@router.get("/metrics", response_class=PlainTextResponse, summary="Prometheus text exposition",
+            responses=error_responses(500, json_only=True))  # fmt: skip
+async def metrics(request: Request, store: Annotated[SqliteStore, Depends(get_store)]):
     return PlainTextResponse(render_metrics(request.app, store), media_type="text/plain; version=0.0.4; charset=utf-8")

@@ -88,7 +88,7 @@ def test_token_from_environment_or_file(tmp_path):
 
 @pytest.mark.parametrize("params", [
     {"limit": 2**63}, {"limit": 10**30}, {"offset": 2**63}, {"offset": 10**30}, {"offset": -1}, {"limit": 0},
-    {"t0": 1e300}, {"t1": -1e300}, {"t0": "inf"}, {"t0": 3, "t1": 1},
+    {"t0": 1e300}, {"t1": -1e300}, {"t0": "inf"},
 ])  # fmt: skip
 @pytest.mark.parametrize("url", ["/runs/r/trajectory", "/runs/r/keyframes"])
 def test_huge_or_bad_query_values_are_422_with_the_documented_body(store, url, params):

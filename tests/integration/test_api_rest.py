@@ -120,8 +120,7 @@ def test_unknown_run_is_404_json(client, url):
 
 @pytest.mark.parametrize(
     "params",
-    [{"format": "csv"}, {"limit": 0}, {"offset": -1}, {"t0": "yesterday"}, {"keyframes": "maybe"}, {"t0": 3, "t1": 1},
-     {"t0": "nan"}],
+    [{"format": "csv"}, {"limit": 0}, {"offset": -1}, {"t0": "yesterday"}, {"keyframes": "maybe"}, {"t0": "nan"}],
 )  # fmt: skip
 def test_bad_parameters_are_422_json(client, params):
     r = client.get("/runs/synthetic/trajectory", params=params)
@@ -129,6 +128,12 @@ def test_bad_parameters_are_422_json(client, params):
     assert "detail" in r.json()
     assert client.get("/runs/synthetic/map", params={"format": "obj"}).status_code == 422
     assert client.get("/runs/bad%2Fname/status").status_code in (404, 422)
+
+
+def test_window_with_t0_after_t1_is_empty(client):
+    r = client.get("/runs/synthetic/trajectory", params={"format": "json", "t0": 3, "t1": 1})
+    assert r.status_code == 200 and r.json()["count"] == 0
+    assert client.get("/runs/synthetic/keyframes", params={"t0": 3, "t1": 1}).json()["count"] == 0
 
 
 def test_openapi_health_metrics_and_workers_without_zenoh(client):

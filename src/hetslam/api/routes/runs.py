@@ -5,7 +5,9 @@ thread-pool hop a plain def costs per request; a build (a few ms for thousands o
 on the event loop, once per version. Bodies are served from the app's ResponseCache keyed on the request and the run's version in the
 store (SqliteStore.run_version: every write moves it), so concurrent queries of one map build it once
 and a finished run's map is built once at all. Every query value is bounded (422, never a 500 from
-SQLite's 64-bit integers), and every error a route answers is in its `responses` with its body.
+SQLite's 64-bit integers), and every error a route answers is in its `responses` with its body. A
+window with t0 after t1 is empty (200, no rows), not an error: no schema can say "t0 <= t1", so a 422
+for it would be a rejection of a request the schema allows.
 """
 
 from __future__ import annotations
@@ -14,7 +16,6 @@ import json
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request
-from fastapi.exceptions import RequestValidationError
 from fastapi.responses import Response
 
 from hetslam.api.deps import get_store
@@ -36,13 +37,6 @@ T1 = Annotated[float | None, Query(ge=-MAX_ABS_TIME_S, le=MAX_ABS_TIME_S, allow_
                                    description="last timestamp (s), inclusive")]  # fmt: skip
 JSON = "application/json"
 RUN_ERRORS = error_responses(404, 500)
-
-
-def _check_window(t0: float | None, t1: float | None) -> None:
-    if t0 is not None and t1 is not None and t0 > t1:
-        # the body FastAPI gives every other bad query value (HTTPValidationError in the schema)
-        raise RequestValidationError([{"type": "value_error", "loc": ("query", "t0"), "msg": f"t0 ({t0}) is after t1 ({t1})",
-                                       "input": t0}])  # fmt: skip
 
 
 def _run_version(store: SqliteStore, run: str) -> tuple[float, int]:
@@ -88,7 +82,6 @@ async def trajectory(
     raw: Annotated[bool, Query(description="the tracker's poses as it published them, instead of each frame placed on "
                                            "its reference keyframe's latest pose (after local BA)")] = False,
 ):
-    _check_window(t0, t1)
     version = _run_version(store, run)
 
     def build():
@@ -116,7 +109,6 @@ async def trajectory(
 @router.get("/{run}/keyframes", response_model=KeyframesJson, summary="keyframes with their latest poses", responses=RUN_ERRORS)
 async def keyframes(request: Request, store: StoreDep, run: RunName, t0: T0 = None, t1: T1 = None, limit: Limit = None,
               offset: Offset = 0):  # fmt: skip
-    _check_window(t0, t1)
     version = _run_version(store, run)
 
     def build():

@@ -109,16 +109,19 @@ def start_api(src: Path, db: Path, port: int, log: Path, token: str | None):
 async def load(base: str, plan: list[int], concurrency: int, headers: dict) -> list[tuple[int, float, bool]]:
     """-> (endpoint index, latency ms, ok) per request: `concurrency` users, each with its own
     keep-alive connection (opened by its first request, which includes the TCP connect), taking the
-    next request of the plan as soon as its previous one is answered. The clients are made before
-    the clock starts: building one loads a TLS context (~20 ms of CPU), which inside the run would
-    stall the event loop and show up as server latency."""
+    next request of the plan as soon as its previous one is answered. The clients share one TLS
+    context and are made before the clock starts: each building its own loads the CA bundle (~20 ms
+    of CPU), which inside the run would stall the event loop and show up as server latency."""
     import httpx
 
     queue: asyncio.Queue = asyncio.Queue()
     for i in plan:
         queue.put_nowait(i)
     out: list[tuple[int, float, bool]] = []
-    clients = [httpx.AsyncClient(base_url=base, timeout=60.0, headers=headers) for _ in range(concurrency)]
+    import ssl
+
+    tls = ssl.create_default_context()  # one for all (plain http: unused, but each client would load the CA bundle)
+    clients = [httpx.AsyncClient(base_url=base, timeout=60.0, headers=headers, verify=tls) for _ in range(concurrency)]
 
     async def user(client) -> None:
         while True:
@@ -142,7 +145,14 @@ async def load(base: str, plan: list[int], concurrency: int, headers: dict) -> l
     return out
 
 
-def one_round(src: Path, db: Path, plan: list[int], concurrency: int, work: Path, tag: str, token: str | None) -> list:
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (/proc/<pid>/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def one_round(src: Path, db: Path, plan: list[int], concurrency: int, work: Path, tag: str, token: str | None):
+    """-> (results, server CPU ms per request, client CPU ms per request, wall s)."""
     from hetslam.services.topology import free_port
 
     port = free_port()
@@ -150,7 +160,10 @@ def one_round(src: Path, db: Path, plan: list[int], concurrency: int, work: Path
     try:
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         asyncio.run(load(f"http://127.0.0.1:{port}", plan[:50], concurrency, headers))  # warm-up: imports, caches
-        return asyncio.run(load(f"http://127.0.0.1:{port}", plan, concurrency, headers))
+        s0, c0, w0 = cpu_s(proc.pid), time.process_time(), time.perf_counter()
+        res = asyncio.run(load(f"http://127.0.0.1:{port}", plan, concurrency, headers))
+        n = len(plan)
+        return res, (cpu_s(proc.pid) - s0) * 1e3 / n, (time.process_time() - c0) * 1e3 / n, time.perf_counter() - w0
     finally:
         proc.terminate()
         try:
@@ -192,11 +205,13 @@ def main() -> int:
         order = list(trees) if r % 2 == 0 else list(reversed(trees))
         for t in order:
             token = args.token if t == "new" else None
-            res = one_round(trees[t], db, plan, args.concurrency, work, f"{t}-{r}", token)
-            per[t].append(stats(res))
+            res, server_ms, client_ms, wall = one_round(trees[t], db, plan, args.concurrency, work, f"{t}-{r}", token)
+            per[t].append(stats(res) | {"server_cpu_ms": server_ms, "client_cpu_ms": client_ms, "rps": len(res) / wall})
             per_ep[t].append({i: stats([x for x in res if x[0] == i]) for i in range(len(ENDPOINTS)) if any(x[0] == i for x in res)})
             s = per[t][-1]
-            print(f"round {r} {t}: p50 {s['p50']:.1f} ms, p99 {s['p99']:.1f} ms, max {s['max']:.1f} ms, errors {s['errors']}", flush=True)
+            print(f"round {r} {t}: p50 {s['p50']:.1f} ms, p99 {s['p99']:.1f} ms, max {s['max']:.1f} ms, errors {s['errors']}, "
+                  f"{s['rps']:.0f} requests/s, CPU per request: server {server_ms:.2f} ms, load client {client_ms:.2f} ms",
+                  flush=True)  # fmt: skip
 
     def med(rows: list[dict], key: str) -> float:
         return float(np.median([row[key] for row in rows]))
@@ -219,7 +234,10 @@ def main() -> int:
     if "old" in per:
         print(f"\nnew/old: p50 {med(per['new'], 'p50') / med(per['old'], 'p50'):.3f}, "
               f"p99 {med(per['new'], 'p99') / med(per['old'], 'p99'):.3f}, max {med(per['new'], 'max') / med(per['old'], 'max'):.3f}")  # fmt: skip
-    print(f"p99 / yardstick: " + ", ".join(f"{t} {med(per[t], 'p99') / np.median(yard):.1f}" for t in cols))
+    print("CPU per request (ms, medians): " + ", ".join(
+        f"{t} server {med(per[t], 'server_cpu_ms'):.2f} / load client {med(per[t], 'client_cpu_ms'):.2f}" for t in cols)
+        + "; requests/s: " + ", ".join(f"{t} {med(per[t], 'rps'):.0f}" for t in cols))  # fmt: skip
+    print("p99 / yardstick: " + ", ".join(f"{t} {med(per[t], 'p99') / np.median(yard):.1f}" for t in cols))
     print(f"(old = {args.old or '-'}, new = working tree{', with a bearer token' if args.token else ''}; store {db})")
     return 0
 

@@ -12,6 +12,7 @@ Rates:
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections import Counter
@@ -27,6 +28,8 @@ from hetslam.transport import slam_messages as sm
 from hetslam.transport.errors import ServiceUnavailableError, WireError
 from hetslam.services.pacing import RATES, is_camera, paced
 from hetslam.transport.proto_gen import slam_pb2
+
+log = logging.getLogger("hetslam.feed")
 
 
 @dataclass
@@ -180,8 +183,9 @@ def feed(session, source: str, run: str, rate: str = "max", max_frames: int | No
         for item in frames:
             if max_frames is not None and summary.sent >= max_frames:
                 break
-            if isinstance(item, Exception):
+            if isinstance(item, Exception):  # unreadable, or over the image limits (hetslam.io.image_limits)
                 summary.bad_frames += 1
+                log.warning("frame skipped: %s", item)
                 continue
             index, ts, image = item
             if paced(rate):

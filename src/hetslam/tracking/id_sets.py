@@ -37,3 +37,45 @@ def not_in_sorted(ids: np.ndarray, sorted_set: np.ndarray) -> np.ndarray:
         return np.ones(len(ids), bool)
     at = np.minimum(np.searchsorted(sorted_set, ids), len(sorted_set) - 1)
     return sorted_set[at] != ids
+
+
+class IdTally:
+    """How often each point id occurred over many arrays (the frames since the last keyframe), in
+    memory bounded by the distinct ids: every `fold_every` arrays are folded into (ids, counts).
+    Without a keyframe for a long time (a mapper that never accepts one) a plain list of every
+    frame's ids grows ~16 KB a frame, forever. counts() is the same whether or when it folded."""
+
+    def __init__(self, fold_every: int = 32):
+        self.fold_every = fold_every
+        self._arrays: list[np.ndarray] = []
+        self._ids = np.zeros(0, np.int64)
+        self._n = np.zeros(0, np.int64)
+
+    def append(self, ids: np.ndarray) -> None:
+        self._arrays.append(np.asarray(ids, dtype=np.int64).ravel())
+        if len(self._arrays) >= self.fold_every:
+            self._fold()
+
+    def _fold(self) -> None:
+        ids = np.concatenate([self._ids, *self._arrays])
+        n = np.concatenate([self._n, np.ones(len(ids) - len(self._ids), np.int64)])
+        order = np.argsort(ids, kind="stable")
+        ids, n = ids[order], n[order]
+        starts = np.flatnonzero(_first_of_runs(ids))
+        self._ids, self._n = ids[starts], (np.add.reduceat(n, starts) if len(ids) else n)
+        self._arrays = []
+
+    def counts(self) -> dict[int, int]:
+        """{id: occurrences} over everything appended since the last clear()."""
+        if self._arrays:
+            self._fold()
+        return dict(zip(self._ids.tolist(), self._n.tolist()))
+
+    def clear(self) -> None:
+        self._arrays = []
+        self._ids = np.zeros(0, np.int64)
+        self._n = np.zeros(0, np.int64)
+
+    def held(self) -> int:
+        """Ids held now (the memory it takes, in int64s)."""
+        return len(self._ids) + sum(len(a) for a in self._arrays)

@@ -25,7 +25,7 @@ from hetslam.map.entities import KeypointsView, grid_of
 from hetslam.optimize import optimize_pose
 from hetslam.tracking.extraction import JobExtractor, choose_orb_backend, ransac_target
 from hetslam.tracking.frame import Frame
-from hetslam.tracking.id_sets import not_in_sorted, sorted_unique, sorted_unique_counts
+from hetslam.tracking.id_sets import IdTally, not_in_sorted, sorted_unique
 from hetslam.tracking.initial_map import InitialMapError, build_initial_map, keyframe_from_frame
 from hetslam.map.projection import project_points
 from hetslam.tracking.state import TrackingState, TrackResult
@@ -128,8 +128,8 @@ class Tracker:
         self.last_init: tuple[int, int] | None = None
         # point ids seen in the frustum / matched, one array per tracked frame since the last keyframe;
         # counted when a keyframe goes out (the mapper's culling needs them, ORB-SLAM2 IncreaseVisible/Found)
-        self.visible_ids: list[np.ndarray] = []
-        self.found_ids: list[np.ndarray] = []
+        self.visible_ids = IdTally()
+        self.found_ids = IdTally()
 
     def adopt_map(self, the_map: Map) -> None:
         """Track against an existing map (a loaded one): start LOST, so the first frames relocalize."""
@@ -461,7 +461,7 @@ class Tracker:
         self.map.add_keyframe(kf)
         self.map._reset_changes(point_state_changed=False)  # add_keyframe only links observations
         state = self.map.keyframe_state(kf.id)
-        self.emit(NewKeyFrame(self.run, state, _counts(self.visible_ids), _counts(self.found_ids)))
+        self.emit(NewKeyFrame(self.run, state, self.visible_ids.counts(), self.found_ids.counts()))
         self.visible_ids.clear()
         self.found_ids.clear()
         self.ref_kf = kf.id
@@ -479,11 +479,3 @@ class Tracker:
         self.state, self.reason = TrackingState.LOST, why
         self.velocity = None
         frame.T_cw = None
-
-
-def _counts(id_arrays: list[np.ndarray]) -> dict[int, int]:
-    """How often each point id occurs over the arrays, as {id: count}."""
-    if not id_arrays:
-        return {}
-    ids, n = sorted_unique_counts(np.concatenate(id_arrays))
-    return dict(zip(ids.tolist(), n.tolist()))

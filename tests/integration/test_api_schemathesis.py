@@ -74,3 +74,19 @@ def test_schemathesis_all_checks_pass(api):
     server_errors = [line for line in metrics.splitlines() if line.startswith("hetslam_api_server_errors_total")]
     assert server_errors == ["hetslam_api_server_errors_total 0"], server_errors
     assert 'status="401"' in metrics  # schemathesis checked that the token is enforced
+
+
+def test_results_are_fetched_with_the_token_of_the_environment(api, tmp_path, monkeypatch):
+    from hetslam.services.results import fetch_outputs
+    from hetslam.transport.errors import ServiceUnavailableError
+
+    _, base = api
+    monkeypatch.delenv("HETSLAM_API_TOKEN", raising=False)
+    monkeypatch.delenv("HETSLAM_API_TOKEN_FILE", raising=False)
+    with pytest.raises(ServiceUnavailableError, match="401.*HETSLAM_API_TOKEN"):
+        fetch_outputs(base, RUN, tmp_path / "none", last_index=0, timeout_s=1)
+    token_file = tmp_path / "api-token"
+    token_file.write_text(TOKEN + "\n")
+    monkeypatch.setenv("HETSLAM_API_TOKEN_FILE", str(token_file))
+    files = fetch_outputs(base, RUN, tmp_path / "out", last_index=0, timeout_s=5)
+    assert files["trajectory"].read_text().count("\n") >= 20 and files["map"].read_text().startswith("ply")

@@ -1,9 +1,12 @@
 """A run's results fetched from the REST API into the files an in-process run writes (`hetslam run
---services --out DIR`): trajectory.tum, keyframes.tum, map.ply and status.json."""
+--services --out DIR`): trajectory.tum, keyframes.tum, map.ply and status.json. An API with a token
+(docs/deploy.md "API token") is asked with the one this process has: HETSLAM_API_TOKEN, or the file
+HETSLAM_API_TOKEN_FILE names, as the API itself reads them."""
 
 from __future__ import annotations
 
 import json
+import os
 import time
 import urllib.error
 import urllib.request
@@ -20,10 +23,27 @@ FILES = {
 }
 
 
+def api_token_from_env(environ=None) -> str | None:
+    """The API token this process was given (HETSLAM_API_TOKEN, else the file HETSLAM_API_TOKEN_FILE), or None."""
+    env = os.environ if environ is None else environ
+    token = env.get("HETSLAM_API_TOKEN", "").strip()
+    if not token and env.get("HETSLAM_API_TOKEN_FILE"):
+        try:
+            token = Path(env["HETSLAM_API_TOKEN_FILE"]).read_text().strip()
+        except OSError as exc:
+            raise ServiceUnavailableError(f"HETSLAM_API_TOKEN_FILE={env['HETSLAM_API_TOKEN_FILE']}: cannot read ({exc})") from None
+    return token or None
+
+
 def _get(url: str, timeout_s: float) -> bytes:
+    token = api_token_from_env()
+    req = urllib.request.Request(url, headers={"Authorization": f"Bearer {token}"} if token else {})
     try:
-        with urllib.request.urlopen(url, timeout=timeout_s) as r:
+        with urllib.request.urlopen(req, timeout=timeout_s) as r:
             return r.read()
+    except urllib.error.HTTPError as exc:
+        hint = " (the API needs its token: set HETSLAM_API_TOKEN or HETSLAM_API_TOKEN_FILE)" if exc.code == 401 else ""
+        raise ServiceUnavailableError(f"GET {url}: {exc.code} {exc.reason}{hint}") from None
     except (urllib.error.URLError, OSError) as exc:
         raise ServiceUnavailableError(f"GET {url}: {getattr(exc, 'reason', exc)}") from None
 

@@ -22,6 +22,8 @@ from hetslam.services.feed import feed  # noqa: E402
 from hetslam.services.topology import Topology  # noqa: E402
 from hetslam.store import SqliteStore  # noqa: E402
 
+pytestmark = pytest.mark.slow  # a real run is made first; about a minute in all
+
 TOKEN = "schemathesis-token"
 RUN = "kitti07"
 

@@ -158,3 +158,23 @@ def test_map_is_built_once_per_version_for_concurrent_queries(db):
         assert c.get("/runs/r/map").json()["count"] == 301 and calls == ["r", "r"]
         assert c.get("/runs/r/map?format=ply").text.count("\n") == 301 + 9
     store.close()
+
+
+def test_response_cache_is_bounded_and_a_failed_build_leaves_nothing():
+    from hetslam.api.response_cache import ResponseCache
+
+    cache = ResponseCache(max_entries=3, max_bytes=100)
+    for i in range(10):
+        assert cache.get(i, lambda i=i: (b"x" * 30, "text/plain")) == (b"x" * 30, "text/plain")
+    st = cache.stats()
+    assert st["entries"] == 3 and st["bytes"] == 90 and st["builds"] == 10
+    assert cache.get(9, lambda: (b"other", "text/plain"))[0] == b"x" * 30  # a hit: not built again
+    assert cache.get("big", lambda: (b"y" * 500, "text/plain"))[0] == b"y" * 500  # served, not kept
+    assert cache.stats()["bytes"] <= 100
+
+    def fail():
+        raise RuntimeError("store down")
+
+    with pytest.raises(RuntimeError):
+        cache.get("k", fail)
+    assert cache._building == {} and cache.get("k", lambda: (b"ok", "text/plain"))[0] == b"ok"

@@ -42,11 +42,14 @@ class ResponseCache:
                 if found is not None:
                     self.hits += 1
                     return found
-            value = build()
+            try:
+                value = build()
+            finally:  # a failed build (a store error) leaves no lock behind
+                with self._lock:
+                    self._building.pop(key, None)
             with self._lock:
                 self.builds += 1
                 self._put(key, value)
-                self._building.pop(key, None)
             return value
 
     def _put(self, key: Hashable, value: tuple[bytes, str]) -> None:

@@ -85,6 +85,7 @@ def test_png_bomb_is_refused_with_the_tracker_memory_unchanged(services):
     rss1, peak1 = rss_mb(tracker.pid)
     assert peak1 - peak0 < 50 and rss1 - rss0 < 50, (rss0, peak0, rss1, peak1)  # 400 MB never allocated
     assert "bomb" not in h["runs"] and h["live_runs"] == 0
+    assert "20000x20000" in tracker_refusal(session, "bomb")  # what `hetslam feed` reports instead of waiting
     assert "20000x20000" in tracker.log_path.read_text() and "TOO_LARGE" in tracker.log_path.read_text()
 
 

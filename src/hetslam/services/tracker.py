@@ -406,6 +406,15 @@ class TrackerService:
                                       "run_idle_timeout_s); it takes no more frames: start a new run", "RUN_CLOSED")  # fmt: skip
         except (WireError, BadKeyError) as exc:
             self._reject("frames", sample.key_expr, exc)
+            if getattr(exc, "code", "") == "TOO_LARGE":  # so that the feeder can learn why no pose comes
+                try:
+                    _remember(self.refused_runs, keys.parse_run_key(sample.key_expr)[0], str(exc))
+                except BadKeyError:
+                    pass
+            return
+        if run in self.refused_runs:  # an earlier refusal no longer holds
+            with _NAMES_LOCK:
+                self.refused_runs.pop(run, None)
 
     def _check_run_open(self, run: str) -> None:
         why = self.closed_runs.get(run)

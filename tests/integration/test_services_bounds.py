@@ -105,12 +105,11 @@ def test_64mb_message_is_dropped_by_the_router_with_its_memory_unchanged(service
 
 def test_run_over_max_runs_is_refused_then_idle_runs_close_and_free_their_threads(services, tmp_path):
     topo, session, _ = services
-    threads0 = _health(session)["threads"]
+    assert _health(session)["run_threads"] == 0
     for r in range(MAX_RUNS):
         _put_frame(session, f"r{r}", 0)
     h = _wait(lambda: (lambda h: h if h["live_runs"] == MAX_RUNS else None)(_health(session)), "three live runs")
-    threads_live = h["threads"]
-    assert threads_live - threads0 >= MAX_RUNS, (threads0, threads_live)
+    assert h["run_threads"] == MAX_RUNS, h
 
     # a fourth run, through `hetslam feed`: refused, and the feed says why instead of waiting its timeout
     folder = tmp_path / "frames"
@@ -129,7 +128,7 @@ def test_run_over_max_runs_is_refused_then_idle_runs_close_and_free_their_thread
     # no more frames: after run_idle_timeout_s each run closes, its thread ends
     h = _wait(lambda: (lambda h: h if h["live_runs"] == 0 else None)(_health(session)), "the idle runs to close", IDLE_S + 30)
     assert h["runs_closed_idle"] == MAX_RUNS and set(h["closed_runs"]) == {f"r{r}" for r in range(MAX_RUNS)}
-    assert threads_live - h["threads"] >= MAX_RUNS, (threads_live, h["threads"])
+    assert h["run_threads"] == 0, h  # the runs' threads ended
     assert h["runs"] == {}
     # a closed run takes no more frames (it would restart with an empty map); a new run takes the slot
     _put_frame(session, "r0", 1)

@@ -469,6 +469,7 @@ class TrackerService:
             "state": "stopping" if self.stopping.is_set() else "serving",
             "live_runs": len(self.runs),
             "threads": threading.active_count(),
+            "run_threads": sum(t.name.startswith("track-") for t in threading.enumerate()),  # one per live run
             "limits": {"max_runs": self.config.max_runs, "run_idle_timeout_s": self.config.run_idle_timeout_s,
                        "max_frame_bytes": self.config.max_frame_bytes, "max_frame_pixels": self.config.max_frame_pixels},
             "runs_opened": self.runs_opened,

@@ -109,7 +109,7 @@ def test_run_over_max_runs_is_refused_then_idle_runs_close_and_free_their_thread
     for r in range(MAX_RUNS):
         _put_frame(session, f"r{r}", 0)
     h = _wait(lambda: (lambda h: h if h["live_runs"] == MAX_RUNS else None)(_health(session)), "three live runs")
-    assert h["run_threads"] == MAX_RUNS, h
+    assert h["run_threads"] == MAX_RUNS and h["trackers_in_memory"] == MAX_RUNS, h
 
     # a fourth run, through `hetslam feed`: refused, and the feed says why instead of waiting its timeout
     folder = tmp_path / "frames"
@@ -126,9 +126,11 @@ def test_run_over_max_runs_is_refused_then_idle_runs_close_and_free_their_thread
     assert "refused" in topo.services["tracker"].log_path.read_text()
 
     # no more frames: after run_idle_timeout_s each run closes, its thread ends
-    h = _wait(lambda: (lambda h: h if h["live_runs"] == 0 else None)(_health(session)), "the idle runs to close", IDLE_S + 30)
+    h = _wait(lambda: (lambda h: h if h["live_runs"] == 0 and h["run_threads"] == 0 and h["trackers_in_memory"] == 0 else None)(
+        _health(session)), "the idle runs to close and their threads and trackers to go", IDLE_S + 30)  # fmt: skip
     assert h["runs_closed_idle"] == MAX_RUNS and set(h["closed_runs"]) == {f"r{r}" for r in range(MAX_RUNS)}
     assert h["run_threads"] == 0, h  # the runs' threads ended
+    assert h["trackers_in_memory"] == 0, h  # and their trackers (map replica, relocalizer) are freed
     assert h["runs"] == {}
     # a closed run takes no more frames (it would restart with an empty map); a new run takes the slot
     _put_frame(session, "r0", 1)

@@ -47,6 +47,7 @@ import socket
 import sys
 import threading
 import time
+import weakref
 from collections import Counter
 from typing import Literal
 
@@ -109,6 +110,7 @@ class RunRefusedError(WireError):
         self.code = code
 
 
+_LIVE_TRACKERS: "weakref.WeakSet" = weakref.WeakSet()  # every run's Tracker still in memory
 _NAMES_LOCK = threading.Lock()  # the Zenoh callback threads and the runs' threads write these names
 
 
@@ -153,6 +155,7 @@ class RunTracker:
             mapper_idle=self._mapper_idle, wait_for_mapper=self._wait_mapper_idle if cfg.wait_for_mapper else None,
             mapper_backlog=self._mapper_backlog,
         )  # fmt: skip
+        _LIVE_TRACKERS.add(self.tracker)  # the health's trackers_in_memory: freed ones leave it
         self._keys = {s: keys.run_key(run, s) for s in ("keyframes", "poses", "status")}
         self._thread = threading.Thread(target=self._loop, name=f"track-{run}", daemon=True)
         self._thread.start()
@@ -269,6 +272,7 @@ class RunTracker:
             frame = self._next_frame()
             if self.closed:
                 self.service.close_idle_run(self)
+                self._free()
                 return
             if frame is None:
                 continue
@@ -278,6 +282,16 @@ class RunTracker:
                 self.service.rejected[("frames", "TRACKING_FAILED")] += 1
                 log_event(self.log, "tracking a frame failed", logging.ERROR, run=self.run, frame=frame.index, error=repr(exc))
                 self._publish_pose(PoseRecord(frame.index, frame.timestamp, None, "LOST", f"tracking failed: {exc}"))
+
+    def _free(self) -> None:
+        """Drop the run's Tracker (its map replica, frames, relocalizer database) now: its callbacks
+        refer back to this object, a cycle that would wait for the cyclic collector."""
+        import gc
+
+        self.tracker = self.relocalizer = None
+        with self._cond:
+            self._updates, self._ring = [], collections.deque()
+        gc.collect()
 
     def _track(self, frame: sm.WireFrame) -> None:
         import cv2
@@ -470,6 +484,7 @@ class TrackerService:
             "live_runs": len(self.runs),
             "threads": threading.active_count(),
             "run_threads": sum(t.name.startswith("track-") for t in threading.enumerate()),  # one per live run
+            "trackers_in_memory": len(_LIVE_TRACKERS),  # a closed run's Tracker and map replica are freed
             "limits": {"max_runs": self.config.max_runs, "run_idle_timeout_s": self.config.run_idle_timeout_s,
                        "max_frame_bytes": self.config.max_frame_bytes, "max_frame_pixels": self.config.max_frame_pixels},
             "runs_opened": self.runs_opened,

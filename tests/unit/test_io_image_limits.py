@@ -31,11 +31,12 @@ def bomb() -> bytes:
     return png_bomb(20000, 20000)
 
 
-@pytest.mark.parametrize("ext", [".png", ".jpg", ".bmp", ".pgm", ".ppm"])
-@pytest.mark.parametrize("shape", [(37, 53), (480, 640, 3)])
+GRAY, BGR = (37, 53), (480, 640, 3)
+
+
+@pytest.mark.parametrize("ext, shape", [(".png", GRAY), (".png", BGR), (".jpg", GRAY), (".jpg", BGR), (".bmp", GRAY),
+                                        (".bmp", BGR), (".pgm", GRAY), (".ppm", BGR)])  # fmt: skip
 def test_header_sizes_match_what_opencv_decodes(ext, shape):
-    if ext == ".pgm" and len(shape) == 3 or ext == ".ppm" and len(shape) == 2:
-        pytest.skip("PGM is gray, PPM colour")
     img = np.random.default_rng(0).integers(0, 256, shape, dtype=np.uint8)
     ok, buf = cv2.imencode(ext, img)
     assert ok

@@ -232,7 +232,8 @@ class RunTracker:
             pending = len(self.pending_kfs)
         return RunStatus(
             run=self.run, state=self.last_state, reason=self.last_reason, frames_seen=self.frames_seen,
-            frames_lost=self.frames_lost, keyframes=len(t.map.keyframes), map_points=len(t.map.points),
+            frames_lost=self.frames_lost, keyframes=len(t.map.keyframes) if t is not None else 0,  # None: closed, freed
+            map_points=len(t.map.points) if t is not None else 0,
             last_frame_index=self.last_index, timestamp=self.last_timestamp, frames_dropped=self.frames_dropped,
             keyframes_pending=pending,
         )  # fmt: skip
@@ -443,7 +444,8 @@ class TrackerService:
                 self._check_room(run)
                 h, w = frame.image.shape[:2]
                 rt = self.runs[run] = RunTracker(self, run, self.settings.with_image_size(w, h), w, h)
-                self.refused_runs.pop(run, None)
+                with _NAMES_LOCK:
+                    self.refused_runs.pop(run, None)
                 self.runs_opened += 1
                 log_event(self.log, "new run", run=run, image=f"{w}x{h}", live_runs=len(self.runs))
             return rt

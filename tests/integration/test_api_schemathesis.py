@@ -60,7 +60,7 @@ def api(kitti07, tmp_path_factory):
     assert codes.get("api") == 0, codes
 
 
-def test_schemathesis_all_checks_pass(api):
+def test_schemathesis_all_checks_pass(api, tmp_path):
     topo, base = api
     auth = {"Authorization": f"Bearer {TOKEN}"}
     assert httpx.get(f"{base}/runs").status_code == 401 and httpx.get(f"{base}/runs", headers=auth).status_code == 200
@@ -68,7 +68,7 @@ def test_schemathesis_all_checks_pass(api):
     cmd = [sys.executable, "-m", "schemathesis.cli", "run", f"{base}/openapi.json", "--checks", "all",
            "-H", f"Authorization: Bearer {TOKEN}", "--max-examples", "40", "--seed", "15", "--request-timeout", "30",
            "--no-color"]  # fmt: skip
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240, cwd=tmp_path)  # its .schemathesis/ cache there
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out[-6000:]
     assert "No issues found" in out or "passed" in out, out[-3000:]

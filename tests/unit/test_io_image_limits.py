@@ -3,27 +3,22 @@ where they are applied: dataset files (read_gray) and wire frames (frame_from_pr
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import cv2
 import numpy as np
 import pytest
+from image_bombs import png_bomb, rss_mb
 
-sys.path.insert(0, str(Path(__file__).parents[1] / "integration"))
-from image_bombs import png_bomb, rss_mb  # noqa: E402
-
-from hetslam.errors import FrameError  # noqa: E402
-from hetslam.io.datasets import read_gray  # noqa: E402
-from hetslam.io.image_limits import (  # noqa: E402
+from hetslam.errors import FrameError
+from hetslam.io.datasets import read_gray
+from hetslam.io.image_limits import (
     ImageHeaderError,
     ImageLimits,
     ImageTooLargeError,
     check_encoded_image,
     image_size,
 )
-from hetslam.transport import slam_messages as sm  # noqa: E402
-from hetslam.transport.errors import FrameTooLargeError, MalformedMessageError  # noqa: E402
+from hetslam.transport import slam_messages as sm
+from hetslam.transport.errors import FrameTooLargeError, MalformedMessageError
 
 
 @pytest.fixture(scope="module")

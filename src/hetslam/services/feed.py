@@ -18,6 +18,7 @@ no tracker ran have no outcome; the summary says how many.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections import Counter
@@ -33,6 +34,8 @@ from hetslam.transport import slam_messages as sm
 from hetslam.transport.errors import ServiceUnavailableError, WireError
 from hetslam.services.pacing import RATES, is_camera, paced
 from hetslam.transport.proto_gen import slam_pb2
+
+log = logging.getLogger("hetslam.feed")
 
 
 @dataclass
@@ -131,15 +134,34 @@ class _Outcomes:
         self._sub.undeclare()
 
 
-RESEND_CHECK_S = 3.0
+RESEND_CHECK_S = 2.0  # how often a late frame's wait asks the trackers' health (restart? refusal?)
 
 
-def _tracker_started(session) -> tuple | None:
-    """The start times of the tracker processes that answer now (None: none answers)."""
+def _tracker_health(session) -> list[dict]:
     from hetslam.services.health import query_health
 
-    found = query_health(session, "tracker", timeout_s=1.0)
+    return query_health(session, "tracker", timeout_s=1.0)
+
+
+def _tracker_started(session, found: list[dict] | None = None) -> tuple | None:
+    """The start times of the tracker processes that answer now (None: none answers)."""
+    found = _tracker_health(session) if found is None else found
     return tuple(sorted(float(h.get("started_at", 0.0)) for h in found)) if found else None
+
+
+def _refusal(found: list[dict], run: str) -> str | None:
+    for h in found:
+        for field_name in ("refused_runs", "closed_runs"):
+            why = (h.get(field_name) or {}).get(run)
+            if why:
+                return why
+    return None
+
+
+def tracker_refusal(session, run: str) -> str | None:
+    """Why a tracker refused `run` (over its max_runs, or closed for idleness), from its health; None
+    when no tracker lists it."""
+    return _refusal(_tracker_health(session), run)
 
 
 def feed(session, source: str, run: str, rate: str = "max", max_frames: int | None = None, encoding: str = "png",
@@ -180,8 +202,9 @@ def feed(session, source: str, run: str, rate: str = "max", max_frames: int | No
         for item in frames:
             if max_frames is not None and summary.sent >= max_frames:
                 break
-            if isinstance(item, Exception):
+            if isinstance(item, Exception):  # unreadable, or over the image limits (hetslam.io.image_limits)
                 summary.bad_frames += 1
+                log.warning("frame skipped: %s", item)
                 continue
             index, ts, image = item
             if paced(rate):
@@ -194,7 +217,7 @@ def feed(session, source: str, run: str, rate: str = "max", max_frames: int | No
             summary.sent += 1
             last_index = index
             if rate == "max":
-                trackers, arrived = _wait_or_resend(session, outcomes, publisher, index, payload, enc, trackers,
+                trackers, arrived = _wait_or_resend(session, outcomes, publisher, run, index, payload, enc, trackers,
                                                     frame_timeout_s, summary)  # fmt: skip
             if rate == "max" and not arrived:
                 raise ServiceUnavailableError(f"run {run}: no pose for frame {index} within {frame_timeout_s:.0f} s "
@@ -211,9 +234,12 @@ def feed(session, source: str, run: str, rate: str = "max", max_frames: int | No
     return summary
 
 
-def _wait_or_resend(session, outcomes, publisher, index, payload, enc, trackers, timeout_s, summary):
-    """Wait for frame `index`'s pose; while it is late, resend the frame once to each tracker
-    process that started since (a restart lost it). -> (tracker start times seen, arrived)."""
+def _wait_or_resend(session, outcomes, publisher, run, index, payload, enc, trackers, timeout_s, summary):
+    """Wait for frame `index`'s pose; while it is late, ask the trackers' health: a tracker that
+    refused the run (over its max_runs, or closed for idleness) ends the feed with its reason
+    (ServiceUnavailableError) instead of a silent wait of timeout_s, and the frame is sent again once
+    to each tracker process that started since (a restart lost it).
+    -> (tracker start times seen, arrived)."""
     deadline = time.monotonic() + timeout_s
     while True:
         left = deadline - time.monotonic()
@@ -221,7 +247,11 @@ def _wait_or_resend(session, outcomes, publisher, index, payload, enc, trackers,
             return trackers, True
         if left <= 0:
             return trackers, False
-        now = _tracker_started(session)
+        found = _tracker_health(session)
+        why = _refusal(found, run)
+        if why is not None:
+            raise ServiceUnavailableError(f"run {run}: the tracker refused frame {index}: {why}")
+        now = _tracker_started(session, found)
         if now is not None and now != trackers:
             if trackers is not None:  # a tracker process that was not there when the frame went out
                 publisher.put(payload, encoding=enc)

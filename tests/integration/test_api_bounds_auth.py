@@ -58,7 +58,7 @@ def test_token_guards_every_route_but_health(store, tmp_path):
         assert c.get("/runs/r/map", headers=ok).json()["count"] == 300
         assert c.get("/workers", headers=ok).status_code == 503  # past the token: no Zenoh session here
         h = c.get("/health")
-        assert h.status_code == 200 and h.json() == {"status": "ok", "store": "readable", "runs": 1, "zenoh": "not configured"}
+        assert h.status_code == 200 and h.json() == {"status": "ok", "store": "readable", "runs": 1, "zenoh": "not configured", "restarts": None}
         assert str(tmp_path) not in h.text and "runs.db" not in h.text
         text = c.get("/metrics", headers=ok).text
         assert 'hetslam_api_requests_total{route="/runs",method="GET",status="401"} 2' in text

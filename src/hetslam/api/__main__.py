@@ -27,6 +27,7 @@ class ApiConfig(BaseModel):
     mode: Literal["client", "peer"] = "client"
     workers_timeout_s: float = Field(1.0, gt=0)
     log_level: str = "INFO"
+    secrets: str | None = Field(None, description="a secure topology's certificates folder (default $HETSLAM_SECRETS): join as this role over mutual TLS")
 
 
 def _server_class():
@@ -77,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--mode", choices=["client", "peer"])
     p.add_argument("--workers-timeout-s", type=float)
     p.add_argument("--log-level")
+    p.add_argument("--secrets", help="a secure topology's certificates (default $HETSLAM_SECRETS): join as the api role")
     args = p.parse_args(argv)
     session = None
     try:
@@ -87,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
         store = SqliteStore(cfg.db, readonly=True)
         workers = None
         if cfg.connect:
-            session = open_session(cfg.mode, cfg.connect)
+            session = open_session(cfg.mode, cfg.connect, role="api", secrets=cfg.secrets)
             workers = ZenohWorkers(session, cfg.workers_timeout_s)
     except HetslamError as exc:
         print(f"hetslam-api: error: {exc}", file=sys.stderr)

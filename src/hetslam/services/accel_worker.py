@@ -55,6 +55,7 @@ class WorkerConfig(BaseModel):
     concurrency: int = Field(1, ge=1, le=64, description="executor threads")
     queue_limit: int = Field(8, ge=1, description="jobs admitted at once (running + waiting); more get BUSY")
     log_level: str = "INFO"
+    secrets: str | None = Field(None, description="a secure topology's certificates folder (default $HETSLAM_SECRETS): join as this role over mutual TLS")
 
 
 class _WrongOp(Exception):
@@ -129,7 +130,8 @@ class AccelWorker:
     def start(self) -> None:
         from zenoh.handlers import Callback
 
-        self._session = open_session(self.config.mode, self.config.connect, self.config.listen)
+        self._session = open_session(self.config.mode, self.config.connect, self.config.listen, role="worker",
+                                     secrets=self.config.secrets)  # fmt: skip
         # Job callbacks run directly on Zenoh's network thread (indirect=False; zenoh-python's default
         # hands each query to a Python thread of its own first): _on_job only counts and submits, so
         # the job reaches an executor thread with one thread hand-off instead of two.
@@ -320,6 +322,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--concurrency", type=int)
     p.add_argument("--queue-limit", type=int)
     p.add_argument("--log-level")
+    p.add_argument("--secrets", help="a secure topology's certificates (default $HETSLAM_SECRETS): join as the worker role")
     p.add_argument("--check-health", action="store_true",
                    help="ask the worker named by --worker-id for its capabilities; exit 0 if it is serving")  # fmt: skip
     return p
@@ -333,7 +336,7 @@ def config_from_args(args: argparse.Namespace, environ=None) -> WorkerConfig:
 
     cli = {"worker_id": args.worker_id, "mode": args.mode, "connect": args.connect, "listen": args.listen,
            "backends": split(args.backends), "devices": split(args.devices), "concurrency": args.concurrency,
-           "queue_limit": args.queue_limit, "log_level": args.log_level}  # fmt: skip
+           "queue_limit": args.queue_limit, "log_level": args.log_level, "secrets": args.secrets}  # fmt: skip
     return load_config(WorkerConfig, args.config, ENV_PREFIX, cli, environ)
 
 
@@ -342,7 +345,7 @@ def check_health(config: WorkerConfig, timeout_s: float = 3.0) -> int:
 
     if not config.worker_id:
         raise ServiceConfigError("--check-health needs --worker-id (or worker_id in the config)")
-    session = open_session("client", config.connect)
+    session = open_session("client", config.connect, role="worker", secrets=config.secrets)
     try:
         caps = query_capabilities(session, config.worker_id, timeout_s)
     finally:

@@ -1,4 +1,4 @@
-"""Subcommands `hetslam feed`, `hetslam up` and `hetslam run-services`.
+"""Subcommands `hetslam feed`, `hetslam up`, `hetslam run-services` and `hetslam secrets`.
 
 This module imports nothing of the services extra at load time (the parser is built for every
 command); each command checks for the extra first and says in one line what to install."""
@@ -6,6 +6,7 @@ command); each command checks for the extra first and says in one line what to i
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 from pathlib import Path
@@ -29,6 +30,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--max-frames", type=int)
     f.add_argument("--encoding", choices=["png", "raw"], default="png")
     f.add_argument("--frame-timeout-s", type=float, default=300.0)
+    _secrets_arg(f, "feeder")
     f.set_defaults(func=cmd_feed)
 
     u = sub.add_parser("up", help="start router, workers, mapper, tracker and REST API on loopback; Ctrl-C stops all")
@@ -52,9 +54,32 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                                                       "afterwards (needs --out)")
     r.add_argument("--no-progress", action="store_true", help="no progress line every 20 frames")
     r.add_argument("--invoked-as", default="hetslam run-services", help=argparse.SUPPRESS)  # messages of run --services
+    _secrets_arg(r, "feeder")
     _topology_args(r)
     r.set_defaults(func=cmd_run_services)
 
+    s = sub.add_parser("secrets", help="make a secure topology's CA, per-role certificates and API token in DIR "
+                                       "(missing ones only; what `up --secure` and compose's certs service do)")
+    s.add_argument("dir")
+    s.add_argument("--router-name", action="append",
+                   help="a name or address clients dial the router by, in its certificate (repeatable; "
+                        "default localhost and 127.0.0.1)")
+    s.set_defaults(func=cmd_secrets)
+
+
+def _secrets_arg(p: argparse.ArgumentParser, role: str) -> None:
+    p.add_argument("--secrets", help=f"a secure topology's certificates (default $HETSLAM_SECRETS): join the router "
+                                     f"over mutual TLS as the {role} role (--connect tls/HOST:PORT)")
+
+
+def cmd_secrets(args) -> int:
+    from hetslam.transport.certificates import DEFAULT_ROUTER_NAMES, ensure_secrets
+
+    written = ensure_secrets(args.dir, tuple(args.router_name or DEFAULT_ROUTER_NAMES))
+    for path in written:
+        print(f"wrote {path}")
+    print(f"{args.dir}: {len(written)} files written, the others kept")
+    return 0
 
 def _topology_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=2, help="accelerator workers (default 2)")
@@ -69,6 +94,9 @@ def _topology_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--accel", choices=ORB_BACKENDS, default="auto",
                    help="where the tracker service extracts ORB (default auto: the fastest backend it finds)")
     p.add_argument("--vocabulary", help="ORB vocabulary file (.hsv) of the tracker and mapper (default: the shipped one)")
+    p.add_argument("--secure", action="store_true",
+                   help="roles on the bus: <workdir>/secrets gets a CA, per-role certificates and the API token on first "
+                        "start; the router listens on TLS only and enforces per-role access control")
 
 
 def _topology(args):
@@ -84,7 +112,7 @@ def _topology(args):
         mapper_args += ("--vocabulary", args.vocabulary)
     return Topology(workdir, workers=args.workers, router_port=args.router_port, api_port=args.api_port,
                     settings=args.settings, worker_backends=args.backends, tracker_args=tracker_args,
-                    mapper_args=mapper_args)
+                    mapper_args=mapper_args, secure=args.secure)
 
 
 def _progress(summary, index, state):
@@ -97,7 +125,7 @@ def cmd_feed(args) -> int:
     from hetslam.services.feed import default_run_name, feed, summary_lines
     from hetslam.transport.session import open_session
 
-    session = open_session("client", [args.connect])
+    session = open_session("client", [args.connect], role="feeder", secrets=args.secrets)
     try:
         s = feed(session, args.source, args.run or default_run_name(args.source),
                  rate=args.rate or default_rate(args.source), max_frames=args.max_frames,
@@ -123,6 +151,9 @@ def _wait_for_stop(topology) -> None:
 
 def _print_topology(t) -> None:
     print(f"router   {t.endpoint}\nREST API {t.api_url}  (GET /runs, /workers, /docs)\nstore    {t.db}\nlogs     {t.logs}")
+    if t.secrets is not None:
+        print(f"secrets  {t.secrets}  (join with --secrets {t.secrets} --connect {t.endpoint}; "
+              f"API token in {t.secrets}/api-token)")
     for line in t.describe():
         print(line)
     sys.stdout.flush()
@@ -158,15 +189,21 @@ def cmd_run_services(args) -> int:
             raise DatasetError(f"{args.dataset}: no ground truth found to evaluate against")
     run = args.run or default_run_name(args.dataset)
     t = None
+    secrets = args.secrets
     if args.connect:
         endpoint, api = args.connect, args.api or "http://127.0.0.1:8000"
     else:
         t = _topology(args)
         t.start()
         _print_topology(t)
-        endpoint, api = t.endpoint, t.api_url
+        endpoint, api, secrets = t.endpoint, t.api_url, t.secrets or secrets
+    if secrets and not os.environ.get("HETSLAM_API_TOKEN"):
+        from hetslam.transport.certificates import TOKEN_FILE, read_token
+
+        if (Path(secrets) / TOKEN_FILE).is_file():
+            os.environ["HETSLAM_API_TOKEN"] = read_token(secrets)  # for the REST requests of --out (results._get)
     try:
-        session = open_session("client", [endpoint])
+        session = open_session("client", [endpoint], role="feeder", secrets=secrets)
         try:
             s = feed(session, args.dataset, run, rate=args.rate, max_frames=args.max_frames,
                      progress=None if args.no_progress else _progress)

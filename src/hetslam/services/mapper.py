@@ -71,6 +71,7 @@ class MapperServiceConfig(BaseModel):
     mode: Literal["client", "peer"] = "client"
     connect: list[str] = Field(default_factory=lambda: [DEFAULT_ROUTER])
     listen: list[str] = Field(default_factory=list)
+    secrets: str | None = Field(None, description="a secure topology's certificates folder (default $HETSLAM_SECRETS): join as this role over mutual TLS")
     db: str = Field("hetslam-runs.db", description="SQLite store of every run (this process is its writer)")
     settings: str = Field("KITTI04-12", description="ORB-SLAM2 settings YAML or shipped name, for every run")
     local_ba: bool = Field(DEFAULTS.local_ba, description="local bundle adjustment after each keyframe")

@@ -37,13 +37,17 @@ def run_service_process(name: str, parser: argparse.ArgumentParser, config_model
     then wait for SIGTERM/SIGINT, stop the service and close the session. -> exit code: 0 after an
     orderly stop, 2 for bad config (printed as `hetslam-<name>: error: ...`).
 
-    The config model needs the fields log_level, mode, connect and listen; the parser a --config
+    The config model needs the fields log_level, mode, connect, listen and secrets (the process joins
+    as the role `name`); the parser a --config
     flag, and every other flag named as a config field (None: not given)."""
     from hetslam.errors import HetslamError
     from hetslam.services.config import load_config
     from hetslam.services.logs import setup_json_logging
     from hetslam.transport.session import open_session
 
+    if "--secrets" not in parser._option_string_actions:
+        parser.add_argument("--secrets", help="a secure topology's certificates (default $HETSLAM_SECRETS): join as "
+                            f"the {name} role over mutual TLS")  # fmt: skip
     args = parser.parse_args(argv)
     session = None
     try:
@@ -51,7 +55,7 @@ def run_service_process(name: str, parser: argparse.ArgumentParser, config_model
         config = load_config(config_model, args.config, env_prefix, cli)
         log = setup_json_logging(name, config.log_level)
         stop = StopSignal()
-        session = open_session(config.mode, config.connect, config.listen)
+        session = open_session(config.mode, config.connect, config.listen, role=name, secrets=getattr(config, "secrets", None))
         service = make_service(config, session, log)
         service.start()
     except HetslamError as exc:

@@ -21,8 +21,12 @@ FILES = {
 
 
 def _get(url: str, timeout_s: float) -> bytes:
+    import os
+
+    token = os.environ.get("HETSLAM_API_TOKEN", "")  # a secure topology's API wants its bearer token
+    request = urllib.request.Request(url, headers={"Authorization": f"Bearer {token}"} if token else {})
     try:
-        with urllib.request.urlopen(url, timeout=timeout_s) as r:
+        with urllib.request.urlopen(request, timeout=timeout_s) as r:
             return r.read()
     except (urllib.error.URLError, OSError) as exc:
         raise ServiceUnavailableError(f"GET {url}: {getattr(exc, 'reason', exc)}") from None

@@ -1,15 +1,22 @@
 """The Zenoh router of a local topology: a Python session in mode "router" (a full router: it routes between its clients as zenohd does).
 
     python -m hetslam.services.router --listen tcp/127.0.0.1:7447
+    python -m hetslam.services.router --listen tls/127.0.0.1:7447 --secrets DIR   # a secure topology
+
+With secrets (--secrets or HETSLAM_SECRETS) it listens over mutual TLS with the router's
+certificate, enforces the per-role access control (transport/roles.py) and counts what it refuses
+(services/denials.py), served as JSON at hetslam/health/router/<id>.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from hetslam.transport.certificates import ENV_SECRETS
 from hetslam.transport.errors import ServiceConfigError
 from hetslam.transport.session import DEFAULT_ROUTER, open_session
 
@@ -22,10 +29,16 @@ class RouterConfig(BaseModel):
     listen: list[str] = Field(default_factory=lambda: [DEFAULT_ROUTER])
     connect: list[str] = Field(default_factory=list, description="other routers to join")
     log_level: str = "INFO"
+    secrets: str | None = Field(None, description="a secure topology's certificates (default $HETSLAM_SECRETS)")
+    router_id: str = "router"
 
 
 def open_router(config: RouterConfig):
-    return open_session("router", config.connect, config.listen)
+    return open_session("router", config.connect, config.listen, role="router", secrets=config.secrets)
+
+
+def secure(config: RouterConfig) -> bool:
+    return bool(config.secrets or os.environ.get(ENV_SECRETS))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -38,21 +51,36 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--listen", action="append", help="endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
     p.add_argument("--connect", action="append")
     p.add_argument("--log-level")
+    p.add_argument("--secrets", help=f"a secure topology's certificates (default ${ENV_SECRETS}): TLS only, access control per role")
     args = p.parse_args(argv)
     try:
         config = load_config(RouterConfig, args.config, ENV_PREFIX,
-                             {"listen": args.listen, "connect": args.connect, "log_level": args.log_level})  # fmt: skip
+                             {"listen": args.listen, "connect": args.connect, "log_level": args.log_level,
+                              "secrets": args.secrets})  # fmt: skip
         log = setup_json_logging("router", config.log_level)
         stop = StopSignal()
+        denials = None
+        if secure(config):
+            from hetslam.services.denials import DenialCounter
+
+            denials = DenialCounter(log)
+            denials.capture_stdout()  # before the session: Zenoh installs its logger once
         session = open_router(config)
+        health = None
+        if denials is not None:
+            from hetslam.services.health import HealthQueryable
+
+            health = HealthQueryable(session, "router", config.router_id, lambda: dict(denials.describe(), state="ok"))
     except ServiceConfigError as exc:
         print(f"hetslam-router: error: {exc}", file=sys.stderr)
         return 2
-    log_event(log, "ready", listen=config.listen, zid=str(session.zid()))
+    log_event(log, "ready", listen=config.listen, zid=str(session.zid()), access_control=denials is not None)
     try:
         stop.wait()
     finally:
-        log_event(log, "stopping", reason=stop.received or "exit")
+        log_event(log, "stopping", reason=stop.received or "exit", **(denials.describe() if denials else {}))
+        if health is not None:
+            health.close()
         session.close()
     return 0
 

@@ -4,6 +4,11 @@ N accelerator workers, the mapper (with the store), the tracker and the REST API
 Each is a child process of its own (`python -m <module>`), with OPENBLAS_NUM_THREADS=1 (the services
 share few cores; BLAS threads would fight them), JSON logs to <workdir>/logs/<name>.log, stopped by
 its PID: SIGTERM in reverse start order, SIGKILL for one that has not exited after a grace time.
+
+secure=True (`hetslam up --secure`): <workdir>/secrets holds a CA, one certificate per role and the
+API's token (made on first start, reused afterwards: transport/certificates.py); the router listens
+on TLS only and enforces the per-role access control (transport/roles.py), every process joins with
+its role's certificate (--secrets).
 """
 
 from __future__ import annotations
@@ -89,13 +94,15 @@ class Topology:
 
     def __init__(self, workdir: str | os.PathLike, workers: int = 2, router_port: int = 7447, api_port: int = 8000,
                  settings: str = "KITTI04-12", db: str | os.PathLike | None = None, worker_backends: str = "numpy",
-                 tracker_args: tuple[str, ...] = (), mapper_args: tuple[str, ...] = (), env: dict | None = None):  # fmt: skip
+                 tracker_args: tuple[str, ...] = (), mapper_args: tuple[str, ...] = (), env: dict | None = None,
+                 secure: bool = False, secrets: str | os.PathLike | None = None):  # fmt: skip
         self.workdir = Path(workdir)
         self.logs = self.workdir / "logs"
         self.n_workers = workers
         self.router_port = router_port or free_port()
         self.api_port = api_port or free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.router_port}"
+        self.secrets = Path(secrets) if secrets else (self.workdir / "secrets" if secure else None)
+        self.endpoint = f"{'tls' if self.secrets else 'tcp'}/127.0.0.1:{self.router_port}"
         self.api_url = f"http://127.0.0.1:{self.api_port}"
         self.settings = settings
         self.db = Path(db) if db else self.workdir / "runs.db"
@@ -106,8 +113,10 @@ class Topology:
         self.services: dict[str, Service] = {}
 
     # -- the processes -------------------------------------------------------------------------
-    def _spawn(self, name: str, args: list[str]) -> Service:
-        svc = spawn(name, args, self.logs, self.env)
+    def _spawn(self, name: str, args: list[str], env: dict | None = None) -> Service:
+        if self.secrets is not None and "--secrets" not in args:
+            args = [*args, "--secrets", str(self.secrets)]
+        svc = spawn(name, args, self.logs, dict(self.env, **(env or {})))
         self.services[name] = svc
         return svc
 
@@ -131,12 +140,16 @@ class Topology:
 
     def start_api(self) -> Service:
         svc = self._spawn("api", ["-m", "hetslam.api", "--db", str(self.db), "--connect", self.endpoint,
-                                  "--port", str(self.api_port)])  # fmt: skip
+                                  "--port", str(self.api_port)], self.api_env())  # fmt: skip
         wait_port(self.api_port, proc=svc)
         return svc
 
     def start(self, timeout_s: float = 60.0) -> "Topology":
         self.workdir.mkdir(parents=True, exist_ok=True)
+        if self.secrets is not None:
+            from hetslam.transport.certificates import ensure_secrets
+
+            ensure_secrets(self.secrets)
         try:
             self.start_router()
             for i in range(self.n_workers):
@@ -179,7 +192,17 @@ class Topology:
     def session(self):
         from hetslam.transport.session import open_session
 
-        return open_session("client", [self.endpoint])
+        return open_session("client", [self.endpoint], role="api", secrets=self.secrets)
+
+    def api_env(self) -> dict:
+        """The API's bearer token (HETSLAM_API_TOKEN) from <secrets>/api-token, where this build's
+        API has the setting (ApiConfig.token)."""
+        if self.secrets is None:
+            return {}
+        from hetslam.api.__main__ import ApiConfig
+        from hetslam.transport.certificates import read_token
+
+        return {"HETSLAM_API_TOKEN": read_token(self.secrets)} if "token" in ApiConfig.model_fields else {}
 
     def restart(self, name: str, hard: bool = False) -> Service:
         """Stop one service (SIGKILL if hard) and start it again with the same arguments."""

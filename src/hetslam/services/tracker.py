@@ -66,6 +66,7 @@ class TrackerServiceConfig(BaseModel):
     mode: Literal["client", "peer"] = "client"
     connect: list[str] = Field(default_factory=lambda: [DEFAULT_ROUTER])
     listen: list[str] = Field(default_factory=list)
+    secrets: str | None = Field(None, description="a secure topology's certificates folder (default $HETSLAM_SECRETS): join as this role over mutual TLS")
     settings: str = Field("KITTI04-12", description="ORB-SLAM2 settings YAML or shipped name, for every run")
     wait_for_mapper: bool = Field(True, description="a needed keyframe waits for the mapper (offline); false: realtime")
     mapper_wait_s: float = Field(30.0, gt=0, description="longest wait for the mapper before tracking goes on")

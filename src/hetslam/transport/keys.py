@@ -112,7 +112,7 @@ def parse_job_key(key: str) -> tuple[str, str]:
     return check_segment("worker id", parts[3]), parts[4]
 
 
-SERVICES = ("tracker", "mapper")
+SERVICES = ("tracker", "mapper", "router")  # the router answers only in a secure topology (its refusals)
 
 
 def health(service: str, service_id: str) -> str:

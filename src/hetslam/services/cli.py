@@ -35,6 +35,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
     u = sub.add_parser("up", help="start router, workers, mapper, tracker and REST API on loopback; Ctrl-C stops all")
     _topology_args(u)
+    u.add_argument("--secrets", help="with --secure: the certificates folder to use (made if missing; default "
+                                     "<workdir>/secrets, or $HETSLAM_SECRETS)")
     u.set_defaults(func=cmd_up)
 
     r = sub.add_parser("run-services", help="drive a dataset through a running (or freshly started) service topology "
@@ -112,7 +114,7 @@ def _topology(args):
         mapper_args += ("--vocabulary", args.vocabulary)
     return Topology(workdir, workers=args.workers, router_port=args.router_port, api_port=args.api_port,
                     settings=args.settings, worker_backends=args.backends, tracker_args=tracker_args,
-                    mapper_args=mapper_args, secure=args.secure)
+                    mapper_args=mapper_args, secure=args.secure, secrets=getattr(args, "secrets", None))
 
 
 def _progress(summary, index, state):

@@ -101,6 +101,7 @@ class Topology:
         self.n_workers = workers
         self.router_port = router_port or free_port()
         self.api_port = api_port or free_port()
+        secrets = secrets or os.environ.get("HETSLAM_SECRETS") or None  # children would join with them anyway
         self.secrets = Path(secrets) if secrets else (self.workdir / "secrets" if secure else None)
         self.endpoint = f"{'tls' if self.secrets else 'tcp'}/127.0.0.1:{self.router_port}"
         self.api_url = f"http://127.0.0.1:{self.api_port}"

@@ -39,6 +39,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "the services extra): --out, --eval, --mode offline|realtime|live, --accel, --settings, "
                         "--max-frames, --vocabulary, --no-loop-closing, --no-relocalization and --no-progress apply "
                         "there, the map and bad-frame flags are refused")
+    p.add_argument("--secure", action="store_true", help="with --services: a secure topology (`hetslam up --secure`)")
+    p.add_argument("--secrets", help="with --services: the secure topology's certificates folder (made if missing; "
+                                     "default $HETSLAM_SECRETS)")
     p.add_argument("--no-loop-closing", action="store_true", help="do not detect and close loops")
     p.add_argument("--no-relocalization", action="store_true", help="stay LOST instead of relocalizing")
     p.add_argument("--vocabulary", help="ORB vocabulary file (.hsv) for place recognition (default: the shipped one)")
@@ -102,6 +105,8 @@ def services_argv(args) -> list[str]:
     argv += ["--vocabulary", str(Path(args.vocabulary).resolve())] if args.vocabulary else []
     argv += ["--eval"] if args.eval else []
     argv += ["--no-progress"] if args.no_progress else []
+    argv += ["--secure"] if getattr(args, "secure", False) else []
+    argv += ["--secrets", str(Path(args.secrets).resolve())] if getattr(args, "secrets", None) else []
     return argv
 
 
@@ -110,6 +115,8 @@ def cmd_run(args) -> int:
         from hetslam.cli import main
 
         return main(services_argv(args))
+    if args.secure or args.secrets:
+        raise HetslamError("--secure and --secrets make the services' topology secure: they need --services")
     if args.speed != 1.0 and args.mode != "live":
         raise HetslamError(f"--speed {args.speed:g} paces live input: it needs --mode live (got --mode {args.mode})")
     s = run_dataset(args.dataset, args.out, settings=args.settings, mode=args.mode, speed=args.speed,

@@ -19,7 +19,8 @@ def main(argv: list[str]) -> int:
 
     connect = os.environ.get(f"HETSLAM_{service.upper()}_CONNECT", "tcp/127.0.0.1:7447").split(",")
     host = socket.gethostname()
-    session = open_session("client", connect, connect_timeout_s=3.0)
+    # in a secure deployment (HETSLAM_SECRETS set) it joins as the service's own role
+    session = open_session("client", connect, connect_timeout_s=3.0, role=service)
     try:
         # the default service id is <service>-<host>-<pid>: ours carries this container's host name
         mine = [h for h in query_health(session, service, timeout_s=3.0) if host in str(h.get("id", ""))]

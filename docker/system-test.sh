@@ -7,7 +7,10 @@
 # is needed), each cached in $HETSLAM_CACHE; where Docker already runs, it uses that engine and the
 # official python:3.11-slim base. Every step prints its wall time; a summary table ends the run.
 # Environment: PYTHON (host interpreter with hetslam, default .venv/bin/python), SYSTEST_API_PORT
-# (18000), SYSTEST_ROUTER_PORT (17447), SYSTEST_KEEP=1 (leave the deployment up), HETSLAM_CACHE.
+# (18000), SYSTEST_ROUTER_PORT (17447), SYSTEST_KEEP=1 (leave the deployment up), HETSLAM_CACHE,
+# SYSTEST_PROJECT (compose project, default hetslam-systest), SYSTEST_SECURE (1, the default: the
+# secure deployment, compose.yaml + compose.secure.yaml, checked from the host with a copy of its
+# certificates; 0: plain TCP).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . docker/lib.sh
@@ -17,11 +20,17 @@ PYTHON=${PYTHON:-.venv/bin/python}
 API_PORT=${SYSTEST_API_PORT:-18000}
 ROUTER_PORT=${SYSTEST_ROUTER_PORT:-17447}
 API=http://127.0.0.1:$API_PORT
-ROUTER=tcp/127.0.0.1:$ROUTER_PORT
+SECURE=${SYSTEST_SECURE:-1}
+if [ "$SECURE" = 1 ]; then
+    export COMPOSE_FILE=compose.yaml:compose.secure.yaml
+    ROUTER=tls/127.0.0.1:$ROUTER_PORT IN_ROUTER=tls/router:7447
+else
+    ROUTER=tcp/127.0.0.1:$ROUTER_PORT IN_ROUTER=tcp/router:7447
+fi
 DATASET=${SYSTEST_DATASET:-$PWD/../shared/datasets/kitti07-000-159}
 
 # A project and tag of its own: the test never touches a developer's `hetslam` deployment or its store.
-export COMPOSE_PROJECT_NAME=hetslam-systest HETSLAM_TAG=systest
+export COMPOSE_PROJECT_NAME=${SYSTEST_PROJECT:-hetslam-systest} HETSLAM_TAG=systest
 export HETSLAM_API_PUBLISH=127.0.0.1:$API_PORT HETSLAM_ROUTER_PUBLISH=127.0.0.1:$ROUTER_PORT
 export STEP_TIMES; STEP_TIMES=$(mktemp)
 LOGS=$(mktemp -d)
@@ -55,6 +64,7 @@ summary() {
     printf '  %-58s %8s\n' "total" "$(( $(date +%s) - T_START ))"
     [ "$rc" = 0 ] && echo "system test: PASSED" || echo "system test: FAILED (exit $rc); logs in $LOGS"
     rm -f "$STEP_TIMES"
+    [ -n "${HOST_SECRETS:-}" ] && rm -rf "$HOST_SECRETS"
     exit "$rc"
 }
 trap summary EXIT
@@ -86,6 +96,23 @@ step "image sizes" image_sizes
 
 # -- router, API and CPU workers ---------------------------------------------------------------
 step "compose up -d --wait: router, api, 2 accel-workers" quiet up compose up -d --wait --wait-timeout 120 --scale accel-worker=2 router api accel-worker
+host_secrets() {  # the tools on the host join the secure deployment with a copy of its certificates
+    HOST_SECRETS=$(mktemp -d)
+    compose run --rm --no-deps -T certs "tar -C /etc/hetslam/secrets -c ." | tar -C "$HOST_SECRETS" -x
+    export HETSLAM_SECRETS=$HOST_SECRETS HETSLAM_ROLE=tracker   # the checks' pool asks workers as a tracker does
+    HETSLAM_API_TOKEN=$(cat "$HOST_SECRETS/api-token"); export HETSLAM_API_TOKEN
+    ls "$HOST_SECRETS" | tr '\n' ' ' >&2; echo >&2
+}
+plain_refused() {
+    if HETSLAM_SECRETS= timeout 30 "$PYTHON" -c "from hetslam.transport.session import open_session
+open_session('client', ['tcp/127.0.0.1:$ROUTER_PORT'], connect_timeout_s=3.0)" 2>/dev/null; then
+        log "a plain TCP client joined the secure router"; return 1
+    fi
+}
+if [ "$SECURE" = 1 ]; then
+    step "secure: copy the certificates from the secrets volume to the host" host_secrets
+    step "secure: a client without certificates cannot join (plain TCP)" plain_refused
+fi
 step "GET /workers: 2 serving" check workers --api "$API" --expect 2
 step "jobs through the router: both workers serve, results = numpy" check jobs --api "$API" --router "$ROUTER" --jobs 8
 FIRST_TWO=$(worker_ids)
@@ -107,7 +134,9 @@ step "GET /workers: 2 serving after the kill" check workers --api "$API" --expec
 OUTSIDE=systest-outside-worker
 outside_worker_start() {
     docker rm -f "$OUTSIDE" >/dev/null 2>&1 || true
-    docker run -d --init --name "$OUTSIDE" --network host -e HETSLAM_WORKER_CONNECT="$ROUTER" \
+    local secure_args=()
+    [ "$SECURE" = 1 ] && secure_args=(-e HETSLAM_SECRETS=/etc/hetslam/secrets -v "${COMPOSE_PROJECT_NAME}_secrets:/etc/hetslam/secrets:ro")
+    docker run -d --init --name "$OUTSIDE" --network host -e HETSLAM_WORKER_CONNECT="$ROUTER" "${secure_args[@]}" \
         -e HETSLAM_WORKER_WORKER_ID="$OUTSIDE" "hetslam/accel-worker:$HETSLAM_TAG" >/dev/null
 }
 step "docker run a worker outside compose" outside_worker_start
@@ -166,6 +195,10 @@ step "both workers served the run's jobs" check served-since --api "$API" --snap
 step "in-process reference run (hetslam run, cached)" reference_done
 step "every frame over REST; ATE within 10 % of the in-process run" \
     check trajectory --api "$API" --run "$RUN_A" --dataset "$DATASET" --reference "$REF_DIR/trajectory.tum" --tolerance 0.10
+if [ "$SECURE" = 1 ]; then
+    step "secure: a feeder's forged ResetMap is refused, counted by the router, the run kept" \
+        check forged --api "$API" --router "$ROUTER" --run "$RUN_A"
+fi
 
 # scaled to 3; a second, shorter run; one of the first two workers is killed while it initializes
 BEFORE_SCALE=$(worker_ids)
@@ -180,7 +213,7 @@ kill_when_started() {  # docker kill of one worker as soon as the run has its fi
 }
 kill_when_started & KILLER=$!
 step "feed $FRAMES_B frames with 3 workers, one killed mid-run" \
-    docker compose --profile feed run --rm -T feed hetslam feed /dataset --connect tcp/router:7447 --run "$RUN_B" --max-frames "$FRAMES_B"
+    docker compose --profile feed run --rm -T feed hetslam feed /dataset --connect "$IN_ROUTER" --run "$RUN_B" --max-frames "$FRAMES_B"
 step "the worker was killed during the run" wait "$KILLER"
 step "the third worker ($NEWEST) served jobs" check served-since --api "$API" --snapshot "$LOGS/served-b.json" --ids "$NEWEST"
 step "no frame lost: all $FRAMES_B frames over REST" check trajectory --api "$API" --run "$RUN_B" --dataset "$DATASET" --frames "$FRAMES_B"

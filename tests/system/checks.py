@@ -14,6 +14,7 @@ runs inside a service container (its source is piped to `python -` there).
     python tests/system/checks.py snapshot --api URL --out FILE          # jobs served per worker, now
     python tests/system/checks.py served-since --api URL --snapshot FILE [--ids ID ...]
     python tests/system/checks.py wait-frames --api URL --run NAME --frames 2
+    HETSLAM_SECRETS=DIR python tests/system/checks.py forged --api URL --router tls/127.0.0.1:17447 --run NAME
 """
 
 from __future__ import annotations
@@ -33,8 +34,12 @@ class CheckFailed(Exception):
 
 
 def get_json(url: str, timeout_s: float = 5.0):
+    import os
+
+    token = os.environ.get("HETSLAM_API_TOKEN", "")  # a secure deployment's API token
+    request = urllib.request.Request(url, headers={"Authorization": f"Bearer {token}"} if token else {})
     try:
-        with urllib.request.urlopen(url, timeout=timeout_s) as r:
+        with urllib.request.urlopen(request, timeout=timeout_s) as r:
             return json.loads(r.read())
     except urllib.error.HTTPError as exc:
         raise CheckFailed(f"GET {url}: HTTP {exc.code}: {exc.read()[:300]!r}") from None
@@ -247,6 +252,44 @@ def cmd_wait_frames(args) -> int:
     raise CheckFailed(f"run {args.run}: {seen} frames after {args.timeout:.0f} s, waited for {args.frames}")
 
 
+def cmd_forged(args) -> int:
+    """A secure deployment: a ResetMap on the run's keyframes key, sent with the feeder's certificate
+    (only trackers may put keyframes), is refused and counted by the router, and the run's stored
+    keyframes and map points stay as they were."""
+    from hetslam.services.health import query_health
+    from hetslam.transport import codec, keys
+    from hetslam.transport.proto_gen import slam_pb2
+    from hetslam.transport.session import open_session
+
+    def counted(session) -> int:
+        (h,) = query_health(session, "router", timeout_s=3.0)
+        return sum(r["count"] for r in h["refused"] if (r["role"], r["flow"], r["message"]) == ("feeder", "ingress", "Put"))
+
+    def stored() -> dict:  # what the store has of the run (a reset map would empty it)
+        (run,) = [r for r in get_json(f"{args.api}/runs") if r["run"] == args.run]
+        return {k: run[k] for k in ("keyframes", "map_points", "posed_frames")}
+
+    before = stored()
+    session = open_session("client", [args.router], role="feeder")
+    try:
+        n0 = counted(session)
+        payload, encoding = codec.encode(slam_pb2.ResetMap(run=args.run))
+        session.put(keys.keyframes(args.run), payload, encoding=encoding)
+        deadline = time.monotonic() + 15
+        while counted(session) < n0 + 1:
+            if time.monotonic() > deadline:
+                raise CheckFailed("the router did not count the feeder's forged ResetMap as refused")
+            time.sleep(0.2)
+        time.sleep(2.0)  # had it got through, the mapper would have dropped the run's map by now
+    finally:
+        session.close()
+    after = stored()
+    if after != before:
+        raise CheckFailed(f"run {args.run} changed after a refused ResetMap: {before} -> {after}")
+    print(f"forged ResetMap refused and counted; run {args.run}: {after['keyframes']} keyframes, {after['map_points']} points kept")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="checks.py", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -297,6 +340,11 @@ def main(argv: list[str] | None = None) -> int:
     wf.add_argument("--frames", type=int, required=True)
     wf.add_argument("--timeout", type=float, default=120.0)
     wf.set_defaults(func=cmd_wait_frames)
+    fg = sub.add_parser("forged", help="secure deployment: a feeder's ResetMap is refused, counted, the run unchanged")
+    fg.add_argument("--api", required=True)
+    fg.add_argument("--router", required=True)
+    fg.add_argument("--run", required=True)
+    fg.set_defaults(func=cmd_forged)
     args = p.parse_args(argv)
     try:
         return args.func(args)

@@ -28,10 +28,12 @@ services:
     user: root
     entrypoint: ["sh", "-c"]
     command:
-      - hetslam secrets /etc/hetslam/secrets --router-name router --router-name localhost --router-name 127.0.0.1
-        && chown -R 10001:10001 /etc/hetslam/secrets
+      - hetslam secrets /etc/hetslam/secrets --ca-dir /etc/hetslam/ca --router-name router --router-name localhost
+        --router-name 127.0.0.1 && chown -R 10001:10001 /etc/hetslam/secrets
+    # the CA's key in a volume of its own that no service mounts: a service's files cannot sign certificates
     volumes:
       - secrets:/etc/hetslam/secrets
+      - ca:/etc/hetslam/ca
     healthcheck:
       disable: true
 
@@ -104,3 +106,4 @@ services:
 volumes:
   # the secure deployment's CA, per-role certificates and keys, API token (`down -v` deletes them)
   secrets: {}
+  ca: {}

@@ -49,7 +49,7 @@ def test_overridden_volumes_keep_the_base_ones(base, secure):
 
 def test_the_certs_service_fills_the_volume_before_the_router_starts(secure):
     certs = secure["services"]["certs"]
-    assert certs["restart"] == "no" and certs["volumes"] == [f"secrets:{SECRETS}"]
+    assert certs["restart"] == "no" and certs["volumes"] == [f"secrets:{SECRETS}", "ca:/etc/hetslam/ca"]
     script = " ".join(certs["command"])
     assert f"hetslam secrets {SECRETS}" in script
     for name in ("router", "localhost", "127.0.0.1"):  # inside compose, and from the host's published port
@@ -57,6 +57,8 @@ def test_the_certs_service_fills_the_volume_before_the_router_starts(secure):
     assert "chown -R 10001:10001" in script  # the services' user (services/*/Dockerfile) reads the keys
     assert secure["services"]["router"]["depends_on"]["certs"]["condition"] == "service_completed_successfully"
     assert "secrets" in secure["volumes"]
+    assert "--ca-dir /etc/hetslam/ca" in script  # the CA's key stays out of the volume the services mount
+    assert not [n for n, s in secure["services"].items() if n != "certs" and any("ca:" in v for v in s.get("volumes", []))]
 
 
 def test_docker_compose_config_of_both_files_is_clean():

@@ -72,6 +72,16 @@ def test_secrets_are_made_once_per_role_with_private_keys(tmp_path):
     assert (d / "tracker.pem").read_bytes() == first
     with pytest.raises(ServiceConfigError, match="no nobody.pem"):
         role_paths(d, "nobody")
+    (d / "ca-key.pem").unlink()  # the CA without its key: a new CA would not match the certificates
+    with pytest.raises(ServiceConfigError, match="must both exist"):
+        ensure_secrets(d)
+
+
+def test_the_ca_key_can_be_kept_apart(tmp_path):
+    d, ca = tmp_path / "secrets", tmp_path / "ca"
+    ensure_secrets(d, ca_dir=ca)
+    assert not (d / "ca-key.pem").exists() and (ca / "ca-key.pem").is_file()
+    assert ensure_secrets(d, ca_dir=ca) == []
 
 
 # lines of eclipse-zenoh 1.10's interceptor log (RUST_LOG=zenoh::net::routing::interceptor=trace), colours removed

@@ -66,6 +66,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--router-name", action="append",
                    help="a name or address clients dial the router by, in its certificate (repeatable; "
                         "default localhost and 127.0.0.1)")
+    s.add_argument("--ca-dir", help="keep the CA's key there instead of in DIR (a folder the services do not see)")
     s.set_defaults(func=cmd_secrets)
 
 
@@ -77,7 +78,7 @@ def _secrets_arg(p: argparse.ArgumentParser, role: str) -> None:
 def cmd_secrets(args) -> int:
     from hetslam.transport.certificates import DEFAULT_ROUTER_NAMES, ensure_secrets
 
-    written = ensure_secrets(args.dir, tuple(args.router_name or DEFAULT_ROUTER_NAMES))
+    written = ensure_secrets(args.dir, tuple(args.router_name or DEFAULT_ROUTER_NAMES), ca_dir=args.ca_dir)
     for path in written:
         print(f"wrote {path}")
     print(f"{args.dir}: {len(written)} files written, the others kept")

@@ -131,9 +131,13 @@ def read_token(secrets_dir: str | os.PathLike) -> str:
         raise ServiceConfigError(f"secrets {secrets_dir}: cannot read the API token {path}: {exc}") from None
 
 
-def ensure_secrets(secrets_dir: str | os.PathLike, router_names=DEFAULT_ROUTER_NAMES, roles=ROLES) -> list[Path]:
+def ensure_secrets(secrets_dir: str | os.PathLike, router_names=DEFAULT_ROUTER_NAMES, roles=ROLES,
+                   ca_dir: str | os.PathLike | None = None) -> list[Path]:  # fmt: skip
     """Make whatever of the CA, the role certificates and the API token is missing in secrets_dir
-    (existing files are kept: a restart keeps the identities). -> the files written this time."""
+    (existing files are kept: a restart keeps the identities). -> the files written this time.
+
+    ca_dir: where the CA's key is kept (default secrets_dir): a folder the services do not mount,
+    so that a service's files cannot sign new certificates (compose.secure.yaml)."""
     from cryptography import x509
     from cryptography.hazmat.primitives import serialization
 
@@ -142,8 +146,17 @@ def ensure_secrets(secrets_dir: str | os.PathLike, router_names=DEFAULT_ROUTER_N
     d.mkdir(parents=True, exist_ok=True)
     os.chmod(d, 0o700)
     written: list[Path] = []
-    ca_pem, ca_key_pem = d / "ca.pem", d / "ca-key.pem"
-    if ca_pem.is_file() and ca_key_pem.is_file():
+    ca_pem = d / "ca.pem"
+    kd = Path(ca_dir) if ca_dir else d
+    if ca_dir:
+        kd.mkdir(parents=True, exist_ok=True)
+        os.chmod(kd, 0o700)
+    ca_key_pem = kd / "ca-key.pem"
+    if ca_pem.is_file() != ca_key_pem.is_file():
+        # a new CA would not have signed the certificates already there
+        raise ServiceConfigError(f"secrets {d}: {ca_pem} and {ca_key_pem} must both exist or neither "
+                                 "(remove the folder to start over)")  # fmt: skip
+    if ca_pem.is_file():
         ca_cert = x509.load_pem_x509_certificate(ca_pem.read_bytes())
         ca_key = serialization.load_pem_private_key(ca_key_pem.read_bytes(), password=None)
     else:

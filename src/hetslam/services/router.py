@@ -31,6 +31,8 @@ class RouterConfig(BaseModel):
     log_level: str = "INFO"
     secrets: str | None = Field(None, description="a secure topology's certificates (default $HETSLAM_SECRETS)")
     router_id: str = "router"
+    count_refusals: bool = Field(True, description="secure: count refused messages from Zenoh's interceptor log "
+                                                   "(services/denials.py); false: enforce without counting")
 
 
 def open_router(config: RouterConfig):
@@ -60,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         log = setup_json_logging("router", config.log_level)
         stop = StopSignal()
         denials = None
-        if secure(config):
+        if secure(config) and config.count_refusals:
             from hetslam.services.denials import DenialCounter
 
             denials = DenialCounter(log)

@@ -122,6 +122,10 @@ class Topology:
         return svc
 
     def start_router(self) -> Service:
+        if self.secrets is not None:  # made on the first start, reused afterwards
+            from hetslam.transport.certificates import ensure_secrets
+
+            ensure_secrets(self.secrets)
         svc = self._spawn("router", ["-m", "hetslam.services.router", "--listen", self.endpoint])
         wait_port(self.router_port, proc=svc)
         return svc
@@ -147,10 +151,6 @@ class Topology:
 
     def start(self, timeout_s: float = 60.0) -> "Topology":
         self.workdir.mkdir(parents=True, exist_ok=True)
-        if self.secrets is not None:
-            from hetslam.transport.certificates import ensure_secrets
-
-            ensure_secrets(self.secrets)
         try:
             self.start_router()
             for i in range(self.n_workers):

@@ -121,3 +121,13 @@ def test_only_decisions_followed_by_a_drop_are_counted():
     assert not c.feed("2026 WARN zenoh::net::runtime: something else")  # passed on to stdout
     c.feed(f"{_T8}: Msg intercepted!")  # a drop with no refusal before it is counted, not attributed
     assert c.describe()["dropped_unattributed"] == 1
+
+
+def test_hetslam_secrets_command_makes_the_missing_files(tmp_path, capsys):
+    from hetslam.cli import main
+
+    d = tmp_path / "s"
+    assert main(["secrets", str(d), "--router-name", "router", "--ca-dir", str(tmp_path / "ca")]) == 0
+    assert f"{d}: {2 + 2 * len(ROLES) + 1} files written" in capsys.readouterr().out  # the CA key too, in --ca-dir
+    assert main(["secrets", str(d), "--ca-dir", str(tmp_path / "ca")]) == 0
+    assert "0 files written" in capsys.readouterr().out

@@ -138,10 +138,10 @@ def ensure_secrets(secrets_dir: str | os.PathLike, router_names=DEFAULT_ROUTER_N
 
     ca_dir: where the CA's key is kept (default secrets_dir): a folder the services do not mount,
     so that a service's files cannot sign new certificates (compose.secure.yaml)."""
+    _need_cryptography()
     from cryptography import x509
     from cryptography.hazmat.primitives import serialization
 
-    _need_cryptography()
     d = Path(secrets_dir)
     d.mkdir(parents=True, exist_ok=True)
     os.chmod(d, 0o700)

@@ -243,3 +243,39 @@ def test_secure_sessions_refuse_plain_endpoints_and_peers(secure):
         zenoh_config("peer", ["tls/127.0.0.1:7447"], role="feeder", secrets=secrets)
     with pytest.raises(ServiceConfigError, match="no role"):
         zenoh_config("client", ["tls/127.0.0.1:7447"], secrets=secrets)
+
+
+def test_hetslam_up_secure_writes_its_secrets_once_and_listens_on_tls(tmp_path):
+    """The interface checks outside the test suite use: `hetslam up --secure --workdir DIR`."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from hetslam.services.topology import free_port
+
+    router_port, api_port = free_port(), free_port()
+    cmd = [sys.executable, "-m", "hetslam.cli", "up", "--secure", "--workers", "0", "--workdir", str(tmp_path),
+           "--router-port", str(router_port), "--api-port", str(api_port), "--no-loop-closing"]  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if k != "HETSLAM_SECRETS"}
+    fingerprints = []
+    for start in range(2):
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+        lines = []
+        try:
+            for line in proc.stdout:
+                lines.append(line)
+                if line.startswith("Ctrl-C"):
+                    break
+            out = "".join(lines)
+            assert f"router   tls/127.0.0.1:{router_port}" in out, out
+            assert f"secrets  {tmp_path / 'secrets'}" in out, out
+        finally:
+            time.sleep(1.0)  # `up` installs its SIGTERM handler just after printing that line
+            proc.send_signal(signal.SIGTERM)
+            rest, _ = proc.communicate(timeout=60)
+        assert proc.returncode == 0 and "router 0" in rest, rest
+        files = sorted(p.name for p in (tmp_path / "secrets").iterdir())
+        assert files == sorted(["ca.pem", "ca-key.pem", "api-token"] + [f"{r}{s}.pem" for r in ROLES for s in ("", "-key")])
+        fingerprints.append({n: (tmp_path / "secrets" / n).read_bytes() for n in files})
+    assert fingerprints[0] == fingerprints[1]  # the second start reused every file

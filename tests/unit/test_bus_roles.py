@@ -131,3 +131,15 @@ def test_hetslam_secrets_command_makes_the_missing_files(tmp_path, capsys):
     assert f"{d}: {2 + 2 * len(ROLES) + 1} files written" in capsys.readouterr().out  # the CA key too, in --ca-dir
     assert main(["secrets", str(d), "--ca-dir", str(tmp_path / "ca")]) == 0
     assert "0 files written" in capsys.readouterr().out
+
+
+def test_a_flood_of_refusals_on_new_keys_keeps_the_counter_bounded(monkeypatch):
+    import hetslam.services.denials as denials
+
+    monkeypatch.setattr(denials, "MAX_KEYS", 8)
+    c = DenialCounter()
+    for i in range(50):
+        c.feed(f"{_T8}::access_control: {_WHO} is unauthorized to Put (ingress) on hetslam/run/r{i}/keyframes")
+        c.feed(f"{_T8}: Msg intercepted!")
+    assert c.describe()["refused_ingress"] == 50
+    assert len(c._per_key) == 9  # 8 keys, then one bucket for the others

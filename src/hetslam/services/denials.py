@@ -40,6 +40,7 @@ _THREAD = re.compile(r"ThreadId\((\d+)\)")
 _DECISION = re.compile(r"(?:Using cached result: )?(?P<zid>[0-9a-f]+)(?: on (?P<who>\S+))? is (?P<verdict>unauthorized|authorized) "
                        r"to (?P<message>.+?) \((?P<flow>ingress|egress)\) on (?P<key>\S+)")  # fmt: skip
 _INTERCEPTED = "Msg intercepted!"
+MAX_KEYS = 4096  # distinct (role, flow, message, key) whose log lines are rate-limited one by one
 _CN = re.compile(r"CertCommonName\(([^)]*)\)")
 _USER = re.compile(r"Username\(([^)]*)\)")
 
@@ -83,6 +84,8 @@ class DenialCounter:
                     return True
                 self.denied[(d["role"], d["flow"], d["message"])] += 1
                 k = (d["role"], d["flow"], d["message"], d["key"])
+                if k not in self._per_key and len(self._per_key) >= MAX_KEYS:
+                    k = (d["role"], d["flow"], d["message"], "(other keys)")  # bounded: keys are the sender's choice
                 self._per_key[k] += 1
                 n = self._per_key[k]
             if n & (n - 1) == 0:  # 1, 2, 4, 8, ...: a flood costs log2(n) lines

@@ -31,6 +31,7 @@ class ApiConfig(BaseModel):
     token: str = Field("", description="bearer token every route but /health needs (HETSLAM_API_TOKEN); empty: open")
     token_file: str = Field("", description="a file holding the token (HETSLAM_API_TOKEN_FILE), read at start")
     log_level: str = "INFO"
+    secrets: str | None = Field(None, description="a secure topology's certificates folder (default $HETSLAM_SECRETS): join as this role over mutual TLS")
 
     def bearer_token(self) -> str | None:
         """The token to require, or None (open API). ServiceConfigError for an unreadable or empty file,
@@ -100,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--token-file", help="file holding the bearer token (the token itself: HETSLAM_API_TOKEN only, "
                                         "so it stays out of the process list)")
     p.add_argument("--log-level")
+    p.add_argument("--secrets", help="a secure topology's certificates (default $HETSLAM_SECRETS): join as the api role")
     args = p.parse_args(argv)
     session = None
     try:
@@ -111,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         token = cfg.bearer_token()
         workers = None
         if cfg.connect:
-            session = open_session(cfg.mode, cfg.connect)
+            session = open_session(cfg.mode, cfg.connect, role="api", secrets=cfg.secrets)
             workers = ZenohWorkers(session, cfg.workers_timeout_s)
     except HetslamError as exc:
         print(f"hetslam-api: error: {exc}", file=sys.stderr)

@@ -1,4 +1,4 @@
-"""Subcommands `hetslam feed`, `hetslam up` and `hetslam run-services`.
+"""Subcommands `hetslam feed`, `hetslam up`, `hetslam run-services` and `hetslam secrets`.
 
 This module imports nothing of the services extra at load time (the parser is built for every
 command); each command checks for the extra first and says in one line what to install."""
@@ -6,6 +6,7 @@ command); each command checks for the extra first and says in one line what to i
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 from pathlib import Path
@@ -36,12 +37,15 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "(Zenoh key = TOPIC without its '/'); ends when no image came for --ros2-idle-s (docs/ros.md)")
     f.add_argument("--ros2-compressed", action="store_true", help="--ros2-in carries sensor_msgs/CompressedImage")
     f.add_argument("--ros2-idle-s", type=float, default=10.0, help="--ros2-in: end after this long without an image")
+    _secrets_arg(f, "feeder")
     f.set_defaults(func=cmd_feed)
 
     u = sub.add_parser("up", help="start router, workers, mapper, tracker and REST API on loopback; Ctrl-C stops all")
     _topology_args(u)
     u.add_argument("--no-restart", action="store_true",
                    help="stop every process when one dies (default: restart it after a backoff, docs/deploy.md)")
+    u.add_argument("--secrets", help="with --secure: the certificates folder to use (made if missing; default "
+                                     "<workdir>/secrets, or $HETSLAM_SECRETS)")
     u.set_defaults(func=cmd_up)
 
     r = sub.add_parser("run-services", help="drive a dataset through a running (or freshly started) service topology "
@@ -62,9 +66,33 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                                                       "afterwards (needs --out)")
     r.add_argument("--no-progress", action="store_true", help="no progress line every 20 frames")
     r.add_argument("--invoked-as", default="hetslam run-services", help=argparse.SUPPRESS)  # messages of run --services
+    _secrets_arg(r, "feeder")
     _topology_args(r)
     r.set_defaults(func=cmd_run_services)
 
+    s = sub.add_parser("secrets", help="make a secure topology's CA, per-role certificates and API token in DIR "
+                                       "(missing ones only; what `up --secure` and compose's certs service do)")
+    s.add_argument("dir")
+    s.add_argument("--router-name", action="append",
+                   help="a name or address clients dial the router by, in its certificate (repeatable; "
+                        "default localhost and 127.0.0.1)")
+    s.add_argument("--ca-dir", help="keep the CA's key there instead of in DIR (a folder the services do not see)")
+    s.set_defaults(func=cmd_secrets)
+
+
+def _secrets_arg(p: argparse.ArgumentParser, role: str) -> None:
+    p.add_argument("--secrets", help=f"a secure topology's certificates (default $HETSLAM_SECRETS): join the router "
+                                     f"over mutual TLS as the {role} role (--connect tls/HOST:PORT)")
+
+
+def cmd_secrets(args) -> int:
+    from hetslam.transport.certificates import DEFAULT_ROUTER_NAMES, ensure_secrets
+
+    written = ensure_secrets(args.dir, tuple(args.router_name or DEFAULT_ROUTER_NAMES), ca_dir=args.ca_dir)
+    for path in written:
+        print(f"wrote {path}")
+    print(f"{args.dir}: {len(written)} files written, the others kept")
+    return 0
 
 def _topology_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=2, help="accelerator workers (default 2)")
@@ -82,6 +110,9 @@ def _topology_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ros2", action="store_true", help="tracker and mapper also publish ROS 2 messages for "
                                                        "zenoh-bridge-ros2dds: /hetslam/<run>/pose|path|tf|map_points "
                                                        "(docs/ros.md; needs the ros extra)")
+    p.add_argument("--secure", action="store_true",
+                   help="roles on the bus: <workdir>/secrets gets a CA, per-role certificates and the API token on first "
+                        "start; the router listens on TLS only and enforces per-role access control")
 
 
 def _topology(args):
@@ -100,7 +131,7 @@ def _topology(args):
         mapper_args += ("--ros2",)
     return Topology(workdir, workers=args.workers, router_port=args.router_port, api_port=args.api_port,
                     settings=args.settings, worker_backends=args.backends, tracker_args=tracker_args,
-                    mapper_args=mapper_args)
+                    mapper_args=mapper_args, secure=args.secure, secrets=getattr(args, "secrets", None))
 
 
 def _progress(summary, index, state):
@@ -119,7 +150,7 @@ def cmd_feed(args) -> int:
     if args.ros2_in:
         ros2_in = dict(topic=args.ros2_in, compressed=args.ros2_compressed, idle_s=args.ros2_idle_s)
     source = args.source or f"ros2:{args.ros2_in}"
-    session = open_session("client", [args.connect])
+    session = open_session("client", [args.connect], role="feeder", secrets=args.secrets)
     try:
         s = feed(session, source, args.run or default_run_name(source),
                  rate=args.rate or ("realtime" if ros2_in else default_rate(source)), max_frames=args.max_frames,
@@ -149,6 +180,9 @@ def _wait_for_stop(topology, supervised: bool = False) -> None:
 
 def _print_topology(t) -> None:
     print(f"router   {t.endpoint}\nREST API {t.api_url}  (GET /runs, /workers, /docs)\nstore    {t.db}\nlogs     {t.logs}")
+    if t.secrets is not None:
+        print(f"secrets  {t.secrets}  (join with --secrets {t.secrets} --connect {t.endpoint}; "
+              f"API token in {t.secrets}/api-token)")
     for line in t.describe():
         print(line)
     sys.stdout.flush()
@@ -190,15 +224,21 @@ def cmd_run_services(args) -> int:
             raise DatasetError(f"{args.dataset}: no ground truth found to evaluate against")
     run = args.run or default_run_name(args.dataset)
     t = None
+    secrets = args.secrets
     if args.connect:
         endpoint, api = args.connect, args.api or "http://127.0.0.1:8000"
     else:
         t = _topology(args)
         t.start()
         _print_topology(t)
-        endpoint, api = t.endpoint, t.api_url
+        endpoint, api, secrets = t.endpoint, t.api_url, t.secrets or secrets
+    if secrets and not os.environ.get("HETSLAM_API_TOKEN"):
+        from hetslam.transport.certificates import TOKEN_FILE, read_token
+
+        if (Path(secrets) / TOKEN_FILE).is_file():
+            os.environ["HETSLAM_API_TOKEN"] = read_token(secrets)  # for the REST requests of --out (results._get)
     try:
-        session = open_session("client", [endpoint])
+        session = open_session("client", [endpoint], role="feeder", secrets=secrets)
         try:
             s = feed(session, args.dataset, run, rate=args.rate, max_frames=args.max_frames,
                      progress=None if args.no_progress else _progress, topic=args.topic)

@@ -10,6 +10,11 @@ arguments after a backoff (1, 2, 4, ... up to 30 s; back to 1 s once it had run 
 instead of stopping everything; each restart is a status line and counted, per service, in the
 supervisor's health (hetslam/health/supervisor/up, and so the REST API's /health). What a
 restarted service does to catch up is its own (docs/deploy.md, "Supervision").
+
+secure=True (`hetslam up --secure`): <workdir>/secrets holds a CA, one certificate per role and the
+API's token (made on first start, reused afterwards: transport/certificates.py); the router listens
+on TLS only and enforces the per-role access control (transport/roles.py), every process joins with
+its role's certificate (--secrets).
 """
 
 from __future__ import annotations
@@ -97,13 +102,16 @@ class Topology:
 
     def __init__(self, workdir: str | os.PathLike, workers: int = 2, router_port: int = 7447, api_port: int = 8000,
                  settings: str = "KITTI04-12", db: str | os.PathLike | None = None, worker_backends: str = "numpy",
-                 tracker_args: tuple[str, ...] = (), mapper_args: tuple[str, ...] = (), env: dict | None = None):  # fmt: skip
+                 tracker_args: tuple[str, ...] = (), mapper_args: tuple[str, ...] = (), env: dict | None = None,
+                 secure: bool = False, secrets: str | os.PathLike | None = None):  # fmt: skip
         self.workdir = Path(workdir)
         self.logs = self.workdir / "logs"
         self.n_workers = workers
         self.router_port = router_port or free_port()
         self.api_port = api_port or free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.router_port}"
+        secrets = secrets or os.environ.get("HETSLAM_SECRETS") or None  # children would join with them anyway
+        self.secrets = Path(secrets) if secrets else (self.workdir / "secrets" if secure else None)
+        self.endpoint = f"{'tls' if self.secrets else 'tcp'}/127.0.0.1:{self.router_port}"
         self.api_url = f"http://127.0.0.1:{self.api_port}"
         self.settings = settings
         self.db = Path(db) if db else self.workdir / "runs.db"
@@ -123,12 +131,18 @@ class Topology:
         self._supervisor_health = None
 
     # -- the processes -------------------------------------------------------------------------
-    def _spawn(self, name: str, args: list[str]) -> Service:
-        svc = spawn(name, args, self.logs, self.env)
+    def _spawn(self, name: str, args: list[str], env: dict | None = None) -> Service:
+        if self.secrets is not None and "--secrets" not in args:
+            args = [*args, "--secrets", str(self.secrets)]
+        svc = spawn(name, args, self.logs, dict(self.env, **(env or {})))
         self.services[name] = svc
         return svc
 
     def start_router(self) -> Service:
+        if self.secrets is not None:  # made on the first start, reused afterwards
+            from hetslam.transport.certificates import ensure_secrets
+
+            ensure_secrets(self.secrets)
         svc = self._spawn("router", ["-m", "hetslam.services.router", "--listen", self.endpoint])
         wait_port(self.router_port, proc=svc)
         return svc
@@ -148,7 +162,7 @@ class Topology:
 
     def start_api(self) -> Service:
         svc = self._spawn("api", ["-m", "hetslam.api", "--db", str(self.db), "--connect", self.endpoint,
-                                  "--port", str(self.api_port)])  # fmt: skip
+                                  "--port", str(self.api_port)], self.api_env())  # fmt: skip
         wait_port(self.api_port, proc=svc)
         return svc
 
@@ -193,10 +207,18 @@ class Topology:
             if own:
                 session.close()
 
-    def session(self):
+    def session(self, role: str = "api"):
         from hetslam.transport.session import open_session
 
-        return open_session("client", [self.endpoint])
+        return open_session("client", [self.endpoint], role=role, secrets=self.secrets)
+
+    def api_env(self) -> dict:
+        """A secure topology's API requires the bearer token of <secrets>/api-token."""
+        if self.secrets is None:
+            return {}
+        from hetslam.transport.certificates import TOKEN_FILE
+
+        return {"HETSLAM_API_TOKEN_FILE": str(Path(self.secrets) / TOKEN_FILE)}
 
     def restart(self, name: str, hard: bool = False) -> Service:
         """Stop one service (SIGKILL if hard) and start it again with the same arguments."""
@@ -260,7 +282,7 @@ class Topology:
         from hetslam.services.health import HealthQueryable
 
         say = on_line or (lambda line: print(f"hetslam up: {line}", file=sys.stderr, flush=True))
-        self._supervisor_session = self.session()
+        self._supervisor_session = self.session(role="supervisor")
         self._supervisor_health = HealthQueryable(self._supervisor_session, "supervisor", "up", self.supervision)
 
         def loop():

@@ -163,11 +163,9 @@ def cmd_feed(args) -> int:
     return 0
 
 
-def _wait_for_stop(topology, supervised: bool = False) -> None:
-    """Until SIGTERM / Ctrl-C; unsupervised, also until a child dies (supervised: it is restarted)."""
-    from hetslam.services.process import StopSignal
-
-    stop = StopSignal()
+def _wait_for_stop(topology, stop, supervised: bool = False) -> None:
+    """Until SIGTERM / Ctrl-C (stop: a StopSignal); unsupervised, also until a child dies
+    (supervised: it is restarted)."""
     while not stop.wait(1.0):
         if supervised:
             continue
@@ -190,6 +188,9 @@ def _print_topology(t) -> None:
 
 def cmd_up(args) -> int:
     require_services_extra("hetslam up")
+    from hetslam.services.process import StopSignal
+
+    stop = StopSignal()  # before anything starts: a SIGTERM from then on stops every process cleanly
     t = _topology(args)
     t.start()
     try:
@@ -199,7 +200,7 @@ def cmd_up(args) -> int:
             t.start_supervisor()
         print("Ctrl-C or SIGTERM stops every process" + ("; a process that dies is restarted" if supervised else ""),
               flush=True)  # fmt: skip
-        _wait_for_stop(t, supervised)
+        _wait_for_stop(t, stop, supervised)
     finally:
         codes = t.stop()
     print("stopped: " + ", ".join(f"{n} {c}" for n, c in codes.items()))
@@ -253,8 +254,11 @@ def cmd_run_services(args) -> int:
         if t is not None:
             print(f"  store {t.db} (readable after the topology stops: python -m hetslam.api --db {t.db})")
             if args.keep:
+                from hetslam.services.process import StopSignal
+
+                stop = StopSignal()
                 print("topology stays up; Ctrl-C stops it", flush=True)
-                _wait_for_stop(t)
+                _wait_for_stop(t, stop)
     finally:
         if t is not None:
             t.stop()

@@ -148,6 +148,9 @@ def test_killed_and_hung_workers_lose_no_job(tmp_path):
             except Exception as exc:  # reported below
                 errors.append(exc)
 
+        # wk is frozen first, so that the job the pool sends it is surely still in flight when it dies
+        # (killed while it runs the job, or while the pool checks a reply that already came, would race)
+        workers["wk"].signal(signal.SIGSTOP)
         threads = [threading.Thread(target=stream, args=(o,)) for o in range(2)]
         for t in threads:
             t.start()

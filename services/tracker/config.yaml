@@ -13,5 +13,9 @@ device_type: ""           # preferred worker device type: cpu | gpu | fpga; empt
 worker_fallback: true     # run a job in-process when no worker serves it
 relocalization: true      # a LOST run relocalizes on its map (as `hetslam run`); false: it stays LOST
 vocabulary: ""            # ORB vocabulary (.hsv) for relocalization; empty: the shipped one
+max_frame_bytes: 25165824  # largest frame message accepted (24 MiB)
+max_frame_pixels: 25000000 # largest image (width x height), read from its header before decoding
+max_runs: 200             # runs tracked at once; a frame of one more run is refused (TOO_MANY_RUNS)
+run_idle_timeout_s: 600.0 # a run without a frame this long is closed, its thread and memory freed
 ros2: false               # also publish pose, path, tf as ROS 2 CDR for zenoh-bridge-ros2dds (docs/ros.md; ros extra)
 log_level: INFO

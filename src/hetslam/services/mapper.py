@@ -45,6 +45,7 @@ import queue
 import socket
 import sys
 import threading
+import time
 from collections import Counter
 from typing import Literal
 
@@ -62,6 +63,9 @@ from hetslam.transport.proto_gen import slam_pb2
 from hetslam.transport.session import DEFAULT_ROUTER
 
 ENV_PREFIX = "HETSLAM_MAPPER_"
+# a little longer than the tracker's (600 s): the tracker closes an idle run first, so no keyframe
+# of it comes after the mapper let its map go (one that does gets the map asked for again)
+DEFAULT_RUN_IDLE_TIMEOUT_S = 900.0
 RECOVER_WINDOW_S = 3600.0  # runs of the store updated this recently are asked for at start
 _STOP = object()
 
@@ -86,6 +90,9 @@ class MapperServiceConfig(BaseModel):
     local_ba: bool = Field(DEFAULTS.local_ba, description="local bundle adjustment after each keyframe")
     loop_closing: bool = Field(DEFAULTS.loop_closing, description="detect and close loops after each keyframe (as `hetslam run`)")
     vocabulary: str = Field("", description="ORB vocabulary (.hsv) for loop detection; empty: the shipped one")
+    run_idle_timeout_s: float = Field(DEFAULT_RUN_IDLE_TIMEOUT_S, gt=0,
+                                      description="a run without a keyframes message for this long is closed: its map, "
+                                                  "threads and memory freed (the run stays in the store)")
     ros2: bool = Field(False, description="also publish each run's map points as a ROS 2 PointCloud2 (CDR) on the key "
                                           "zenoh-bridge-ros2dds maps to /hetslam/<run>/map_points (docs/ros.md; "
                                           "needs the ros extra)")
@@ -110,6 +117,8 @@ class RunMapper:
         self.loop_unchecked = 0  # keyframes culled by local mapping before loop detection saw them
         self._publish_lock = threading.Lock()  # local mapping and loop closing both publish
         self._map_key = keys.map_updates(run)
+        self.last_message_at = time.monotonic()  # set by the service under its lock, with each queued message
+        self.closed = False
         self.ros2 = None
         if service.config.ros2:
             from hetslam.services.ros2_topics import Ros2MapPublisher
@@ -117,6 +126,12 @@ class RunMapper:
             self.ros2 = Ros2MapPublisher(service.session, run)
         self._thread = threading.Thread(target=self._loop, name=f"map-{run}", daemon=True)
         self._thread.start()
+
+    def idle(self, now: float) -> bool:
+        """Nothing queued, nothing for loop closing, and no keyframes message for run_idle_timeout_s."""
+        lt = self.loop_thread
+        return (now - self.last_message_at >= self.service.config.run_idle_timeout_s and self.queue.empty()
+                and (lt is None or lt.pending == 0))  # fmt: skip
 
     def _new_mapper(self, width: int, height: int):
         from hetslam.system.loop_thread import LocalMappingStop, LoopClosingThread
@@ -192,6 +207,10 @@ class RunMapper:
             try:
                 item = self.queue.get(timeout=0.005)
             except queue.Empty:
+                if self.service.close_if_idle(self):
+                    self._end_loop_thread()
+                    self.mapper = self.stop_switch = self.ros2 = None  # the map and its loop closer go
+                    return
                 continue
             if item is _STOP:
                 self._end_loop_thread()
@@ -291,6 +310,7 @@ class MapperService:
         self.recorder = RunRecorder(session, self.store, streams=("poses", "status"))
         self.rejected: Counter = Counter()
         self.runs: dict[str, RunMapper] = {}
+        self.runs_closed_idle = 0
         self._lock = threading.Lock()
         self._put_lock = threading.Lock()
         self._sub = None
@@ -341,14 +361,31 @@ class MapperService:
             log_event(self.log, "dropped a keyframes message", logging.WARNING, key=str(sample.key_expr), code=code, error=str(exc))
             return
         size = (int(msg.image_width), int(msg.image_height)) if isinstance(msg, slam_pb2.InitialMap) else (0, 0)
-        with self._lock:
+        with self._lock:  # queued under the lock: a run closing for idleness (close_if_idle) loses nothing
             rm = self.runs.get(run)
             if rm is None:
                 rm = self.runs[run] = RunMapper(self, run)
+            rm.last_message_at = time.monotonic()
+            rm.queue.put((item, size))
         self.recorder.record("keyframes", run, item)
-        rm.queue.put((item, size))
         if isinstance(item, NewKeyFrame):
             rm.abort_ba.set()
+
+    def close_if_idle(self, rm: RunMapper) -> bool:
+        """Called by a run's thread with its queue empty: close the run (True) if it has been idle for
+        run_idle_timeout_s. A later keyframe of it makes a new RunMapper, which asks the tracker for
+        the map (map_missing), as after a restart."""
+        if not rm.idle(time.monotonic()):
+            return False
+        with self._lock:
+            if not rm.idle(time.monotonic()) or self.runs.get(rm.run) is not rm:
+                return False
+            del self.runs[rm.run]
+            rm.closed = True
+            self.runs_closed_idle += 1
+        log_event(self.log, "run closed: idle", run=rm.run, idle_s=self.config.run_idle_timeout_s,
+                  keyframes=len(rm.mapper.map.keyframes) if rm.mapper is not None else 0)  # fmt: skip
+        return True
 
     def _on_snapshot(self, query) -> None:
         """A run's whole map for a restarted tracker; an error reply naming why when there is none."""
@@ -374,6 +411,8 @@ class MapperService:
         rejected = Counter({f"{s}/{c}": n for (s, c), n in self.rejected.items()})
         rejected.update({f"{s}/{c}": n for (s, c), n in rec.rejected.items()})
         return {"runs": {r: rm.describe() for r, rm in list(self.runs.items())}, "rejected": dict(rejected),
+                "runs_closed_idle": self.runs_closed_idle,
+                "run_threads": sum(t.name.startswith("map-") for t in threading.enumerate()),  # one per live run
                 "recorded": dict(rec.received), "map_gaps": rec.map_gaps, "db": self.config.db}  # fmt: skip
 
     def stop(self, reason: str = "exit") -> None:
@@ -406,6 +445,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-loop-closing", dest="loop_closing", action="store_const", const=False,
                    help="do not detect and close loops")
     p.add_argument("--vocabulary", help="ORB vocabulary file (.hsv) for loop detection (default: the shipped one)")
+    p.add_argument("--run-idle-timeout-s", type=float,
+                   help=f"close a run without a keyframe for this long (default {DEFAULT_RUN_IDLE_TIMEOUT_S:g} s)")
     p.add_argument("--ros2", dest="ros2", action="store_const", const=True,
                    help="also publish map points as a ROS 2 PointCloud2 for zenoh-bridge-ros2dds (docs/ros.md)")
     p.add_argument("--log-level")

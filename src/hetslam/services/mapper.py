@@ -59,6 +59,7 @@ from hetslam.transport import slam_messages as sm
 from hetslam.transport.errors import BadKeyError, MalformedMessageError, WireError
 from hetslam.services.health import HealthQueryable
 from hetslam.services.logs import log_event
+from hetslam.services.publish import put_result, router_message_limit
 from hetslam.transport.proto_gen import slam_pb2
 from hetslam.transport.session import DEFAULT_ROUTER
 
@@ -340,13 +341,7 @@ class MapperService:
                       window_s=RECOVER_WINDOW_S)  # fmt: skip
 
     def put(self, key: str, msg) -> None:
-        """Publish with congestion control BLOCK: Zenoh's default (DROP) loses messages when a queue
-        is full, and a lost pose or keyframe is a lost result, not a stale one."""
-        import zenoh
-
-        payload, encoding = codec.encode(msg)
-        with self._put_lock:
-            self.session.put(key, payload, encoding=encoding, congestion_control=zenoh.CongestionControl.BLOCK)
+        put_result(self.session, self._put_lock, key, msg, self.log)
 
     def _on_keyframes(self, sample) -> None:
         try:
@@ -397,6 +392,9 @@ class MapperService:
                 query.reply_err(f"mapper {self.service_id} holds no map of run {run}".encode())
                 return
             payload, encoding = codec.encode(sm.map_message_to_proto(snap))
+            if len(payload) > router_message_limit():
+                log_event(self.log, "map snapshot larger than the router's max_message_bytes: a router with that "
+                          "limit drops the reply", logging.ERROR, run=run, bytes=len(payload), limit=router_message_limit())
             query.reply(query.key_expr, payload, encoding=encoding)
             log_event(self.log, "map snapshot sent", run=run, keyframes=len(snap.keyframes), points=len(snap.points),
                       bytes=len(payload))  # fmt: skip

@@ -72,6 +72,7 @@ from hetslam.io.image_limits import DEFAULT_MAX_BYTES, DEFAULT_MAX_PIXELS, Image
 from hetslam.transport.errors import BadKeyError, FrameTooLargeError, MalformedMessageError, WireError
 from hetslam.services.health import HealthQueryable
 from hetslam.services.logs import log_event
+from hetslam.services.publish import put_result
 from hetslam.transport.proto_gen import frames_pb2, slam_pb2
 from hetslam.transport.session import DEFAULT_ROUTER
 
@@ -489,13 +490,7 @@ class TrackerService:
                   relocalization=self.config.relocalization, vocabulary=self.config.vocabulary or "shipped")  # fmt: skip
 
     def put(self, key: str, msg) -> None:
-        """Publish with congestion control BLOCK: Zenoh's default (DROP) loses messages when a queue
-        is full, and a lost pose or keyframe is a lost result, not a stale one."""
-        import zenoh
-
-        payload, encoding = codec.encode(msg)
-        with self._put_lock:
-            self.session.put(key, payload, encoding=encoding, congestion_control=zenoh.CongestionControl.BLOCK)
+        put_result(self.session, self._put_lock, key, msg, self.log)
 
     def _reject(self, stream: str, key, exc: Exception) -> None:
         code = getattr(exc, "code", "MALFORMED")

@@ -19,6 +19,7 @@ COMMAND_MODULES = [
     "hetslam.bench.cli",  # bench
     "hetslam.vocab.cli",  # vocab
     "hetslam.services.cli",  # up, feed, services
+    "hetslam.viewer.cli",  # view
 ]
 
 

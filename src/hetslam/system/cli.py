@@ -11,6 +11,7 @@ from hetslam.eval.cli import evaluate_into
 from hetslam.system.run import RunSummary, resolve_settings, run_dataset
 from hetslam.system.slam import MODES
 from hetslam.tracking.extraction import ORB_BACKENDS
+from hetslam.viewer.run_hook import add_view_flags, observer_from_args
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -46,6 +47,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--load-map", metavar="FILE", help="start from a map saved with --save-map")
     p.add_argument("--localize-only", action="store_true",
                    help="track against the loaded map without mapping: no new keyframes or points (needs --load-map)")
+    add_view_flags(p)
     p.set_defaults(func=cmd_run)
 
     d = sub.add_parser("demo", help="render a simulator sequence, run SLAM on it, evaluate, print where outputs are")
@@ -53,6 +55,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--frames", type=int, help="number of frames to render (default: the scenario's)")
+    add_view_flags(d)
     d.set_defaults(func=cmd_demo)
 
 
@@ -81,6 +84,8 @@ def services_argv(args) -> list[str]:
     """`hetslam run --services ...` as `hetslam run-services ...` argv; HetslamError names every flag
     that cannot be honoured there."""
     refused = [f"{flag} ({why})" for dest, (flag, why) in SERVICE_REFUSED.items() if getattr(args, dest)]
+    if getattr(args, "view", False) or getattr(args, "rerun_save", None):
+        refused.append("--view/--rerun-save (watch a services run with `hetslam view RUN`)")
     if getattr(args, "speed", 1.0) != 1.0:
         refused.append("--speed (the feed plays a dataset at its own timestamps)")
     if args.mode == "sync":
@@ -112,11 +117,16 @@ def cmd_run(args) -> int:
         return main(services_argv(args))
     if args.speed != 1.0 and args.mode != "live":
         raise HetslamError(f"--speed {args.speed:g} paces live input: it needs --mode live (got --mode {args.mode})")
-    s = run_dataset(args.dataset, args.out, settings=args.settings, mode=args.mode, speed=args.speed,
-                    max_frames=args.max_frames, stop_on_bad_frame=args.stop_on_bad_frame,
-                    progress=not args.no_progress, loop_closing=not args.no_loop_closing,
-                    relocalization=not args.no_relocalization, vocabulary=args.vocabulary, save_map=args.save_map,
-                    load_map=args.load_map, localize_only=args.localize_only, accel=args.accel)
+    observer = observer_from_args(args, Path(args.dataset).name, "hetslam run")
+    try:
+        s = run_dataset(args.dataset, args.out, settings=args.settings, mode=args.mode, speed=args.speed,
+                        max_frames=args.max_frames, stop_on_bad_frame=args.stop_on_bad_frame,
+                        progress=not args.no_progress, loop_closing=not args.no_loop_closing,
+                        relocalization=not args.no_relocalization, vocabulary=args.vocabulary, save_map=args.save_map,
+                        load_map=args.load_map, localize_only=args.localize_only, accel=args.accel, observer=observer)
+    finally:
+        if observer is not None:
+            observer.close()
     _print_summary(s)
     if args.eval:
         if s.groundtruth is None:
@@ -132,9 +142,16 @@ def cmd_demo(args) -> int:
     from hetslam.sim import render_scenario
 
     out = Path(args.out)
-    print(f"rendering simulator scenario '{args.scenario}' ...", file=sys.stderr)
-    seq = render_scenario(args.scenario, out / "sequence", seed=args.seed, frames=args.frames)
-    s = run_dataset(seq, out)
+    observer = observer_from_args(args, f"demo-{args.scenario}", "hetslam demo")  # a missing extra: before any work
+    try:
+        print(f"rendering simulator scenario '{args.scenario}' ...", file=sys.stderr)
+        seq = render_scenario(args.scenario, out / "sequence", seed=args.seed, frames=args.frames)
+        s = run_dataset(seq, out, observer=observer)
+    finally:
+        if observer is not None:
+            observer.close()
+    if args.rerun_save:
+        print(f"rerun recording: {Path(args.rerun_save).resolve()}")
     _print_summary(s)
     if s.groundtruth is not None and s.tracked > 2:
         evaluate_into(s.files["trajectory"], s.groundtruth, out)

@@ -27,7 +27,9 @@ def _serve(mapper, inbox, outbox, processed, abort_ba) -> None:
     mapper.abort_ba = abort_ba
     mapper.early_update = True  # the tracker runs beside this process: new points before the local BA
     stop = LocalMappingStop()
-    loop = LoopClosingThread(mapper, stop) if mapper.loop_closer is not None else None
+    # a closed loop goes to the parent beside the map updates (its observer shows it; the tracker skips it)
+    loop = (LoopClosingThread(mapper, stop, on_loop=lambda record, _timing: outbox.put(record))
+            if mapper.loop_closer is not None else None)
     try:
         finishing = False
         while True:

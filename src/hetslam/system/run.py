@@ -61,10 +61,12 @@ def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = Non
                 run_job=None, loop_closing: bool = DEFAULTS.loop_closing, relocalization: bool = DEFAULTS.relocalization,
                 vocabulary=None, save_map: str | Path | None = None, load_map: str | Path | None = None,
                 localize_only: bool = False, accel: str = DEFAULTS.accel, speed: float = 1.0,
-                **tracker_overrides) -> RunSummary:
+                observer=None, **tracker_overrides) -> RunSummary:
     """mode live: frames released at their timestamps, played `speed` times faster (system/live.py);
     vocabulary: a .hsv file (default: the shipped one); save_map: write the final map there;
-    load_map: start from a saved map; localize_only: track against it without mapping (needs load_map).
+    load_map: start from a saved map; localize_only: track against it without mapping (needs load_map);
+    observer: a RunObserver (system/observer.py, e.g. the viewer) fed from the tracking thread; the
+    caller closes it.
     The defaults are the services' too (system/components.py)."""
     if not speed > 0:
         raise HetslamError(f"speed must be > 0, got {speed!r}")
@@ -80,6 +82,9 @@ def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = Non
     system = SlamSystem(cfg, run=Path(dataset).name, mode=mode, run_job=run_job, options=options,
                         load_map=load_map, need_vocabulary=save_map is not None, **tracker_overrides)
     vocab, vocab_name = system.vocabulary, system.components.vocabulary_name
+    if observer is not None:
+        observer.on_start(system.run, cfg.camera)
+        system.observer = observer
     out = Path(out)
     bad, stopped = 0, ""
     n = len(ds) if max_frames is None else min(max_frames, len(ds))

@@ -65,6 +65,9 @@ class SlamSystem:
         self.vocabulary = self.components.vocabulary
         self.relocalizer = self.components.relocalizer()
         self._proc = None  # the mapper's child process in the concurrent modes
+        # an observer (system/observer.py, e.g. the viewer) sees frames and map messages; None: no one
+        self.observer = None
+        self._loops_seen = 0  # sync mode: loops of the inline loop closer already shown to the observer
         self.tracker = self.components.tracker(settings, self._to_mapper, run=run, relocalizer=self.relocalizer,
                                                run_job=run_job, mapper_idle=self._mapper_idle,
                                                wait_for_mapper=self._wait_mapper_idle if mode == "offline" else None,
@@ -96,6 +99,8 @@ class SlamSystem:
 
     # ---- mapper side -------------------------------------------------------------------------
     def _to_mapper(self, msg) -> None:
+        if self.observer is not None:
+            self.observer.on_map_message(msg)
         if self._proc is not None:
             self._proc.send(msg)
         else:
@@ -148,6 +153,8 @@ class SlamSystem:
         for msg in updates:
             if isinstance(msg, MapUpdate):
                 self.tracker.on_map_update(msg)
+            if self.observer is not None:  # map updates and closed loops (LoopClosure)
+                self.observer.on_map_message(msg)
         res = self.tracker.track(index, timestamp, image)
         if res.state == TrackingState.OK and self.tracker.last_init is not None:
             ref_index, kf0 = self.tracker.last_init
@@ -158,9 +165,26 @@ class SlamSystem:
                     rec.reason = "first keyframe of the initial map"
         self.records.append(FrameRecord(index, timestamp, res.state.value, res.reason, res.n_tracked, res.ref_kf,
                                         res.T_cr, res.T_cw, res.timings_ms))
+        if self.observer is not None:
+            from hetslam.system.observer import frame_view
+
+            self.observer.on_frame(frame_view(res, self.tracker.last, image))
         if not self.concurrent:
             self._run_mapper_now()
+            self._observe_inline_loops()
         return res
+
+    def _observe_inline_loops(self) -> None:
+        """sync mode: loops the inline loop closer closed since the last frame go to the observer
+        (the concurrent modes' child process sends them beside its map updates)."""
+        lc = self.mapper.loop_closer
+        if self.observer is None or lc is None:
+            return
+        if len(lc.loops) < self._loops_seen:  # a map reset started the loop list over
+            self._loops_seen = 0
+        for loop in lc.loops[self._loops_seen:]:
+            self.observer.on_map_message(loop)
+        self._loops_seen = len(lc.loops)
 
     def record_dropped(self, index: int, timestamp: float, reason: str) -> None:
         """A frame of live input the tracker never saw (a newer one replaced it): state DROPPED."""
@@ -177,6 +201,10 @@ class SlamSystem:
                 self.mapper = result
         else:
             self._run_mapper_now()
+            self._observe_inline_loops()
+        if self.observer is not None:  # the map updates that came after the last frame
+            for msg in self._proc.drain() if self._proc is not None else self.to_tracker.drain():
+                self.observer.on_map_message(msg)
         self._finished = time.perf_counter()
         self._check_mapper()
 

@@ -19,6 +19,9 @@ class Frame:
     T_cw: np.ndarray | None = None
     point_ids: np.ndarray = field(default=None)  # (N,) int64, -1 where none
     outlier: np.ndarray = field(default=None)  # (N,) bool
+    # (N,) bool: keypoints whose map point the pose optimization rejected (their point_ids are -1
+    # then, as ORB-SLAM2 discards them); only observers (the viewer) read it
+    pose_outliers: np.ndarray = field(default=None)
     ref_kf: int = -1
     T_cr: np.ndarray | None = None  # pose relative to ref_kf, to re-place the frame after BA
 
@@ -27,6 +30,8 @@ class Frame:
             self.point_ids = np.full(len(self.uv), -1, np.int64)
         if self.outlier is None:
             self.outlier = np.zeros(len(self.uv), bool)
+        if self.pose_outliers is None:
+            self.pose_outliers = np.zeros(len(self.uv), bool)
 
     @property
     def n(self) -> int:

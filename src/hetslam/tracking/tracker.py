@@ -363,6 +363,7 @@ class Tracker:
                                          self.pyramid.inv_level_sigma2[frame.octave[idx]], self.camera.K)
         frame.T_cw = T
         frame.outlier[:] = False
+        frame.pose_outliers[idx[outlier]] = True
         frame.point_ids[idx[outlier]] = -1  # ORB-SLAM2 discards outliers after the pose is found
         return int(n_in)
 

@@ -1,0 +1,27 @@
+"""`hetslam run/demo --view | --rerun-save FILE`: the observer those flags ask for (None without them)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def add_view_flags(p) -> None:
+    """The viewer flags of a command that runs SLAM in this process (run, demo)."""
+    p.add_argument("--view", action="store_true",
+                   help="show the run live in the rerun viewer (spawned; needs the viewer extra)")
+    p.add_argument("--rerun-save", metavar="FILE.rrd",
+                   help="record the run for rerun into FILE.rrd without showing it (CI, SSH; needs the viewer extra); "
+                        "open it later with `rerun FILE.rrd` or `hetslam view FILE.rrd --web`")
+
+
+def observer_from_args(args, run: str, command: str):
+    """A RerunObserver for --view / --rerun-save, or None when neither is given."""
+    if not getattr(args, "view", False) and not getattr(args, "rerun_save", None):
+        return None
+    from hetslam.viewer.observer import RerunObserver, open_recording
+
+    save = args.rerun_save
+    if save:
+        Path(save).parent.mkdir(parents=True, exist_ok=True)
+    rr, rec = open_recording(run, save=save, spawn=args.view, command=f"{command} --view/--rerun-save")
+    return RerunObserver(rr, rec)

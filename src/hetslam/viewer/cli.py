@@ -54,7 +54,9 @@ def cmd_view(args) -> int:
     sinks = [rr.FileSink(str(args.rerun_save))] if args.rerun_save else []
     url = None
     if args.web:
-        url = rec.serve_relay(bind_ip=args.bind, grpc_port=args.grpc_port)
+        from hetslam.viewer.layout import default_blueprint
+
+        url = rec.serve_relay(bind_ip=args.bind, grpc_port=args.grpc_port, default_blueprint=default_blueprint())
         rr.serve_web_viewer(bind_ip=args.bind, web_port=args.web_port, open_browser=False, connect_to=url)
         print(f"web viewer: http://{args.bind}:{args.web_port}/?url={url}", flush=True)
         if sinks:  # the served stream and the file both
@@ -63,7 +65,9 @@ def cmd_view(args) -> int:
         rr.spawn(connect=False)
         sinks.append(rr.GrpcSink())
     if sinks:
-        rec.set_sinks(*sinks)
+        from hetslam.viewer.layout import default_blueprint
+
+        rec.set_sinks(*sinks, default_blueprint=default_blueprint())
     try:
         _feed(rr, rec, run, args, recording)
         if args.web:

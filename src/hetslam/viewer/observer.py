@@ -30,7 +30,9 @@ def open_recording(run: str, save: str | None = None, spawn: bool = False, comma
     if save:
         sinks.append(rr.FileSink(str(save)))
     if sinks:
-        rec.set_sinks(*sinks)
+        from hetslam.viewer.layout import default_blueprint
+
+        rec.set_sinks(*sinks, default_blueprint=default_blueprint())
     return rr, rec
 
 

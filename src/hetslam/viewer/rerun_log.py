@@ -90,7 +90,7 @@ class RerunSink:
             rec.log("world/camera/image", rr.Pinhole(focal_length=[camera.fx, camera.fy],
                                                      principal_point=[camera.cx, camera.cy],
                                                      width=camera.width, height=camera.height,
-                                                     camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.5),
+                                                     camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.3),
                     static=True)
         for i, name in enumerate(KEYPOINT_STATES):  # a legend for the keypoint colours
             rec.log(f"legend/keypoints/{name}", rr.TextLog(name, color=KEYPOINT_COLORS[i].tolist()), static=True)

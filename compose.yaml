@@ -175,6 +175,34 @@ services:
       disable: true
     command: ["sh", "-c", "exec hetslam feed /dataset --connect tcp/router:7447 --run \"$$HETSLAM_RUN\""]
 
+  # rerun's web viewer of one run, live (`hetslam view RUN --connect ... --web`; loops from the store):
+  #   HETSLAM_RUN=kitti07 docker compose --profile viewer up -d viewer
+  #   then open http://localhost:9090/?url=rerun+http://localhost:9876/relay (docs/viewer.md)
+  viewer:
+    <<: *service
+    profiles: [viewer]
+    build:
+      context: .
+      dockerfile: services/api/Dockerfile
+      args:
+        <<: *build-args
+        EXTRAS: services,viewer
+    image: hetslam/viewer:${HETSLAM_TAG:-latest}
+    environment:
+      HETSLAM_RUN: ${HETSLAM_RUN:-dataset}
+    # the page (9090) and the data it reads (9876): loopback only unless HETSLAM_VIEWER_PUBLISH_* say otherwise
+    ports:
+      - "${HETSLAM_VIEWER_PUBLISH_WEB:-127.0.0.1:9090}:9090"
+      - "${HETSLAM_VIEWER_PUBLISH_DATA:-127.0.0.1:9876}:9876"
+    volumes:
+      - store:/data:ro
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:9090/', timeout=4)"]
+      interval: 5s
+      timeout: 5s
+      start_period: 20s
+    command: ["sh", "-c", "exec hetslam view \"$$HETSLAM_RUN\" --connect tcp/router:7447 --db /data/hetslam-runs.db --web --bind 0.0.0.0 --web-port 9090 --grpc-port 9876"]
+
 volumes:
   # the mapper's SQLite store (trajectories, keyframes, map points); `down` keeps it, `down -v` deletes it
   store: {}

@@ -19,13 +19,15 @@ log = logging.getLogger("hetslam.viewer.attach")
 
 
 class ZenohAttachment:
-    def __init__(self, session, run: str, sink: RerunSink, images: bool = True, store=None,
+    def __init__(self, session, run: str, sink: RerunSink, images: bool = True, store_path=None,
                  capacity: int = 64) -> None:
+        """store_path: the services' store, read for the run's loops (opened once it exists: the viewer
+        may start before the mapper made it)."""
         from hetslam.transport import codec, keys
         from hetslam.transport import slam_messages as sm
         from hetslam.transport.proto_gen import frames_pb2, slam_pb2
 
-        self.run, self.sink, self.store = run, sink, store
+        self.run, self.sink, self.store_path, self.store = run, sink, store_path, None
         self.queue = DropQueue(capacity)
         self.rejected = 0
         self.received = {"poses": 0, "keyframes": 0, "map": 0, "frames": 0}
@@ -66,7 +68,7 @@ class ZenohAttachment:
         next_loop_check = 0.0
         while not self._stop.is_set() or len(self.queue):
             got = self.queue.get(timeout_s=0.2)
-            if self.store is not None and time.monotonic() >= next_loop_check:
+            if self.store_path is not None and time.monotonic() >= next_loop_check:
                 next_loop_check = time.monotonic() + 1.0
                 self._new_loops()
             if got is None:
@@ -88,7 +90,15 @@ class ZenohAttachment:
                 log.exception("viewer: logging a %s failed", what)
 
     def _new_loops(self) -> None:
+        from pathlib import Path
+
+        from hetslam.store import SqliteStore
+
         try:
+            if self.store is None:
+                if not Path(self.store_path).is_file():
+                    return
+                self.store = SqliteStore(self.store_path, readonly=True)
             loops = self.store.loops(self.run)
         except Exception as exc:
             log.warning("viewer: reading loops from the store failed: %s", exc)

@@ -47,7 +47,7 @@ def cmd_view(args) -> int:
                            "ENDPOINT (live), or give a .rrd file")
     if recording is not None and not recording.is_file():
         raise HetslamError(f"hetslam view: recording {recording} does not exist")
-    if args.db and not Path(args.db).is_file():
+    if args.db and not args.connect and not Path(args.db).is_file():
         raise HetslamError(f"hetslam view: --db {args.db} does not exist")
     run = recording.stem if recording is not None else args.run
     rec = rr.RecordingStream("hetslam", recording_id=run)
@@ -86,22 +86,18 @@ def _feed(rr, rec, run: str, args, recording: Path | None) -> None:
         rec.log_file_from_path(recording)
         print(f"recording {recording} loaded", file=sys.stderr)
         return
-    store = None
-    if args.db:
-        from hetslam.store import SqliteStore
-
-        store = SqliteStore(args.db, readonly=True)
     sink = RerunSink(rec, rr)
     if args.connect:
-        _attach(args, run, sink, store)
+        _attach(args, run, sink, args.db)
         return
+    from hetslam.store import SqliteStore
     from hetslam.viewer.replay import replay_store
 
-    counts = replay_store(store, run, sink)
+    counts = replay_store(SqliteStore(args.db, readonly=True), run, sink)
     print(f"replayed run {run}: " + ", ".join(f"{v} {k}" for k, v in counts.items()), file=sys.stderr)
 
 
-def _attach(args, run: str, sink, store) -> None:
+def _attach(args, run: str, sink, store_path) -> None:
     from hetslam.services.extra import require_services_extra
 
     require_services_extra("hetslam view --connect")
@@ -109,7 +105,7 @@ def _attach(args, run: str, sink, store) -> None:
     from hetslam.viewer.attach import ZenohAttachment
 
     session = open_session("client", connect=[args.connect])
-    att = ZenohAttachment(session, run, sink, images=not args.no_images, store=store)
+    att = ZenohAttachment(session, run, sink, images=not args.no_images, store_path=store_path)
     print(f"watching run {run} on {args.connect} (Ctrl-C to stop)", file=sys.stderr, flush=True)
     try:
         _serve(args.for_s)

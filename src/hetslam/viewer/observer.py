@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 
 from hetslam.viewer.drop_queue import FRAME, MAP, DropQueue
 from hetslam.viewer.extra import import_rerun
@@ -22,7 +23,8 @@ APP_ID = "hetslam"
 def open_recording(run: str, save: str | None = None, spawn: bool = False, command: str = "hetslam --view"):
     """A rerun RecordingStream for a run, writing to `save` (.rrd) and/or a spawned viewer."""
     rr = import_rerun(command)
-    rec = rr.RecordingStream(APP_ID, recording_id=f"{run}")
+    # one recording per run started: a viewer left open shows a rerun of the same dataset beside the first
+    rec = rr.RecordingStream(APP_ID, recording_id=f"{run}-{time.strftime('%Y%m%dT%H%M%S')}")
     sinks = []
     if spawn:
         rr.spawn(connect=False)  # the native viewer, listening on rerun's default gRPC port

@@ -53,9 +53,11 @@ def run_once(dataset: str, work: Path, mode: str, frames: int, record: bool) -> 
     timing = json.loads((out / "timing.json").read_text())
     total = timing["tracking"]["tracking_total"]
     dropped = re.search(r"viewer: dropped (\d+) frame and (\d+) map items", proc.stderr)
+    cpu = re.search(r"([\d.]+) ms CPU per frame in the viewer's thread", proc.stderr)
     return {"median_ms": total["median_ms"], "mean_ms": total["mean_ms"], "wall_s": timing["throughput"]["wall_s"],
             "cmd_s": cmd_s, "rrd_mb": rrd.stat().st_size / 1e6 if record else 0.0,
-            "dropped": (int(dropped.group(1)), int(dropped.group(2))) if dropped else (0, 0)}
+            "dropped": (int(dropped.group(1)), int(dropped.group(2))) if dropped else (0, 0),
+            "viewer_cpu_ms": float(cpu.group(1)) if cpu else 0.0}
 
 
 def cv2_orb_ms(dataset: str, repeat: int = 30) -> float:
@@ -103,15 +105,21 @@ def main() -> int:
                              ("wall_s", "run wall time (first frame to mapper end)", "s")):
         off, on = med(False, key), med(True, key)
         print(f"| {label} | {off:.2f} {unit} | {on:.2f} {unit} | {on / off:.3f} |")
+    # the box is shared: load drifts between rounds more than between a round's two runs, so the
+    # ratio of each round's pair, then their median, is the steadier figure
+    pair = [on["median_ms"] / off["median_ms"] for off, on in zip(runs[False], runs[True])]
+    print(f"| tracking_total median, on / off per round, median of rounds | | | {float(np.median(pair)):.3f} |")
     y = float(np.median(yard))
     print(f"| yardstick cv2 ORB(2000, 1.2, 8) on frame 0 | {y:.2f} ms | | |")
     print(f"| tracking_total median / yardstick | {med(False, 'median_ms') / y:.2f} | "
           f"{med(True, 'median_ms') / y:.2f} | |")
     drops = [x["dropped"] for x in runs[True]]
+    print(f"\nviewer thread CPU per frame (median of recorded runs): {med(True, 'viewer_cpu_ms'):.2f} ms")
     print(f"\nviewer drops per recorded run (frames, map items): {drops}; recording size "
           f"{med(True, 'rrd_mb'):.1f} MB (median)")
     print("per round off:", [round(x["median_ms"], 1) for x in runs[False]],
-          " on:", [round(x["median_ms"], 1) for x in runs[True]])
+          " on:", [round(x["median_ms"], 1) for x in runs[True]], " on/off:", [round(r, 3) for r in pair],
+          " yardstick:", [round(v, 2) for v in yard])
     return 0
 
 

@@ -142,6 +142,37 @@ def test_view_names_an_unknown_run_and_the_runs_there(tmp_path, capsys):
     assert "no run 'absent'" in err and "present" in err
 
 
+def test_a_stopped_viewer_process_never_blocks_the_run_and_frames_are_dropped_first(tmp_path):
+    """The viewer's process frozen (SIGSTOP): the pipe fills, then the queue; on_frame keeps returning."""
+    import os
+    import signal
+    import threading
+
+    from hetslam.system.observer import FrameView
+    from hetslam.viewer.drop_queue import FRAME, MAP
+    from hetslam.viewer.observer import ViewerProcess
+
+    obs = ViewerProcess("stopped", save=str(tmp_path / "stopped.rrd"), capacity=8)
+    os.kill(obs._proc.pid, signal.SIGSTOP)
+    img = np.random.default_rng(0).integers(0, 255, (376, 1241), np.uint8)  # > a pipe's buffer each
+
+    def run_frames() -> None:
+        for i in range(200):
+            obs.on_frame(FrameView(i, i / 10, "OK", "", np.eye(4), 10, -1, {}, img))
+
+    t = threading.Thread(target=run_frames)
+    t.start()
+    t.join(60)
+    stalled = t.is_alive()
+    os.kill(obs._proc.pid, signal.SIGCONT)
+    t.join(60)
+    assert not stalled, "on_frame blocked while the viewer process was stopped"
+    obs.close()
+    dropped = obs.queue.dropped[FRAME]
+    assert dropped >= 200 - 8 - 3 and obs.queue.dropped[MAP] == 0  # at most the queue and a few in flight got through
+    assert obs.stats["frames_logged"] == 200 - dropped
+
+
 HIDE_RERUN = """
 import sys
 class Hide:

@@ -55,6 +55,7 @@ class _StuckSink:
         self.release = threading.Event()
         self.entered = threading.Event()
         self.frames = 0
+        self.frames_logged = 0
 
     def frame(self, v) -> None:
         self.entered.set()

@@ -26,6 +26,14 @@ class ViewKeyframe:
     T_cw: np.ndarray
     point_ids: np.ndarray
     parent: int
+    _unique: np.ndarray | None = None
+
+    @property
+    def unique_points(self) -> np.ndarray:
+        """Its map point ids, sorted, each once (computed once: a keyframe's state is replaced, never changed)."""
+        if self._unique is None:
+            self._unique = np.unique(self.point_ids[self.point_ids >= 0])
+        return self._unique
 
     @property
     def center(self) -> np.ndarray:
@@ -107,9 +115,10 @@ class MapModel:
     def point_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """-> ids (M,), positions (M,3), observing keyframes per point (M,) (from the associations)."""
         ids = np.fromiter(self.points, np.int64, len(self.points))
-        ids.sort()
-        pos = np.array([self.points[i] for i in ids], float).reshape(-1, 3)
-        return ids, pos, observation_counts(ids, [kf.point_ids for kf in self.keyframes.values()])
+        order = np.argsort(ids)
+        pos = np.stack(list(self.points.values())).reshape(-1, 3)[order] if len(ids) else np.zeros((0, 3))
+        ids = ids[order]
+        return ids, pos, observation_counts(ids, [kf.unique_points for kf in self.keyframes.values()])
 
     def keyframe_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """-> ids (K,) by id, camera centres (K,3)."""
@@ -125,7 +134,7 @@ class MapModel:
     def covisibility_edges(self, min_weight: int = COVISIBILITY_DRAW_WEIGHT) -> np.ndarray:
         """(E,2,3) segments between keyframes sharing at least min_weight points."""
         ids = sorted(self.keyframes)
-        pairs = covisible_pairs([self.keyframes[k].point_ids for k in ids], min_weight)
+        pairs = covisible_pairs([self.keyframes[k].unique_points for k in ids], min_weight)
         return np.array([(self.keyframes[ids[a]].center, self.keyframes[ids[b]].center) for a, b in pairs],
                         float).reshape(-1, 2, 3)
 

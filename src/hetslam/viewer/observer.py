@@ -13,7 +13,7 @@ import time
 
 from hetslam.viewer.drop_queue import FRAME, MAP, DropQueue
 from hetslam.viewer.extra import import_rerun
-from hetslam.viewer.rerun_log import RerunSink
+from hetslam.viewer.rerun_log import RerunSink, warm_up
 
 log = logging.getLogger("hetslam.viewer")
 
@@ -42,9 +42,12 @@ class RerunObserver:
     def __init__(self, rr, rec, capacity: int = 32, images: bool = True) -> None:
         self.rr, self.rec = rr, rec
         self.sink = RerunSink(rec, rr)
+        if rr is not None:
+            warm_up(rr)  # before the run: its first conversions import modules under the interpreter lock
         self.queue = DropQueue(capacity)
         self.images = images
         self.errors = 0
+        self.busy_s = 0.0  # CPU time of the viewer's thread (what it can take from tracking at most)
         self._thread = threading.Thread(target=self._run, name="hetslam-viewer", daemon=True)
         self._thread.start()
 
@@ -65,6 +68,7 @@ class RerunObserver:
             if got is None:
                 return
             kind, item = got
+            t0 = time.thread_time()
             try:
                 if kind == FRAME:
                     if not self.images and item.image is not None:
@@ -80,6 +84,7 @@ class RerunObserver:
                 self.errors += 1
                 if self.errors <= 3:
                     log.exception("viewer: logging a %s item failed", kind)
+            self.busy_s += time.thread_time() - t0
 
     def close(self, timeout_s: float = 60.0) -> None:
         """Log what is queued and the final map, then flush and end the recording."""
@@ -89,9 +94,78 @@ class RerunObserver:
             self.sink.log_map(force=True)
         except Exception:
             log.exception("viewer: logging the final map failed")
-        d = self.queue.dropped
-        if d:
-            log.info("viewer: dropped %d frame and %d map items of %d / %d (it fell behind the run)",
-                     d[FRAME], d[MAP], self.queue.put_count[FRAME], self.queue.put_count[MAP])
+        d, n = self.queue.dropped, max(self.sink.frames_logged, 1)
+        log.info("viewer: dropped %d frame and %d map items of %d / %d; %d frames logged, %.2f ms CPU per frame "
+                 "in the viewer's thread", d[FRAME], d[MAP], self.queue.put_count[FRAME], self.queue.put_count[MAP],
+                 self.sink.frames_logged, self.busy_s * 1e3 / n)
         self.rec.flush()
         self.rec.disconnect()
+
+
+
+class ViewerProcess:
+    """The viewer as a run observer in a process of its own (what `--view` / `--rerun-save` use).
+
+    The tracking thread only puts items into a DropQueue; a sender thread here pickles them down a
+    pipe to a child interpreter (`python -m hetslam.viewer.child`, a plain subprocess: any script may
+    start it, no __main__ guard needed) that owns the rerun recording and does all the logging, so the
+    viewer's work never holds this process's interpreter lock. When the child falls behind, the pipe
+    fills, the sender waits, the queue fills and frames are dropped first (counted)."""
+
+    def __init__(self, run: str, save: str | None = None, spawn: bool = False, capacity: int = 32,
+                 command: str = "hetslam --view") -> None:
+        import subprocess
+        import sys
+
+        import_rerun(command)  # the missing extra is reported here, in one line, before any work
+        argv = [sys.executable, "-m", "hetslam.viewer.child", "--run", run]
+        argv += ["--save", str(save)] if save else []
+        argv += ["--spawn"] if spawn else []
+        self._proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        self.queue = DropQueue(capacity)
+        self.stats: dict = {}
+        self.send_errors = 0
+        self._thread = threading.Thread(target=self._send_loop, name="hetslam-viewer-send", daemon=True)
+        self._thread.start()
+
+    def on_start(self, run: str, camera) -> None:
+        self.queue.put(MAP, ("start", run, camera))
+
+    def on_frame(self, view) -> None:
+        self.queue.put(FRAME, view)
+
+    def on_map_message(self, msg) -> None:
+        self.queue.put(MAP, msg)
+
+    def _send_loop(self) -> None:
+        from hetslam.viewer.child import write_item
+
+        while True:
+            got = self.queue.get()
+            if got is None:
+                return
+            try:
+                write_item(self._proc.stdin, got)
+            except (OSError, ValueError) as exc:  # the viewer process is gone: the run goes on without it
+                self.send_errors += 1
+                if self.send_errors == 1:
+                    log.warning("viewer: the viewer process stopped taking items (%s); the run goes on", exc)
+
+    def close(self, timeout_s: float = 120.0) -> None:
+        """Hand over what is queued, let the child log the final map and end the recording."""
+        import json
+
+        self.queue.close()
+        self._thread.join(timeout_s)
+        try:  # closes the child's stdin (the end of items): it logs the final map, flushes, reports
+            out, _ = self._proc.communicate(timeout=timeout_s)
+            lines = out.decode().strip().splitlines()
+            self.stats = json.loads(lines[-1]) if lines else {}
+        except Exception as exc:  # a viewer that hangs or dies must not fail the run
+            log.warning("viewer: the viewer process did not end cleanly (%s)", exc)
+            self._proc.kill()
+        d, st = self.queue.dropped, self.stats
+        n = max(st.get("frames_logged", 0), 1)
+        log.info("viewer: dropped %d frame and %d map items of %d / %d; %d frames logged, %.2f ms CPU per frame "
+                 "in the viewer's process", d[FRAME], d[MAP], self.queue.put_count[FRAME], self.queue.put_count[MAP],
+                 st.get("frames_logged", 0), st.get("cpu_s", 0.0) * 1e3 / n)

@@ -27,7 +27,10 @@ STATE_CODES = {"NOT_INITIALIZED": 0, "INITIALIZING": 1, "OK": 2, "LOST": 3, "DRO
 KEYPOINT_STATES = ("matched", "new", "outlier", "unmatched")
 KEYPOINT_COLORS = np.array([[40, 220, 40], [40, 160, 255], [255, 50, 50], [170, 170, 170]], np.uint8)
 JPEG_QUALITY = 80
-MAP_INTERVAL_S = 0.25  # the map (points, keyframes, edges) is re-logged at most this often, and at the end
+# The map (points, keyframes, edges) is re-logged at most this often, on a loop, and at the end: each
+# log rebuilds the drawn arrays (~10-20 ms on a KITTI map) and rerun spends ~7 ms of CPU per thousand
+# edges logged: CPU the tracker and the mapper share on a small box, so not at every keyframe.
+MAP_INTERVAL_S = 1.0
 
 
 def keypoint_states(point_ids: np.ndarray, pose_outliers: np.ndarray, first_kf: dict[int, int],
@@ -69,6 +72,18 @@ def encode_jpeg(image: np.ndarray) -> bytes | None:
     return buf.tobytes() if ok else None
 
 
+def warm_up(rr) -> None:
+    """Build one of each archetype logged, unlogged: the first conversion imports modules (pyarrow's
+    pandas shim, ~0.5 s holding the interpreter lock); this runs it before the run, not in the middle."""
+    rr.Transform3D(translation=np.zeros(3), mat3x3=np.eye(3))
+    rr.Points3D(np.zeros((2, 3)), colors=np.zeros((2, 3), np.uint8), radii=[-2.0])
+    rr.Points2D(np.zeros((2, 2), np.float32), colors=np.zeros((2, 3), np.uint8), radii=[-2.0])
+    rr.LineStrips3D([np.zeros((2, 3))], colors=[[0, 0, 0]], radii=[-1.0])
+    rr.Scalars([0.0])
+    rr.EncodedImage(contents=b"\xff\xd8", media_type="image/jpeg")
+    rr.TextLog("warm-up", level="INFO")
+
+
 class RerunSink:
     """Turns frame views and map messages into rerun log calls on one RecordingStream."""
 
@@ -82,6 +97,7 @@ class RerunSink:
         self._frame_time: tuple[int, float] | None = None
         self.frames_logged = 0
         self.map_logs = 0
+        self.map_log_s = 0.0  # thread CPU spent re-logging the map
 
     def start(self, run: str, camera) -> None:
         rr, rec = self.rr, self.rec
@@ -122,7 +138,7 @@ class RerunSink:
             level = "WARN" if v.state == "LOST" else "INFO"
             rec.log("log/tracking", rr.TextLog(f"frame {v.index}: {v.state} {v.reason}".rstrip(), level=level))
         self.frames_logged += 1
-        self.log_map(force=v.new_keyframe >= 0)
+        self.log_map()
 
     def pose(self, index: int, timestamp: float, state: str, reason: str, T_wc: np.ndarray | None,
              keyframe_id: int = -1) -> None:
@@ -140,7 +156,7 @@ class RerunSink:
             rec.log("log/tracking", rr.TextLog(f"frame {index}: {state} {reason}".rstrip(),
                                                level="WARN" if state == "LOST" else "INFO"))
         self.frames_logged += 1
-        self.log_map(force=keyframe_id >= 0)
+        self.log_map()
 
     def _log_trajectory(self) -> None:
         # the whole strip each time: cheap up to a few thousand frames, then every 10th frame
@@ -167,6 +183,7 @@ class RerunSink:
         now = time.monotonic()
         if not self._map_dirty or (not force and now - self._map_logged_at < MAP_INTERVAL_S):
             return
+        t0 = time.thread_time()
         rr, rec, m = self.rr, self.rec, self.model
         if self._frame_time is not None:
             set_frame_time(rec, *self._frame_time)
@@ -181,3 +198,4 @@ class RerunSink:
         self._map_dirty = False
         self._map_logged_at = now
         self.map_logs += 1
+        self.map_log_s += time.thread_time() - t0

@@ -18,10 +18,13 @@ def observer_from_args(args, run: str, command: str):
     """A RerunObserver for --view / --rerun-save, or None when neither is given."""
     if not getattr(args, "view", False) and not getattr(args, "rerun_save", None):
         return None
-    from hetslam.viewer.observer import RerunObserver, open_recording
+    from hetslam.viewer.extra import import_rerun
+
+    import_rerun(f"{command} --view/--rerun-save")  # the missing extra: one line, before any work
+    from hetslam.viewer.observer import ViewerProcess
 
     save = args.rerun_save
     if save:
+        save = str(Path(save).resolve())
         Path(save).parent.mkdir(parents=True, exist_ok=True)
-    rr, rec = open_recording(run, save=save, spawn=args.view, command=f"{command} --view/--rerun-save")
-    return RerunObserver(rr, rec)
+    return ViewerProcess(run, save=save, spawn=args.view, command=f"{command} --view/--rerun-save")

@@ -5,6 +5,8 @@ where the viewer extra is not installed."""
 from __future__ import annotations
 
 import csv
+import logging
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -38,38 +40,65 @@ def _sorted_rows(a: np.ndarray) -> np.ndarray:
     return a[np.lexsort(a.T[::-1])]
 
 
+class _Drops(logging.Handler):
+    """The viewer's end-of-run line: how many frame items it dropped (a slow viewer drops, by design)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.INFO)
+        self.frames: int | None = None
+
+    def emit(self, record) -> None:
+        m = re.search(r"viewer: dropped (\d+) frame", record.getMessage())
+        if m:
+            self.frames = int(m.group(1))
+
+
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("viewer") / "demo"
     rrd = out / "demo.rrd"
-    assert main(["demo", "--out", str(out), "--frames", str(FRAMES), "--rerun-save", str(rrd)]) == 0
-    return out, rrd, read_columns(rrd)
+    drops = _Drops()
+    logger = logging.getLogger("hetslam.viewer")
+    level = logger.level
+    logger.addHandler(drops)
+    logger.setLevel(logging.INFO)
+    try:
+        assert main(["demo", "--out", str(out), "--frames", str(FRAMES), "--rerun-save", str(rrd)]) == 0
+    finally:
+        logger.removeHandler(drops)
+        logger.setLevel(level)
+    assert drops.frames is not None, "the viewer did not report its drops"
+    return out, rrd, read_columns(rrd), drops.frames
 
 
 def test_demo_recording_holds_the_trajectory(demo):
-    out, _, rows = demo
+    out, _, rows, dropped = demo
     with open(out / "states.csv") as f:
         states = list(csv.DictReader(f))
     # frames posed while tracked (the initial map's reference frame gets its pose only afterwards)
     tracked = [s for s in states if s["state"] == "OK" and s["reason"] != "first keyframe of the initial map"]
     strip = np.asarray(rows["/world/trajectory"][-1]["LineStrips3D:strips"][0])
-    assert strip.shape == (len(tracked), 3) and len(tracked) > FRAMES // 2
-    assert len(rows["/world/camera"]) == len(tracked)
+    assert len(tracked) - dropped <= len(strip) <= len(tracked) and len(tracked) > FRAMES // 2
+    assert len(rows["/world/camera"]) == len(strip)
+    if dropped:  # which frames the viewer dropped is not recorded: compare the frames it kept
+        kept = {r["frame"] for r in rows["/world/camera"]}
+        tracked = [s for s in tracked if int(s["frame"]) in kept]
     # the centres as tracked are the written trajectory's (placed on the final keyframes) up to the
     # local BA's corrections: a T_cw logged as T_wc would be metres off
     stamps, T_wc = read_trajectory(out / "trajectory.tum")
     final = {round(t, 6): T[:3, 3] for t, T in zip(stamps, T_wc)}
-    live = [strip[i] for i, s in enumerate(tracked)]
+    live = [strip[i] for i in range(len(tracked))]
     ref = np.array([final[round(float(s["timestamp"]), 6)] for s in tracked])
     path_len = np.linalg.norm(np.diff(ref, axis=0), axis=1).sum()
     assert np.abs(np.array(live) - ref).max() < 0.05 * path_len
     frames = [r["frame"] for r in rows["/tracking/state"]]
-    assert frames == list(range(FRAMES)) and all(r.get("time") is not None for r in rows["/tracking/state"])
-    assert len(rows["/timings_ms/tracking_total"]) == FRAMES
+    assert len(frames) == FRAMES - dropped and set(frames) <= set(range(FRAMES)) and frames == sorted(frames)
+    assert all(r.get("time") is not None for r in rows["/tracking/state"])
+    assert len(rows["/timings_ms/tracking_total"]) == FRAMES - dropped
 
 
 def test_demo_recording_holds_the_final_map_points(demo):
-    out, _, rows = demo
+    out, _, rows, _ = demo
     pts = last_array(rows["/world/map_points"], "Points3D:positions")
     ply = _ply_points(out / "map.ply")
     assert pts.shape == ply.shape and len(ply) > 100
@@ -80,9 +109,9 @@ def test_demo_recording_holds_the_final_map_points(demo):
 
 
 def test_demo_recording_holds_the_images_and_coloured_keypoints(demo):
-    out, _, rows = demo
+    out, _, rows, dropped = demo
     image_rows = [r for r in rows["/world/camera/image"] if r.get("EncodedImage:blob") is not None]
-    assert len(image_rows) == FRAMES
+    assert len(image_rows) == FRAMES - dropped and len(image_rows) > FRAMES // 2
     blob = bytes(np.asarray(image_rows[-1]["EncodedImage:blob"][0], np.uint8))
     img = cv2.imdecode(np.frombuffer(blob, np.uint8), cv2.IMREAD_UNCHANGED)
     w, h = open_dataset(out / "sequence").image_size

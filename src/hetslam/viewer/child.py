@@ -2,13 +2,14 @@
 after its 8-byte length, into a rerun recording; at the end of stdin the final map, a flush, and one
 JSON line of stats on stdout.
 
-    python -m hetslam.viewer.child --run NAME [--save FILE.rrd] [--spawn]"""
+    python -m hetslam.viewer.child --run NAME [--save FILE.rrd] [--spawn] [--nice 10]"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import logging
+import os
 import pickle
 import signal
 import struct
@@ -45,7 +46,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--run", required=True)
     ap.add_argument("--save")
     ap.add_argument("--spawn", action="store_true")
+    ap.add_argument("--nice", type=int, default=10,
+                    help="lower this process's CPU priority by this much (default 10): on a busy box the "
+                         "tracker and the mapper go first and the viewer drops frames instead")
     args = ap.parse_args(argv)
+    if args.nice:
+        os.nice(args.nice)  # before rerun starts its threads: they inherit it
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the run, which then ends the viewer's input
     from hetslam.viewer.observer import open_recording

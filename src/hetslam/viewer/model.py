@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hetslam.map.messages import InitialMap, KeyFrameState, MapUpdate, NewKeyFrame, ResetMap
+from hetslam.map.messages import InitialMap, MapUpdate, NewKeyFrame, ResetMap
 
 # ORB-SLAM2's MapDrawer draws covisibility edges of at least 100 shared points
 COVISIBILITY_DRAW_WEIGHT = 100
@@ -51,6 +51,41 @@ class Loop:
     scale: float
 
 
+@dataclass
+class MapDelta:
+    """A map message cut down to what the viewer draws (compact(): no descriptors or keypoints, points as
+    arrays), so that handing it to the viewer's process costs ~1/20 of pickling the message."""
+
+    reset: bool  # InitialMap, ResetMap: the run's map starts over first
+    keyframes: list[ViewKeyframe]
+    point_ids: np.ndarray  # (M,) int64, new or changed points
+    pos: np.ndarray  # (M,3)
+    first_kf: np.ndarray  # (M,) int64
+    removed_points: np.ndarray  # (R,) int64, removed or merged into another
+    removed_keyframes: np.ndarray
+
+
+def compact(msg) -> MapDelta | None:
+    """A MapDelta of InitialMap / NewKeyFrame / ResetMap / MapUpdate; None for anything else."""
+    if isinstance(msg, ResetMap):
+        return MapDelta(True, [], np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0, np.int64),
+                        np.zeros(0, np.int64), np.zeros(0, np.int64))
+    if isinstance(msg, NewKeyFrame):
+        kfs, pts, removed, removed_kfs = [msg.keyframe], [], [], []
+    elif isinstance(msg, (InitialMap, MapUpdate)):
+        kfs, pts = msg.keyframes, msg.points
+        removed = list(msg.removed_points) + list(msg.replaced_points) if isinstance(msg, MapUpdate) else []
+        removed_kfs = list(msg.removed_keyframes) if isinstance(msg, MapUpdate) else []
+    else:
+        return None
+    views = [ViewKeyframe(ks.id, ks.frame_index, ks.timestamp, np.asarray(ks.T_cw, float),
+                          np.asarray(ks.point_ids, np.int64), ks.parent) for ks in kfs]
+    return MapDelta(isinstance(msg, InitialMap), views, np.fromiter((p.id for p in pts), np.int64, len(pts)),
+                    np.array([p.pos for p in pts], float).reshape(-1, 3),
+                    np.fromiter((p.first_kf for p in pts), np.int64, len(pts)),
+                    np.asarray(removed, np.int64), np.asarray(removed_kfs, np.int64))
+
+
 def stored_loop(rec) -> Loop:
     """A store's LoopRecord (hetslam.store.records) as the viewer's Loop."""
     return Loop(int(rec.kf_id), int(rec.loop_kf), int(rec.frame_index), int(rec.loop_frame_index), int(rec.matches),
@@ -67,42 +102,28 @@ class MapModel:
 
     # ---- messages in ---------------------------------------------------------------------------
     def apply(self, msg) -> bool:
-        """Take one map message (or a loop record); returns whether the drawn map changed."""
-        if isinstance(msg, InitialMap):
-            self.keyframes.clear(), self.points.clear(), self.first_kf.clear()
-            for ps in msg.points:
-                self.points[ps.id], self.first_kf[ps.id] = np.asarray(ps.pos, float), ps.first_kf
-            for ks in msg.keyframes:
-                self._put_keyframe(ks)
-            return True
-        if isinstance(msg, NewKeyFrame):
-            self._put_keyframe(msg.keyframe)
-            return True
-        if isinstance(msg, ResetMap):
-            self.keyframes.clear(), self.points.clear(), self.first_kf.clear()
-            self.resets += 1
-            return True
-        if isinstance(msg, MapUpdate):
-            for ps in msg.points:
-                self.points[ps.id] = np.asarray(ps.pos, float)
-                self.first_kf.setdefault(ps.id, ps.first_kf)
-            for ks in msg.keyframes:
-                self._put_keyframe(ks)
-            for pid in list(msg.removed_points) + list(msg.replaced_points):
-                self.points.pop(pid, None)
-                self.first_kf.pop(pid, None)
-            for kid in msg.removed_keyframes:
-                self.keyframes.pop(kid, None)
-            return True
+        """Take one map message (or its MapDelta, or a loop record); returns whether the drawn map changed."""
         if hasattr(msg, "loop_kf") and hasattr(msg, "kf"):  # hetslam.loop.LoopClosure or a stored loop
             self.loops.append(Loop(int(msg.kf), int(msg.loop_kf), int(msg.frame_index), int(msg.loop_frame_index),
                                    int(msg.matches), float(msg.scale)))
             return True
-        return False
-
-    def _put_keyframe(self, ks: KeyFrameState) -> None:
-        self.keyframes[ks.id] = ViewKeyframe(ks.id, ks.frame_index, ks.timestamp, np.asarray(ks.T_cw, float),
-                                             np.asarray(ks.point_ids, np.int64), ks.parent)
+        d = msg if isinstance(msg, MapDelta) else compact(msg)
+        if d is None:
+            return False
+        if d.reset:
+            self.keyframes.clear(), self.points.clear(), self.first_kf.clear()
+            self.resets += not d.keyframes  # ResetMap (an InitialMap starts over with its keyframes)
+        for pid, pos, fk in zip(d.point_ids.tolist(), d.pos, d.first_kf.tolist()):
+            self.points[pid] = pos
+            self.first_kf.setdefault(pid, fk)
+        for kf in d.keyframes:
+            self.keyframes[kf.id] = kf
+        for pid in d.removed_points.tolist():
+            self.points.pop(pid, None)
+            self.first_kf.pop(pid, None)
+        for kid in d.removed_keyframes.tolist():
+            self.keyframes.pop(kid, None)
+        return True
 
     def put_keyframe_pose(self, kf_id: int, frame_index: int, timestamp: float, T_cw: np.ndarray) -> None:
         """A keyframe known by its pose only (a stored run: the store keeps no associations)."""

@@ -139,13 +139,17 @@ class ViewerProcess:
 
     def _send_loop(self) -> None:
         from hetslam.viewer.child import write_item
+        from hetslam.viewer.model import compact
 
         while True:
             got = self.queue.get()
             if got is None:
                 return
+            kind, item = got
+            if kind == MAP:  # a map message pickled whole (descriptors, keypoints) costs ~20x its MapDelta
+                item = compact(item) or item
             try:
-                write_item(self._proc.stdin, got)
+                write_item(self._proc.stdin, (kind, item))
             except (OSError, ValueError) as exc:  # the viewer process is gone: the run goes on without it
                 self.send_errors += 1
                 if self.send_errors == 1:

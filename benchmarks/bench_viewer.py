@@ -5,7 +5,8 @@ on/off, ...), and reads each run's timing.json: the median and mean of tracking_
 without waiting for the mapper) and the run's wall time (first frame to the mapper's end). Each
 round also times the yardstick, cv2.ORB_create(2000, 1.2, 8).detectAndCompute on the first frame.
 Prints medians over rounds, the on/off ratios (goal: tracking within 5 %), the viewer's drop counts,
-the recording's size, and lscpu's model name.
+the recording's size, and lscpu's model name. The tracker's own orb_extraction median is printed per
+run too: a pure compute block, it shows how much CPU the box left each run (other jobs share it).
 
     PYTHONPATH=$PWD/src .venv/bin/python benchmarks/bench_viewer.py [--rounds 3] [--mode offline|sync]
         [--frames N] [DATASET]
@@ -53,8 +54,9 @@ def run_once(dataset: str, work: Path, mode: str, frames: int, record: bool) -> 
     timing = json.loads((out / "timing.json").read_text())
     total = timing["tracking"]["tracking_total"]
     dropped = re.search(r"viewer: dropped (\d+) frame and (\d+) map items", proc.stderr)
-    cpu = re.search(r"([\d.]+) ms CPU per frame in the viewer's thread", proc.stderr)
+    cpu = re.search(r"([\d.]+) ms CPU per frame in the viewer's process", proc.stderr)
     return {"median_ms": total["median_ms"], "mean_ms": total["mean_ms"], "wall_s": timing["throughput"]["wall_s"],
+            "orb_ms": timing["tracking"]["orb_extraction"]["median_ms"],
             "cmd_s": cmd_s, "rrd_mb": rrd.stat().st_size / 1e6 if record else 0.0,
             "dropped": (int(dropped.group(1)), int(dropped.group(2))) if dropped else (0, 0),
             "viewer_cpu_ms": float(cpu.group(1)) if cpu else 0.0}
@@ -101,6 +103,7 @@ def main() -> int:
     print("| measure (median over rounds) | off | on | on / off |")
     print("|---|---:|---:|---:|")
     for key, label, unit in (("median_ms", "tracking_total, per-run median", "ms"),
+                             ("orb_ms", "orb_extraction (in-run CPU availability), per-run median", "ms"),
                              ("mean_ms", "tracking_total, per-run mean", "ms"),
                              ("wall_s", "run wall time (first frame to mapper end)", "s")):
         off, on = med(False, key), med(True, key)
@@ -114,9 +117,11 @@ def main() -> int:
     print(f"| tracking_total median / yardstick | {med(False, 'median_ms') / y:.2f} | "
           f"{med(True, 'median_ms') / y:.2f} | |")
     drops = [x["dropped"] for x in runs[True]]
-    print(f"\nviewer thread CPU per frame (median of recorded runs): {med(True, 'viewer_cpu_ms'):.2f} ms")
+    print(f"\nviewer process CPU per frame (median of recorded runs; all its threads, rerun's included): {med(True, 'viewer_cpu_ms'):.2f} ms")
     print(f"\nviewer drops per recorded run (frames, map items): {drops}; recording size "
           f"{med(True, 'rrd_mb'):.1f} MB (median)")
+    print("orb_extraction per round off:", [round(x["orb_ms"], 1) for x in runs[False]],
+          " on:", [round(x["orb_ms"], 1) for x in runs[True]])
     print("per round off:", [round(x["median_ms"], 1) for x in runs[False]],
           " on:", [round(x["median_ms"], 1) for x in runs[True]], " on/off:", [round(r, 3) for r in pair],
           " yardstick:", [round(v, 2) for v in yard])

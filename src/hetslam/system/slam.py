@@ -15,7 +15,7 @@ from typing import Callable
 import numpy as np
 
 from hetslam.io.settings import Settings
-from hetslam.map.messages import MapUpdate
+from hetslam.map.messages import InitialMap, MapUpdate
 from hetslam.system.channel import InMemoryChannel
 from hetslam.system.components import DEFAULTS, SlamComponents, SlamOptions
 from hetslam.system.components import tracker_config  # noqa: F401  (its old home: benchmarks that also run older trees import it here)
@@ -202,9 +202,13 @@ class SlamSystem:
         else:
             self._run_mapper_now()
             self._observe_inline_loops()
-        if self.observer is not None:  # the map updates that came after the last frame
+        if self.observer is not None:  # the map updates that came after the last frame, then the final map
             for msg in self._proc.drain() if self._proc is not None else self.to_tracker.drain():
                 self.observer.on_map_message(msg)
+            # whole, as an InitialMap (start over with this): exact even if the observer dropped updates
+            m = self.mapper.map
+            self.observer.on_map_message(InitialMap(self.run, [m.keyframe_state(k) for k in sorted(m.keyframes)],
+                                                    [m.point_state(p) for p in sorted(m.points)]))
         self._finished = time.perf_counter()
         self._check_mapper()
 

@@ -1,9 +1,10 @@
-"""The viewer as a run observer: the tracking thread only queues, a thread of its own logs to rerun.
+"""The viewer as a run observer (hetslam.system.observer.RunObserver): the tracking thread only queues.
 
-RerunObserver implements hetslam.system.observer.RunObserver. on_frame / on_map_message put the
-item in a DropQueue (never blocking; frames are dropped first when the viewer falls behind, and
-counted) and return; the viewer thread turns items into rerun log calls (viewer/rerun_log.py), and
-rerun itself encodes and writes from its own threads."""
+Both observers put what they are handed in a DropQueue (never blocking; frames are dropped first when
+the viewer falls behind, and counted) and return. ViewerProcess (what --view / --rerun-save use)
+hands the items to a process of its own that logs to rerun, so the viewer never holds the run's
+interpreter lock; RerunObserver logs from a thread in the run's process (for embedding, where a
+second process is unwanted; its logging shares the interpreter lock with tracking)."""
 
 from __future__ import annotations
 

@@ -37,8 +37,11 @@ class ViewKeyframe:
 
     @property
     def center(self) -> np.ndarray:
-        R, t = self.T_cw[:3, :3], self.T_cw[:3, 3]
-        return -R.T @ t
+        c = self.__dict__.get("_center")  # computed once: a ViewKeyframe's pose is never changed
+        if c is None:
+            R, t = self.T_cw[:3, :3], self.T_cw[:3, 3]
+            c = self.__dict__["_center"] = -R.T @ t
+        return c
 
 
 @dataclass
@@ -139,7 +142,7 @@ class MapModel:
         order = np.argsort(ids)
         pos = np.stack(list(self.points.values())).reshape(-1, 3)[order] if len(ids) else np.zeros((0, 3))
         ids = ids[order]
-        return ids, pos, observation_counts(ids, [kf.unique_points for kf in self.keyframes.values()])
+        return ids, pos, observation_counts(ids, [kf.unique_points for kf in self.keyframes.values()], unique=True)
 
     def keyframe_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """-> ids (K,) by id, camera centres (K,3)."""
@@ -155,7 +158,7 @@ class MapModel:
     def covisibility_edges(self, min_weight: int = COVISIBILITY_DRAW_WEIGHT) -> np.ndarray:
         """(E,2,3) segments between keyframes sharing at least min_weight points."""
         ids = sorted(self.keyframes)
-        pairs = covisible_pairs([self.keyframes[k].unique_points for k in ids], min_weight)
+        pairs = covisible_pairs([self.keyframes[k].unique_points for k in ids], min_weight, unique=True)
         return np.array([(self.keyframes[ids[a]].center, self.keyframes[ids[b]].center) for a, b in pairs],
                         float).reshape(-1, 2, 3)
 
@@ -168,13 +171,14 @@ class MapModel:
         return max(self.keyframes) if self.keyframes else -1
 
 
-def observation_counts(point_ids: np.ndarray, associations: list[np.ndarray]) -> np.ndarray:
-    """For sorted point ids (M,), how many of the keyframes' association arrays contain each."""
+def observation_counts(point_ids: np.ndarray, associations: list[np.ndarray], unique: bool = False) -> np.ndarray:
+    """For sorted point ids (M,), how many of the keyframes' association arrays contain each
+    (unique: the arrays already hold each id once, no -1)."""
     counts = np.zeros(len(point_ids), np.int64)
     if not associations or not len(point_ids):
         return counts
     # a point appears at most once per keyframe: unique per keyframe, then count over keyframes
-    seen = np.concatenate([np.unique(a[a >= 0]) for a in associations])
+    seen = np.concatenate(associations if unique else [np.unique(a[a >= 0]) for a in associations])
     if not len(seen):
         return counts
     u, c = np.unique(seen, return_counts=True)
@@ -184,12 +188,12 @@ def observation_counts(point_ids: np.ndarray, associations: list[np.ndarray]) ->
     return counts
 
 
-def covisible_pairs(associations: list[np.ndarray], min_weight: int) -> list[tuple[int, int]]:
+def covisible_pairs(associations: list[np.ndarray], min_weight: int, unique: bool = False) -> list[tuple[int, int]]:
     """Index pairs (a < b) of association arrays that share at least min_weight point ids: one sparse
     product of the keyframe x point incidence matrix (a few ms for a hundred keyframes)."""
     from scipy.sparse import csr_matrix
 
-    sets = [np.unique(a[a >= 0]) for a in associations]
+    sets = associations if unique else [np.unique(a[a >= 0]) for a in associations]
     if len(sets) < 2:
         return []
     cols = np.concatenate(sets)

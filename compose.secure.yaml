@@ -97,6 +97,14 @@ services:
       - secrets:/etc/hetslam/secrets:ro
     command: ["sh", "-c", "exec hetslam feed /dataset --connect tls/router:7447 --run \"$$HETSLAM_RUN\""]
 
+  viewer:
+    environment:
+      HETSLAM_SECRETS: /etc/hetslam/secrets
+    volumes:
+      - store:/data:ro
+      - secrets:/etc/hetslam/secrets:ro
+    command: ["sh", "-c", "exec hetslam view \"$$HETSLAM_RUN\" --connect tls/router:7447 --db /data/hetslam-runs.db --web --bind 0.0.0.0 --web-port 9090 --grpc-port 9876"]
+
 volumes:
   # the secure deployment's CA, per-role certificates and keys, API token (`down -v` deletes them)
   secrets: {}

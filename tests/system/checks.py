@@ -33,18 +33,23 @@ class CheckFailed(Exception):
     """An assertion of the system test did not hold."""
 
 
-def get_json(url: str, timeout_s: float = 5.0):
+def get_bytes(url: str, timeout_s: float = 5.0) -> bytes:
+    """GET with the bearer token of a secure deployment's API (HETSLAM_API_TOKEN), if one is set."""
     import os
 
-    token = os.environ.get("HETSLAM_API_TOKEN", "")  # a secure deployment's API token
+    token = os.environ.get("HETSLAM_API_TOKEN", "")
     request = urllib.request.Request(url, headers={"Authorization": f"Bearer {token}"} if token else {})
     try:
         with urllib.request.urlopen(request, timeout=timeout_s) as r:
-            return json.loads(r.read())
+            return r.read()
     except urllib.error.HTTPError as exc:
         raise CheckFailed(f"GET {url}: HTTP {exc.code}: {exc.read()[:300]!r}") from None
     except (urllib.error.URLError, OSError) as exc:
         raise CheckFailed(f"GET {url}: {exc}") from None
+
+
+def get_json(url: str, timeout_s: float = 5.0):
+    return json.loads(get_bytes(url, timeout_s))
 
 
 def serving_workers(api: str) -> dict[str, dict]:
@@ -191,11 +196,7 @@ def cmd_trajectory(args) -> int:
     if args.reference is None:
         print(f"run {args.run}: all {n} frames over REST, {posed} posed")
         return 0
-    try:
-        with urllib.request.urlopen(f"{args.api}/runs/{args.run}/trajectory?format=tum", timeout=10) as r:
-            text = r.read().decode()
-    except (urllib.error.URLError, OSError) as exc:
-        raise CheckFailed(f"GET trajectory?format=tum: {exc}") from None
+    text = get_bytes(f"{args.api}/runs/{args.run}/trajectory?format=tum", timeout_s=10).decode()
     with tempfile.TemporaryDirectory() as tmp:
         served = Path(tmp) / "served.tum"
         served.write_text(text)

@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-DEFAULT = ROOT.parent / "shared" / "datasets" / "kitti07-000-159"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_tracking_blocks import DEFAULT, cv2_orb_ms  # noqa: E402  the yardstick, timed as the tracker runs it
 
 
 def cpu_model() -> str:
@@ -60,21 +60,6 @@ def run_once(dataset: str, work: Path, mode: str, frames: int, record: bool) -> 
             "cmd_s": cmd_s, "rrd_mb": rrd.stat().st_size / 1e6 if record else 0.0,
             "dropped": (int(dropped.group(1)), int(dropped.group(2))) if dropped else (0, 0),
             "viewer_cpu_ms": float(cpu.group(1)) if cpu else 0.0}
-
-
-def cv2_orb_ms(dataset: str, repeat: int = 30) -> float:
-    import cv2
-
-    cv2.setNumThreads(1)  # as the tracker (TrackerConfig.opencv_threads)
-    img = cv2.imread(str(sorted((Path(dataset) / "rgb").glob("*.png"))[0]), cv2.IMREAD_GRAYSCALE)
-    orb = cv2.ORB_create(2000, 1.2, 8)
-    orb.detectAndCompute(img, None)
-    ts = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        orb.detectAndCompute(img, None)
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts) * 1e3)
 
 
 def main() -> int:

@@ -4,10 +4,9 @@ of the run opens it again. Real router and mapper processes on loopback."""
 
 from __future__ import annotations
 
-import time
-
 import pytest
 from needs import import_or_skip
+from waiting import wait_until
 
 zenoh = import_or_skip("zenoh", "zenoh", "eclipse-zenoh (the 'services' extra) is not installed")
 
@@ -43,14 +42,7 @@ def _health(session) -> dict:
 
 
 def _wait(session, cond, what: str, timeout_s: float) -> dict:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        h = _health(session)
-        if cond(h):
-            return h
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}: {h}")
-        time.sleep(0.2)
+    return wait_until(lambda: (lambda h: h if cond(h) else None)(_health(session)), what, timeout_s, poll_s=0.2)
 
 
 def _reset(session, run: str) -> None:

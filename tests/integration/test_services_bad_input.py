@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 from needs import import_or_skip
+from waiting import wait_until
 
 zenoh = import_or_skip("zenoh", "zenoh", "eclipse-zenoh (the 'services' extra) is not installed")
 
@@ -47,14 +48,7 @@ def _health(session, service: str) -> dict:
 
 
 def _wait(cond, what: str, timeout_s: float = 20.0):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = cond()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
+    return wait_until(cond, what, timeout_s, poll_s=0.05)
 
 
 def _bad_samples(good_msg):

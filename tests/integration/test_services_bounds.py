@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from image_bombs import png_bomb, rss_mb
 from needs import import_or_skip
+from waiting import wait_until
 
 zenoh = import_or_skip("zenoh", "zenoh", "eclipse-zenoh (the 'services' extra) is not installed")
 
@@ -53,14 +54,7 @@ def _health(session) -> dict:
 
 
 def _wait(cond, what: str, timeout_s: float = 30.0):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = cond()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.1)
+    return wait_until(cond, what, timeout_s, poll_s=0.1)
 
 
 def _put_frame(session, run: str, index: int, msg=None) -> None:

@@ -15,6 +15,7 @@ import urllib.request
 import numpy as np
 import pytest
 from needs import import_or_skip
+from waiting import wait_until
 
 zenoh = import_or_skip("zenoh", "zenoh", "eclipse-zenoh (the 'services' extra) is not installed")
 import_or_skip("cryptography", "cryptography", "cryptography (the 'services' extra) is not installed")
@@ -35,14 +36,7 @@ FRAMES = 25
 
 
 def _wait(cond, what: str, timeout_s: float = 30.0):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = cond()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.1)
+    return wait_until(cond, what, timeout_s, poll_s=0.1)
 
 
 @pytest.fixture(scope="module")

@@ -39,7 +39,22 @@ def open_recording(run: str, save: str | None = None, spawn: bool = False, comma
     return rr, rec
 
 
-class RerunObserver:
+class _QueuedObserver:
+    """The tracking thread's side of both observers: put into self.queue (a DropQueue) and return."""
+
+    queue: DropQueue
+
+    def on_start(self, run: str, camera) -> None:
+        self.queue.put(MAP, ("start", run, camera))
+
+    def on_frame(self, view) -> None:
+        self.queue.put(FRAME, view)
+
+    def on_map_message(self, msg) -> None:
+        self.queue.put(MAP, msg)
+
+
+class RerunObserver(_QueuedObserver):
     def __init__(self, rr, rec, capacity: int = 32, images: bool = True) -> None:
         self.rr, self.rec = rr, rec
         self.sink = RerunSink(rec, rr)
@@ -51,16 +66,6 @@ class RerunObserver:
         self.busy_s = 0.0  # CPU time of the viewer's thread (what it can take from tracking at most)
         self._thread = threading.Thread(target=self._run, name="hetslam-viewer", daemon=True)
         self._thread.start()
-
-    # ---- the run's side (tracking thread): queue and return --------------------------------------
-    def on_start(self, run: str, camera) -> None:
-        self.queue.put(MAP, ("start", run, camera))
-
-    def on_frame(self, view) -> None:
-        self.queue.put(FRAME, view)
-
-    def on_map_message(self, msg) -> None:
-        self.queue.put(MAP, msg)
 
     # ---- the viewer's thread -----------------------------------------------------------------------
     def _run(self) -> None:
@@ -104,7 +109,7 @@ class RerunObserver:
 
 
 
-class ViewerProcess:
+class ViewerProcess(_QueuedObserver):
     """The viewer as a run observer in a process of its own (what `--view` / `--rerun-save` use).
 
     The tracking thread only puts items into a DropQueue; a sender thread here pickles them down a
@@ -128,15 +133,6 @@ class ViewerProcess:
         self.send_errors = 0
         self._thread = threading.Thread(target=self._send_loop, name="hetslam-viewer-send", daemon=True)
         self._thread.start()
-
-    def on_start(self, run: str, camera) -> None:
-        self.queue.put(MAP, ("start", run, camera))
-
-    def on_frame(self, view) -> None:
-        self.queue.put(FRAME, view)
-
-    def on_map_message(self, msg) -> None:
-        self.queue.put(MAP, msg)
 
     def _send_loop(self) -> None:
         from hetslam.viewer.child import write_item

@@ -10,7 +10,10 @@ service once KILL_AT frames have an outcome:
 - the mapper: the restarted one asks the trackers for the store's recent runs at start; the tracker
   sends its map and its recent poses again, and mapping goes on (no KeyError: the id fix);
 - the tracker: the frame it held is sent again by the feeder to the new process, which resumes the
-  run from the mapper's map (its snapshot queryable), relocalizes on it and tracks on.
+  run from the mapper's map (its snapshot queryable), relocalizes on it and tracks on;
+- the API: it only reads the store; the restarted one serves the same rows.
+The router is not killed here: a restarted router is a new one on the same port, and what was put
+while none ran is lost (docs/deploy.md, "Supervision").
 """
 
 from __future__ import annotations
@@ -56,14 +59,17 @@ def world(kitti07, tmp_path_factory):
 
 
 def _rows(api, run: str) -> dict[int, dict]:
-    r = api.get(f"/runs/{run}/trajectory", params={"format": "json", "all_frames": True, "raw": True, "limit": 10000})
+    try:
+        r = api.get(f"/runs/{run}/trajectory", params={"format": "json", "all_frames": True, "raw": True, "limit": 10000})
+    except httpx.TransportError:  # the API itself is being restarted: ask again
+        return {}
     if r.status_code == 404:
         return {}
     assert r.status_code == 200, r.text
     return {p["frame_index"]: p for p in r.json()["poses"]}
 
 
-@pytest.mark.parametrize("service", ["worker-w0", "mapper", "tracker"])
+@pytest.mark.parametrize("service", ["worker-w0", "mapper", "tracker", "api"])
 def test_a_killed_service_is_restarted_and_the_run_finishes_with_every_frame_accounted_for(world, service):
     topo, api, session = world["topo"], world["api"], world["session"]
     run = f"kill-{service}"
@@ -135,14 +141,15 @@ def test_a_killed_service_is_restarted_and_the_run_finishes_with_every_frame_acc
         (mapper,) = query_health(session, "mapper")
         assert not any(k.endswith("MAPPING_FAILED") for k in mapper["rejected"]), mapper["rejected"]
     else:
-        # worker or mapper: tracking went on (the worker's jobs ran locally; the mapper came back)
+        # worker, mapper or API: tracking went on (the worker's jobs ran locally; the mapper came back;
+        # the API only reads the store)
         assert states.count("OK") >= 0.8 * N_FRAMES, states
         (tracker,) = query_health(session, "tracker")
         if service == "mapper":
             (mapper,) = query_health(session, "mapper")
             assert mapper["runs"][run]["has_map"] and mapper["runs"][run]["processed_keyframes"] >= 1, mapper["runs"][run]
             assert not any(k.endswith("MAPPING_FAILED") for k in mapper["rejected"]), mapper["rejected"]
-        else:
+        elif service == "worker-w0":
             deadline = time.monotonic() + 20
             while not tracker["pool"]["workers"]["w0"]["live"] and time.monotonic() < deadline:
                 time.sleep(0.5)

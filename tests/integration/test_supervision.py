@@ -11,9 +11,10 @@ service once KILL_AT frames have an outcome:
   sends its map and its recent poses again, and mapping goes on (no KeyError: the id fix);
 - the tracker: the frame it held is sent again by the feeder to the new process, which resumes the
   run from the mapper's map (its snapshot queryable), relocalizes on it and tracks on;
-- the API: it only reads the store; the restarted one serves the same rows.
-The router is not killed here: a restarted router is a new one on the same port, and what was put
-while none ran is lost (docs/deploy.md, "Supervision").
+- the API: it only reads the store; the restarted one serves the same rows;
+- the router: the clients reconnect to the new one on the same port; the frame (or its pose) lost
+  meanwhile is sent again by the feeder while late, and the tracker, which takes a frame index once,
+  publishes its outcome again.
 """
 
 from __future__ import annotations
@@ -69,7 +70,7 @@ def _rows(api, run: str) -> dict[int, dict]:
     return {p["frame_index"]: p for p in r.json()["poses"]}
 
 
-@pytest.mark.parametrize("service", ["worker-w0", "mapper", "tracker", "api"])
+@pytest.mark.parametrize("service", ["worker-w0", "mapper", "tracker", "api", "router"])
 def test_a_killed_service_is_restarted_and_the_run_finishes_with_every_frame_accounted_for(world, service):
     topo, api, session = world["topo"], world["api"], world["session"]
     run = f"kill-{service}"

@@ -47,7 +47,7 @@ class FeedSummary:
     outcomes: dict[int, str] = field(default_factory=dict)  # frame index -> state of its latest Pose
     reasons: dict[int, str] = field(default_factory=dict)
     wall_s: float = 0.0
-    resent: int = 0  # frames sent again to a restarted tracker
+    resent: int = 0  # frames sent again: to a restarted tracker, or late (lost on the bus)
 
     @property
     def states(self) -> Counter:
@@ -135,6 +135,7 @@ class _Outcomes:
 
 
 RESEND_CHECK_S = 2.0  # how often a late frame's wait asks the trackers' health (restart? refusal?)
+RESEND_LATE_S = 10.0  # a frame this late is sent again (the tracker takes a frame it has only once)
 
 
 def _tracker_health(session) -> list[dict]:
@@ -237,10 +238,13 @@ def feed(session, source: str, run: str, rate: str = "max", max_frames: int | No
 def _wait_or_resend(session, outcomes, publisher, run, index, payload, enc, trackers, timeout_s, summary):
     """Wait for frame `index`'s pose; while it is late, ask the trackers' health: a tracker that
     refused the run (over its max_runs, or closed for idleness) ends the feed with its reason
-    (ServiceUnavailableError) instead of a silent wait of timeout_s, and the frame is sent again once
-    to each tracker process that started since (a restart lost it).
+    (ServiceUnavailableError) instead of a silent wait of timeout_s. The frame is sent again to each
+    tracker process that started since (a restart lost it), and every RESEND_LATE_S while it stays
+    late (the frame or its pose may have been lost on the bus, e.g. while the router restarted; a
+    tracker that has the frame already tracks it once and publishes its outcome again).
     -> (tracker start times seen, arrived)."""
     deadline = time.monotonic() + timeout_s
+    sent_at = time.monotonic()
     while True:
         left = deadline - time.monotonic()
         if outcomes.wait_for(index, min(RESEND_CHECK_S, max(left, 0.0))):
@@ -252,10 +256,12 @@ def _wait_or_resend(session, outcomes, publisher, run, index, payload, enc, trac
         if why is not None:
             raise ServiceUnavailableError(f"run {run}: the tracker refused frame {index}: {why}")
         now = _tracker_started(session, found)
-        if now is not None and now != trackers:
-            if trackers is not None:  # a tracker process that was not there when the frame went out
-                publisher.put(payload, encoding=enc)
-                summary.resent += 1
+        restarted = now is not None and now != trackers and trackers is not None
+        if restarted or (now is not None and time.monotonic() - sent_at >= RESEND_LATE_S):
+            publisher.put(payload, encoding=enc)
+            summary.resent += 1
+            sent_at = time.monotonic()
+        if now is not None:
             trackers = now
 
 
@@ -265,7 +271,7 @@ def summary_lines(s: FeedSummary) -> list[str]:
     return [f"run {s.run}: {s.sent} frames sent at rate {s.rate} in {s.wall_s:.1f} s ({s.fps:.2f} frames/s); "
             f"outcomes: {states or 'none'}" + (f"; {missing} without an outcome" if missing > 0 else "")
             + (f"; {s.bad_frames} unreadable frames skipped" if s.bad_frames else "")
-            + (f"; {s.resent} frames sent again to a restarted tracker" if s.resent else "")]  # fmt: skip
+            + (f"; {s.resent} frames sent again (to a restarted tracker, or late)" if s.resent else "")]  # fmt: skip
 
 
 def default_run_name(source: str) -> str:

@@ -156,6 +156,8 @@ class RunTracker:
         self._resend_map = False
         self._republish = False
         self._recent_poses: collections.deque = collections.deque(maxlen=REPUBLISH_POSES)
+        self.newest_offered = -1  # a frame index at or below it is one sent again: not tracked twice
+        self.frames_again = 0
         self.orphaned: str | None = None  # None: not checked yet; "": tracked here; else why frames are dropped
         self.resumed: dict | None = None  # the map it resumed from, when a restarted tracker did
         self._resume_hook = None  # services/resume.py, until a resumed run relocalized
@@ -188,16 +190,25 @@ class RunTracker:
     # -- inputs (Zenoh callback threads) --------------------------------------------------------
     def offer(self, frame: sm.WireFrame) -> bool:
         """Queue a frame; False when the run has closed (idle) and takes no more frames."""
-        dropped = None
+        dropped = again = None
         with self._cond:
             if self.closed:
                 return False
             self.last_frame_at = time.monotonic()
-            if len(self._ring) >= self.service.config.ring_size:
-                dropped = self._ring.popleft()
-                self.frames_dropped += 1
-            self._ring.append(frame)
-            self._cond.notify_all()
+            if frame.index <= self.newest_offered:
+                # sent again (the feeder's frame or its pose was lost, e.g. while the router restarted):
+                # its outcome, if it has one yet, is published again; the frame is not tracked twice
+                self.frames_again += 1
+                again = [r for r in self._recent_poses if r.frame_index == frame.index][-1:]
+            else:
+                self.newest_offered = frame.index
+                if len(self._ring) >= self.service.config.ring_size:
+                    dropped = self._ring.popleft()
+                    self.frames_dropped += 1
+                self._ring.append(frame)
+                self._cond.notify_all()
+        for rec in again or ():  # outside the lock: a put may block
+            self.service.put(self._keys["poses"], sm.pose_to_proto(self.run, rec))
         if dropped is not None:  # every frame gets an outcome, also one never tracked
             self._publish_pose(PoseRecord(dropped.index, dropped.timestamp, None, "DROPPED",
                                           f"frame {frame.index} arrived before this one was tracked (ring of "
@@ -593,7 +604,7 @@ class TrackerService:
             "runs_closed_idle": self.runs_closed_idle,
             "closed_runs": _newest(self.closed_runs, 50),
             "refused_runs": _newest(self.refused_runs, 50),
-            "runs": {r: vars(rt.status()) | {"mapper_waits_timed_out": rt.mapper_waits_timed_out,
+            "runs": {r: vars(rt.status()) | {"mapper_waits_timed_out": rt.mapper_waits_timed_out, "frames_again": rt.frames_again,
                                              "relocalization": rt.relocalization_stats(), "resumed": rt.resumed}
                      for r, rt in list(self.runs.items())},
             "rejected": {f"{s}/{c}": n for (s, c), n in self.rejected.items()},

@@ -108,21 +108,22 @@ def deserialize(data: bytes, msgtype: str):
 # ---- reading ---------------------------------------------------------------------------------
 
 
+def _matrix(q, t) -> np.ndarray:
+    """A ROS quaternion (x y z w fields) and a vector (x y z fields) -> (4,4)."""
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+    T[:3, 3] = [t.x, t.y, t.z]
+    return T
+
+
 def pose_to_matrix(pose) -> np.ndarray:
     """geometry_msgs/Pose -> T_wc (4,4)."""
-    T = np.eye(4)
-    o = pose.orientation
-    T[:3, :3] = Rotation.from_quat([o.x, o.y, o.z, o.w]).as_matrix()
-    T[:3, 3] = [pose.position.x, pose.position.y, pose.position.z]
-    return T
+    return _matrix(pose.orientation, pose.position)
 
 
 def transform_to_matrix(tr) -> np.ndarray:
-    T = np.eye(4)
-    r = tr.rotation
-    T[:3, :3] = Rotation.from_quat([r.x, r.y, r.z, r.w]).as_matrix()
-    T[:3, 3] = [tr.translation.x, tr.translation.y, tr.translation.z]
-    return T
+    """geometry_msgs/Transform -> (4,4)."""
+    return _matrix(tr.rotation, tr.translation)
 
 
 def cloud_xyz(msg) -> np.ndarray:

@@ -129,14 +129,16 @@ def test_pattern_probe_and_descriptor_model():
 
 
 @pytest.mark.skipif(backend_unavailable_reason("opencl") is not None, reason=f"opencl: {backend_unavailable_reason('opencl')}")
-@pytest.mark.parametrize("zero_copy, host_blur, wide, split", [(False, False, False, True), (True, False, True, True),
-                                                               (True, True, False, True), (True, True, True, False)])
-def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur, wide, split):
+@pytest.mark.parametrize("zero_copy, host_blur, wide, split, dev_qt", [(False, False, False, True, False), (True, False, True, True, False),
+                                                                       (True, True, False, True, False), (True, True, True, False, False),
+                                                                       (False, False, False, True, True), (True, True, True, True, True),
+                                                                       (True, True, True, True, False)])  # fmt: skip
+def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur, wide, split, dev_qt):
     """The paths a job can take (uploads as on a GPU, or host memory; the orb_blur kernel, or cv2's
     filter on the host; the portable uchar16 fast_scores, or PoCL's 64-byte one; level 0's FAST
     kernels queued before the other levels are resized and all levels' quadtrees in one call, or
-    one launch per kernel and one quadtree call per level) give the reference's keypoints on this
-    device."""
+    one launch per kernel and one quadtree call per level; the quadtree as the orb_quadtree kernel,
+    or on the host) give the reference's keypoints on this device."""
     from hetslam.accel.jobs import validate_orb
     from hetslam.accel.opencl_backend import get_runner
     from hetslam.accel.opencl_orb import OrbPipeline, orb_program_source
@@ -144,7 +146,7 @@ def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur, wide, spli
 
     r = get_runner()
     pipe = OrbPipeline(cl, r.ctx, r.queue, r.device, zero_copy=zero_copy, fp64=has_fp64(r.device), name=r.caps.name,
-                       host_blur=host_blur, wide=wide, early_level0=split, batch_quadtree=split)  # fmt: skip
+                       host_blur=host_blur, wide=wide, early_level0=split, batch_quadtree=split, device_quadtree=dev_qt)  # fmt: skip
     for img in _kitti_frames(kitti07, (20, 100)):
         job = OrbJob(img)
         with r.lock:
@@ -153,6 +155,64 @@ def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur, wide, spli
         assert ("orb_blur" in pipe.last_kernel_ms) == (not host_blur)
         assert pipe.early_level0 == split and pipe.batch_quadtree == split
         assert pipe.wide == wide and ("#define WIDE_SCORES" in orb_program_source(20, 7, True, wide=wide)) == wide
+        assert ("orb_quadtree" in pipe.last_kernel_ms) == dev_qt
+
+
+@pytest.mark.skipif(backend_unavailable_reason("opencl") is not None, reason=f"opencl: {backend_unavailable_reason('opencl')}")
+@pytest.mark.parametrize("n_features", [1, 5, 40, 300, 12000])
+def test_device_quadtree_budgets(kitti07, n_features):
+    """orb_quadtree (one work-item per level) against the reference's quadtree at budgets where
+    levels get none or one feature, fewer than the strips (the first split overshoots), or more
+    than there are corners (every corner kept)."""
+    from hetslam.accel.jobs import validate_orb
+    from hetslam.accel.opencl_backend import get_runner
+    from hetslam.accel.opencl_orb import OrbPipeline
+    from hetslam.accel.opencl_runtime import cl, has_fp64
+
+    r = get_runner()
+    pipe = OrbPipeline(cl, r.ctx, r.queue, r.device, zero_copy=r.zero_copy, fp64=has_fp64(r.device), name=r.caps.name,
+                       device_quadtree=True)  # fmt: skip
+    (img,) = _kitti_frames(kitti07, (60,))
+    job = OrbJob(img, n_features=n_features)
+    with r.lock:
+        got = pipe.run(validate_orb(job), "opencl")
+    ref = run_job(job, backend="numpy")
+    assert "orb_quadtree" in pipe.last_kernel_ms
+    for f in ("uv", "octave", "angle", "response", "size", "desc"):
+        np.testing.assert_array_equal(getattr(got, f), getattr(ref, f), err_msg=f)
+
+
+@pytest.mark.skipif(backend_unavailable_reason("opencl") is not None, reason=f"opencl: {backend_unavailable_reason('opencl')}")
+def test_device_quadtree_overflow_falls_back_to_the_host(kitti07, monkeypatch):
+    """A level whose kept keypoints do not fit orb_quadtree's slots makes the job redo its quadtree
+    on the host: the same result as the reference, without orb_quadtree in the kernel times."""
+    import dataclasses
+
+    from hetslam.accel import opencl_orb
+    from hetslam.accel.jobs import validate_orb
+    from hetslam.accel.opencl_backend import get_runner
+    from hetslam.accel.opencl_runtime import cl, has_fp64
+
+    real = opencl_orb.quadtree_tables
+
+    def one_slot_per_level(lay):
+        qt = real(lay)
+        qlv = qt.qlv.copy()
+        qlv[:, 4], qlv[:, 5] = np.arange(len(qlv)), 1
+        return dataclasses.replace(qt, qlv=qlv, n_slots=len(qlv))
+
+    monkeypatch.setattr(opencl_orb, "quadtree_tables", one_slot_per_level)
+    r = get_runner()
+    pipe = opencl_orb.OrbPipeline(cl, r.ctx, r.queue, r.device, zero_copy=r.zero_copy, fp64=has_fp64(r.device),
+                                  name=r.caps.name, device_quadtree=True)  # fmt: skip
+    (img,) = _kitti_frames(kitti07, (30,))
+    job = OrbJob(img)
+    with r.lock:
+        got = pipe.run(validate_orb(job), "opencl")
+    assert "orb_quadtree" not in pipe.last_kernel_ms
+    ref = run_job(job, backend="numpy")
+    for f in ("uv", "octave", "angle", "response", "size", "desc"):
+        np.testing.assert_array_equal(getattr(got, f), getattr(ref, f), err_msg=f)
 
 
 def test_cuda_source_parses_as_cpp(tmp_path):

@@ -36,6 +36,7 @@ REGION_OFF = EDGE_THRESHOLD - FAST_BORDER
 PATCH_SIZE = 31
 SLACK = 64  # bytes after the last level: fast_scores' last vector may read 2 bytes past a row
 ORB_KERNELS = ("fast_scores", "fast_strong", "fast_weak", "orb_blur", "orb_describe")
+QT_STRIDE = 7  # ints per level in orb_quadtree's level table (kernels/orb_quadtree.cl)
 LV_FIELDS = ("IMG_OFF", "W", "H", "REG_W", "REG_H", "MAP_OFF", "MAP_STRIDE", "NCOLS", "NROWS", "WCELL", "HCELL",
              "CELL_BASE", "ITEM_BASE", "BLUR_BASE", "WIDE_BASE")  # fmt: skip
 WIDE = 64  # pixels per fast_scores work-item on PoCL CPU devices (clang vectors of 64 bytes)
@@ -75,7 +76,10 @@ def orb_program_source(ini_th: int, min_th: int, fp64: bool, texts: dict[str, st
     if fp64:
         d["HAVE_FP64"] = 1
         head += "#pragma OPENCL EXTENSION cl_khr_fp64 : enable\n"
-    return _defines(d) + head + texts.get("orb_math.cl", kernel_text("orb_math.cl")) + "\n" + texts.get("orb.cl", kernel_text("orb.cl"))
+    # orb_quadtree.cl: a revision's texts (benchmarks) may predate it
+    quadtree = texts.get("orb_quadtree.cl", "" if texts else kernel_text("orb_quadtree.cl"))
+    return (_defines(d) + head + texts.get("orb_math.cl", kernel_text("orb_math.cl")) + "\n" + texts.get("orb.cl", kernel_text("orb.cl"))
+            + "\n" + quadtree)  # fmt: skip
 
 
 def orb_cuda_source(ini_th: int, min_th: int) -> str:
@@ -132,6 +136,39 @@ def orb_layout(width: int, height: int, n_features: int, scale_factor: float, n_
     return OrbLayout(tuple(sizes), table, img_off + SLACK, map_off + SLACK, cells, items, wide, blur, budgets, scales)
 
 
+@dataclass(frozen=True)
+class QuadtreeTables:
+    """orb_quadtree's inputs for one layout: its level table (QT_STRIDE ints per level), the path
+    tables of every level end to end (features/quadtree._level_tables) and the output slots."""
+
+    qlv: np.ndarray  # (levels, QT_STRIDE) int32: x table offset, y table offset, depth, budget, first slot, slots, code bits
+    xpart: np.ndarray  # uint32
+    ypart: np.ndarray  # uint32
+    n_slots: int
+
+
+def quadtree_tables(lay: OrbLayout) -> QuadtreeTables | None:
+    """The device quadtree's tables, or None where a level's path codes do not fit the kernel's
+    sort key (30 bits above the corner's 34; only images far above KITTI's size)."""
+    from hetslam.features.quadtree import _level_tables
+
+    sizes = tuple((int(r[3]), int(r[4])) for r in lay.table)
+    x_all, x_off, y_all, y_off, depths, _ = _level_tables(sizes)
+    if max(int(x_all.max()) + int(y_all.max()), 1).bit_length() > 30:
+        return None
+    rows, slot = [], 0
+    for l, (w, h) in enumerate(sizes):
+        n_ini = max(int(np.floor(w / h + 0.5)), 1)
+        # kept per level: at most budget + 2 after a last round, or 4 n_ini after the first split
+        # (features/quadtree._final_depths); a level that overflows makes the host redo the job
+        slots = int(lay.budgets[l]) + 3 + 4 * n_ini
+        code_bits = (int(x_all[x_off[l] : x_off[l + 1]].max()) + int(y_all[y_off[l] : y_off[l + 1]].max())).bit_length()
+        rows.append([int(x_off[l]), int(y_off[l]), int(depths[l]), int(lay.budgets[l]), slot, slots, max(code_bits, 1)])
+        slot += slots
+    qlv = np.array(rows, np.int32)
+    return QuadtreeTables(qlv, x_all.astype(np.uint32), y_all.astype(np.uint32), slot)
+
+
 def moment_weights() -> np.ndarray:
     """(16, 32) int16 for orb_describe: row |v| of the radius-15 circle as weights u = -15..16 where
     |u| <= umax[|v|] (features/orientation.circle_umax), 0x7fff outside (a pixel not summed)."""
@@ -155,7 +192,8 @@ class OrbPipeline:
 
     def __init__(self, cl, ctx, queue, device, zero_copy: bool, fp64: bool, name: str, host_blur: bool | None = None,
                  texts: dict[str, str] | None = None, wide: bool | None = None,
-                 batch_quadtree: bool | None = None, early_level0: bool | None = None):  # fmt: skip
+                 batch_quadtree: bool | None = None, early_level0: bool | None = None,
+                 device_quadtree: bool | None = None):  # fmt: skip
         self.cl, self.ctx, self.queue, self.name = cl, ctx, queue, name
         self.zero_copy, self.fp64 = zero_copy, fp64
         # the smoothing for the descriptors: where the device computes in host memory (a CPU),
@@ -179,6 +217,10 @@ class OrbPipeline:
         # fast_strong takes STRONG_CHUNKS chunks per work-item from a first chunk on (a revision's
         # kernels, benchmarks/ab_orb_kernels.py, may take one chunk per work-item)
         self.strong_chunks = "STRONG_CHUNKS" in (texts or {}).get("orb.cl", kernel_text("orb.cl"))
+        # the quadtree as the orb_quadtree kernel between the FAST kernels and orb_describe (one
+        # wait per job, no corner read) on PoCL's CPU device, where a work-item is compiled C;
+        # elsewhere (GPUs: one work-item per level) and for a revision's kernels, on the host
+        self.device_quadtree = (self.wide and texts is None) if device_quadtree is None else bool(device_quadtree)
         self._programs: dict[tuple[int, int], dict] = {}
         mf = cl.mem_flags
         self.b_pattern = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pattern_vectors(orb_pattern()))
@@ -199,6 +241,9 @@ class OrbPipeline:
             except cl.Error as exc:
                 raise AccelJobError(f"{self.name}: orb_extract program build failed: {exc}") from exc
             k = {name: cl.Kernel(prg, name) for name in ORB_KERNELS}
+            if "orb_quadtree" in src:
+                k["orb_quadtree"] = cl.Kernel(prg, "orb_quadtree")
+                k["orb_quadtree"].set_scalar_arg_dtypes([None, np.int32, np.int32] + [None] * 5 + [np.int32, None])
             i32 = np.int32
             k["fast_scores"].set_scalar_arg_dtypes([None, None, i32, i32, None, None, i32, None])
             if self.strong_chunks:
@@ -246,7 +291,23 @@ class OrbPipeline:
                                                          hostbuf=np.ascontiguousarray(layout.table)))  # fmt: skip
         return b[1]
 
+    def _quadtree(self, lay: OrbLayout) -> tuple[QuadtreeTables, tuple] | None:
+        """quadtree_tables(lay) and its device buffers, made once per layout (None: does not fit)."""
+        key = ("quadtree", id(lay))
+        b = self._lv.get(key)
+        if b is None:
+            qt = quadtree_tables(lay)
+            if len(self._lv) > 16:
+                self._lv.clear()
+            mf = self.cl.mem_flags
+            b = self._lv[key] = (lay, None) if qt is None else (lay, (qt, tuple(self.cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a))
+                                           for a in (qt.qlv, qt.xpart, qt.ypart))))  # fmt: skip
+        return b[1]
+
     def run(self, inputs: OrbInputs, backend: str) -> OrbResult:
+        return self._run(inputs, backend, self.device_quadtree)
+
+    def _run(self, inputs: OrbInputs, backend: str, device_quadtree: bool) -> OrbResult:
         cl, q = self.cl, self.queue
         t0 = time.perf_counter()
         img = inputs.image
@@ -313,6 +374,12 @@ class OrbPipeline:
         else:
             t_pyr = time.perf_counter()
             enqueue_fast(0, n_levels)
+        qt = self._quadtree(lay) if device_quadtree and "orb_quadtree" in kern else None
+        if qt is not None:
+            res = self._finish_on_device(kern, qt, lay, levels, b_img, b_lv, b_keys, cap, evs, (h, w), backend, t0, t_pyr)
+            if res is not None:
+                return res
+            return self._run(inputs, backend, False)  # a level's kept keypoints overflowed its slots
         guess = min(self.key_guess, cap)
         head = np.empty(guess + 1, np.uint64)  # the count and most jobs' corners, in one read
         read = cl.enqueue_copy(q, head, b_keys, is_blocking=False)
@@ -370,6 +437,59 @@ class OrbPipeline:
         self.last_host_ms = {k: v * 1e3 for k, v in self.last_host_ms.items()}
         return res
 
+
+    def _finish_on_device(self, kern, qt_bufs, lay: OrbLayout, levels, b_img, b_lv, b_keys, cap: int, evs,
+                          shape, backend: str, t0: float, t_pyr: float) -> OrbResult | None:  # fmt: skip
+        """After the FAST kernels: orb_quadtree, the host smoothing, orb_describe over every output
+        slot, one wait. None where the corners overflowed (raises) or a level's slots did not
+        suffice (the caller redoes the job with the host quadtree)."""
+        cl, q = self.cl, self.queue
+        qt, (b_qlv, b_xpart, b_ypart) = qt_bufs
+        n_levels, n_slots = len(lay.sizes), qt.n_slots
+        b_scratch, _ = self._buffer("qt_scratch", 16 * cap + 64)
+        b_marks, _ = self._buffer("qt_marks", 2 * cap + 64)
+        b_qo, _ = self._buffer("qt_out", 4 * (4 * n_slots + n_levels + 1))  # slots (level, x, y), scores, kept counts, corner count
+        kern["orb_quadtree"].set_args(b_keys, cap, n_levels, b_qlv, b_xpart, b_ypart, b_scratch, b_marks, n_slots, b_qo)
+        evs.append(("orb_quadtree", cl.enqueue_nd_range_kernel(q, kern["orb_quadtree"], (n_levels,), (1,))))
+        if self.host_blur:  # cv2's own filter on the host while the device runs the FAST kernels and the quadtree
+            b_blur, host_blur = self._buffer("blur", lay.img_bytes, host=True)
+            _fill_blurred(host_blur, lay, levels)
+            if not self.zero_copy:
+                cl.enqueue_copy(q, b_blur, host_blur[: lay.img_bytes], is_blocking=False)
+        else:
+            b_blur, _ = self._buffer("blur", lay.img_bytes)
+            kern["orb_blur"].set_args(b_img, b_lv, n_levels, lay.n_blur_items, b_blur)
+            evs.append(("orb_blur", cl.enqueue_nd_range_kernel(q, kern["orb_blur"], (_round_up(lay.n_blur_items, 64),), None)))
+        b_out, _ = self._buffer("out", 40 * n_slots)
+        kern["orb_describe"].set_args(b_img, b_blur, b_lv, b_qo, n_slots, self.b_pattern, self.b_umax, b_out)
+        evs.append(("orb_describe", cl.enqueue_nd_range_kernel(q, kern["orb_describe"], (_round_up(n_slots, 16),), None)))
+        t_enq = time.perf_counter()
+        qo = np.empty(4 * n_slots + n_levels + 1, np.int32)
+        out = np.empty((n_slots, 10), np.int32)
+        cl.enqueue_copy(q, qo, b_qo, is_blocking=False)
+        cl.enqueue_copy(q, out, b_out, is_blocking=True)
+        t_dev = time.perf_counter()
+        kp, score = qo[: 3 * n_slots].reshape(n_slots, 3), qo[3 * n_slots : 4 * n_slots]
+        status, count = qo[4 * n_slots : 4 * n_slots + n_levels], int(qo[-1])
+        if count > cap:
+            raise AccelJobError(f"{self.name}: orb_extract found {count} corners, more than its buffer of {cap}")
+        if (status < 0).any():
+            return None
+        self.last_kernel_ms = {}
+        for name, e in evs:  # summed over the launches of one kernel
+            ms = (e.get_profiling_info(cl.profiling_info.END) - e.get_profiling_info(cl.profiling_info.START)) * 1e-6
+            self.last_kernel_ms[name] = self.last_kernel_ms.get(name, 0.0) + ms
+        # the used slots: the kept keypoints in the reference's order (level by level, row-major)
+        used = kp[:, 0] >= 0
+        kp = kp[used]
+        if len(kp) == 0:
+            return _empty(backend)
+        res = assemble_result(out[used], kp, score[used], lay, shape, backend, float(sum(self.last_kernel_ms.values())))
+        t_end = time.perf_counter()
+        self.last_host_ms = {"pyramid": t_pyr - t0, "enqueue (+ host blur)": t_enq - t_pyr,
+                             "wait (quadtree, describe) + read": t_dev - t_enq, "assemble": t_end - t_dev}  # fmt: skip
+        self.last_host_ms = {k: v * 1e3 for k, v in self.last_host_ms.items()}
+        return res
 
 
 def assemble_result(out: np.ndarray, kp: np.ndarray, response: np.ndarray, lay: OrbLayout, shape: tuple[int, int],

@@ -372,6 +372,7 @@ __kernel void orb_describe(__global const uchar *restrict img, __global const uc
     int i = get_global_id(0);
     if (i >= n_kp) return;
     int l = kp[3 * i], x = kp[3 * i + 1], y = kp[3 * i + 2];
+    if (l < 0) return;  // an unused slot of orb_quadtree's output (orb_quadtree.cl)
     int W = LV(l, LV_W);
     __global const uchar *c = img + LV(l, LV_IMG_OFF) + y * W + x - HALF_PATCH;
     int16 acc10 = (int16)0, acc01 = (int16)0;  // per lane: sum of u I, and of v I

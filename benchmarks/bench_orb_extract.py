@@ -5,7 +5,7 @@
 One round runs each target once, in a new random order every round (numpy reference, opencl on
 its first device or --device, the
 same device with the choices named by --flip flipped (host_blur, wide, batch_quadtree,
-early_level0, device_quadtree; with "--flip batch_quadtree early_level0" the row is the host path before both),
+early_level0, device_quadtree, flush, gather; with "--flip batch_quadtree early_level0" the row is the host path before both),
 cv2.ORB_create(2000, 1.2, 8).detectAndCompute with cv2's default threads and with one thread as
 the tracker runs it, and with --cv2-one-thread-opencl the opencl job with cv2 at one thread);
 medians over the rounds, and each target's median as a ratio to cv2's in the same run, both
@@ -59,7 +59,7 @@ def main() -> int:
     p.add_argument("--image", default=None)
     p.add_argument("--device", default=None)
     p.add_argument("--n-features", type=int, default=2000)
-    p.add_argument("--flip", nargs="+", choices=["host_blur", "wide", "batch_quadtree", "early_level0", "device_quadtree"], default=["host_blur"],
+    p.add_argument("--flip", nargs="+", choices=["host_blur", "wide", "batch_quadtree", "early_level0", "device_quadtree", "flush", "gather"], default=["host_blur"],
                    help="the OrbPipeline choices the extra opencl row flips against the default")
     p.add_argument("--cv2-one-thread-opencl", action="store_true",
                    help="also the opencl job with cv2 at one thread (its host cv2 calls: pyramid, smoothing)")
@@ -73,7 +73,8 @@ def main() -> int:
     default = OrbPipeline(cl, runner.ctx, runner.queue, runner.device, zero_copy=runner.zero_copy,
                           fp64=has_fp64(runner.device), name=runner.caps.name)  # fmt: skip
     flipped = {"host_blur": not default.host_blur, "wide": not default.wide, "batch_quadtree": not default.batch_quadtree,
-               "early_level0": not default.early_level0, "device_quadtree": not default.device_quadtree}
+               "early_level0": not default.early_level0, "device_quadtree": not default.device_quadtree,
+               "flush": not default.flush, "gather": not default.gather}
     flipped_pipe = OrbPipeline(cl, runner.ctx, runner.queue, runner.device, zero_copy=runner.zero_copy,
                            fp64=has_fp64(runner.device), name=runner.caps.name,
                            **{f: flipped[f] for f in args.flip})  # fmt: skip

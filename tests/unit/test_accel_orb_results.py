@@ -129,16 +129,18 @@ def test_pattern_probe_and_descriptor_model():
 
 
 @pytest.mark.skipif(backend_unavailable_reason("opencl") is not None, reason=f"opencl: {backend_unavailable_reason('opencl')}")
-@pytest.mark.parametrize("zero_copy, host_blur, wide, split, dev_qt", [(False, False, False, True, False), (True, False, True, True, False),
-                                                                       (True, True, False, True, False), (True, True, True, False, False),
-                                                                       (False, False, False, True, True), (True, True, True, True, True),
-                                                                       (True, True, True, True, False)])  # fmt: skip
-def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur, wide, split, dev_qt):
+@pytest.mark.parametrize("zero_copy, host_blur, wide, split, dev_qt, gather",
+                         [(False, False, False, True, False, False), (True, False, True, True, False, None),
+                          (True, True, False, True, False, False), (True, True, True, False, False, None),
+                          (False, False, False, True, True, False), (True, True, True, True, True, None),
+                          (True, True, True, True, False, None), (True, True, True, True, True, False)])  # fmt: skip
+def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur, wide, split, dev_qt, gather):
     """The paths a job can take (uploads as on a GPU, or host memory; the orb_blur kernel, or cv2's
     filter on the host; the portable uchar16 fast_scores, or PoCL's 64-byte one; level 0's FAST
     kernels queued before the other levels are resized and all levels' quadtrees in one call, or
     one launch per kernel and one quadtree call per level; the quadtree as the orb_quadtree kernel,
-    or on the host) give the reference's keypoints on this device."""
+    or on the host; orb_describe's pattern pixels by AVX-512 gathers where the device's name says
+    avx512 (gather None), or by scalar loads) give the reference's keypoints on this device."""
     from hetslam.accel.jobs import validate_orb
     from hetslam.accel.opencl_backend import get_runner
     from hetslam.accel.opencl_orb import OrbPipeline, orb_program_source
@@ -146,7 +148,8 @@ def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur, wide, spli
 
     r = get_runner()
     pipe = OrbPipeline(cl, r.ctx, r.queue, r.device, zero_copy=zero_copy, fp64=has_fp64(r.device), name=r.caps.name,
-                       host_blur=host_blur, wide=wide, early_level0=split, batch_quadtree=split, device_quadtree=dev_qt)  # fmt: skip
+                       host_blur=host_blur, wide=wide, early_level0=split, batch_quadtree=split, device_quadtree=dev_qt,
+                       gather=gather)  # fmt: skip
     for img in _kitti_frames(kitti07, (20, 100)):
         job = OrbJob(img)
         with r.lock:
@@ -156,6 +159,7 @@ def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur, wide, spli
         assert pipe.early_level0 == split and pipe.batch_quadtree == split
         assert pipe.wide == wide and ("#define WIDE_SCORES" in orb_program_source(20, 7, True, wide=wide)) == wide
         assert ("orb_quadtree" in pipe.last_kernel_ms) == dev_qt
+        assert pipe.gather == (wide and "avx512" in r.device.name.lower() if gather is None else gather)
 
 
 @pytest.mark.skipif(backend_unavailable_reason("opencl") is not None, reason=f"opencl: {backend_unavailable_reason('opencl')}")

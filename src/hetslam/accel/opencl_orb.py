@@ -62,7 +62,8 @@ def _defines(d: dict) -> str:
     return "".join(f"#define {a} {b}\n" for a, b in d.items())
 
 
-def orb_program_source(ini_th: int, min_th: int, fp64: bool, texts: dict[str, str] | None = None, wide: bool = False) -> str:
+def orb_program_source(ini_th: int, min_th: int, fp64: bool, texts: dict[str, str] | None = None, wide: bool = False,
+                       gather: bool = False) -> str:  # fmt: skip
     """One OpenCL program: defines, orb_math.cl (the math orb.cu shares), orb.cl; `texts` may give
     other versions of those files (benchmarks/ab_orb_kernels.py builds a git revision's)."""
     texts = texts or {}
@@ -73,6 +74,8 @@ def orb_program_source(ini_th: int, min_th: int, fp64: bool, texts: dict[str, st
     head = "#pragma OPENCL FP_CONTRACT OFF\n"
     if wide:
         d["WIDE_SCORES"] = WIDE
+    if gather:
+        d["ORB_GATHER512"] = 1
     if fp64:
         d["HAVE_FP64"] = 1
         head += "#pragma OPENCL EXTENSION cl_khr_fp64 : enable\n"
@@ -193,7 +196,7 @@ class OrbPipeline:
     def __init__(self, cl, ctx, queue, device, zero_copy: bool, fp64: bool, name: str, host_blur: bool | None = None,
                  texts: dict[str, str] | None = None, wide: bool | None = None,
                  batch_quadtree: bool | None = None, early_level0: bool | None = None,
-                 device_quadtree: bool | None = None):  # fmt: skip
+                 device_quadtree: bool | None = None, flush: bool | None = None, gather: bool | None = None):  # fmt: skip
         self.cl, self.ctx, self.queue, self.name = cl, ctx, queue, name
         self.zero_copy, self.fp64 = zero_copy, fp64
         # the smoothing for the descriptors: where the device computes in host memory (a CPU),
@@ -221,6 +224,13 @@ class OrbPipeline:
         # wait per job, no corner read) on PoCL's CPU device, where a work-item is compiled C;
         # elsewhere (GPUs: one work-item per level) and for a revision's kernels, on the host
         self.device_quadtree = (self.wide and texts is None) if device_quadtree is None else bool(device_quadtree)
+        # clFlush after each batch of launches: PoCL started queued commands only at a later blocking
+        # call, so without it the device idled while the host resized and smoothed (1.2-1.5 ms
+        # from a batch's enqueue to its first kernel's start, in profiling timestamps)
+        self.flush = True if flush is None else bool(flush)
+        # orb_describe's pattern pixels by AVX-512 gathers (clang target builtins) where PoCL
+        # compiles for an AVX-512 CPU (its device name is the LLVM CPU: 'pthread-skylake-avx512-...')
+        self.gather = (self.wide and texts is None and "avx512" in device.name.lower()) if gather is None else bool(gather)
         self._programs: dict[tuple[int, int], dict] = {}
         mf = cl.mem_flags
         self.b_pattern = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pattern_vectors(orb_pattern()))
@@ -235,7 +245,7 @@ class OrbPipeline:
         k = self._programs.get((ini, mn))
         if k is None:
             cl = self.cl
-            src = orb_program_source(ini, mn, self.fp64, self.texts, wide=self.wide)
+            src = orb_program_source(ini, mn, self.fp64, self.texts, wide=self.wide, gather=self.gather)
             try:
                 prg = cl.Program(self.ctx, src).build(options=["-cl-std=CL1.2"])
             except cl.Error as exc:
@@ -366,14 +376,20 @@ class OrbPipeline:
 
         if split:
             enqueue_fast(0, 1)
+            if self.flush:
+                q.flush()
             levels = _fill_pyramid(host_img, lay, img, levels=levels)
             if not self.zero_copy:
                 cl.enqueue_copy(q, b_img, host_img[l0_bytes : lay.img_bytes], dst_offset=l0_bytes, is_blocking=False)
             t_pyr = time.perf_counter()
             enqueue_fast(1, n_levels)
+            if self.flush:
+                q.flush()
         else:
             t_pyr = time.perf_counter()
             enqueue_fast(0, n_levels)
+            if self.flush:
+                q.flush()
         qt = self._quadtree(lay) if device_quadtree and "orb_quadtree" in kern else None
         if qt is not None:
             res = self._finish_on_device(kern, qt, lay, levels, b_img, b_lv, b_keys, cap, evs, (h, w), backend, t0, t_pyr)
@@ -451,6 +467,8 @@ class OrbPipeline:
         b_qo, _ = self._buffer("qt_out", 4 * (4 * n_slots + n_levels + 1))  # slots (level, x, y), scores, kept counts, corner count
         kern["orb_quadtree"].set_args(b_keys, cap, n_levels, b_qlv, b_xpart, b_ypart, b_scratch, b_marks, n_slots, b_qo)
         evs.append(("orb_quadtree", cl.enqueue_nd_range_kernel(q, kern["orb_quadtree"], (n_levels,), (1,))))
+        if self.flush:
+            q.flush()
         if self.host_blur:  # cv2's own filter on the host while the device runs the FAST kernels and the quadtree
             b_blur, host_blur = self._buffer("blur", lay.img_bytes, host=True)
             _fill_blurred(host_blur, lay, levels)

@@ -364,6 +364,28 @@ __kernel void orb_blur(__global const uchar *restrict img, __global const int *r
 // gathers and of the circle's uneven rows did not pay on PoCL): the moments row by row as two
 // 16-lane vectors masked to the circle (wmask: per row |v| the 32 weights u where |u| <= umax[|v|],
 // u = -15..16, 0 outside), then 16 pattern pairs at a time rotated in float16.
+#ifdef ORB_GATHER512
+// PoCL on an AVX-512 CPU: clang's target builtins (the device is this host's CPU, a flat address
+// space); OpenCL's vectors and the builtins' GCC vectors meet through a union (a bitcast)
+typedef int v16si_t __attribute__((__vector_size__(64)));
+typedef union { int16 cl; v16si_t gcc; } v16_cast;
+inline int16 gather16(__global const uchar *base, int16 idx)
+{
+    v16_cast i, z, r;
+    i.cl = idx;
+    z.cl = (int16)0;
+    r.gcc = __builtin_ia32_gathersiv16si(z.gcc, (const void *)(ulong)base, i.gcc, (unsigned short)0xFFFF, 1);
+    return r.cl & (int16)0xFF;
+}
+inline uint less16(int16 a, int16 b)
+{
+    v16_cast x, y;
+    x.cl = a;
+    y.cl = b;
+    return (uint)__builtin_ia32_cmpd512_mask(x.gcc, y.gcc, 1, (unsigned short)0xFFFF);  // 1: signed <
+}
+#endif
+
 __kernel void orb_describe(__global const uchar *restrict img, __global const uchar *restrict blurred,
                            __global const int *restrict lv, __global const int *restrict kp, const int n_kp,
                            __constant float *restrict pattern, __constant short *restrict wmask,
@@ -403,11 +425,17 @@ __kernel void orb_describe(__global const uchar *restrict img, __global const uc
         float16 ax = vload16(0, pg), ay = vload16(1, pg), bx = vload16(2, pg), by = vload16(3, pg);
         int16 ia = convert_int16_rte(ax * fb + ay * fa) * (int16)W + convert_int16_rte(ax * fa - ay * fb);
         int16 ib = convert_int16_rte(bx * fb + by * fa) * (int16)W + convert_int16_rte(bx * fa - by * fb);
+#ifdef ORB_GATHER512
+        // AVX-512 gathers of 16 dwords at the 16 pixels (the low byte is the pixel; the 3 bytes past
+        // it lie inside the level or the buffer's slack), one compare to a 16-bit mask
+        uint bits = less16(gather16(bc, ia), gather16(bc, ib));
+#else
         int oa[16], ob[16];
         vstore16(ia, 0, oa);
         vstore16(ib, 0, ob);
         uint bits = 0;
         for (int k = 0; k < 16; k++) bits |= (uint)(bc[oa[k]] < bc[ob[k]]) << k;
+#endif
         if (g & 1)
             o[g >> 1] = as_int(as_uint(o[g >> 1]) | (bits << 16));
         else

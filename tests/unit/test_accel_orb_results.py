@@ -139,7 +139,7 @@ def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur, wide, spli
     filter on the host; the portable uchar16 fast_scores, or PoCL's 64-byte one; level 0's FAST
     kernels queued before the other levels are resized and all levels' quadtrees in one call, or
     one launch per kernel and one quadtree call per level; the quadtree as the orb_quadtree kernel,
-    or on the host; orb_describe's pattern pixels by AVX-512 gathers where the device's name says
+    or on the host; fast_weak's work-item per cell or per row of a cell; orb_describe's pattern pixels by AVX-512 gathers where the device's name says
     avx512 (gather None), or by scalar loads) give the reference's keypoints on this device."""
     from hetslam.accel.jobs import validate_orb
     from hetslam.accel.opencl_backend import get_runner
@@ -159,6 +159,7 @@ def test_opencl_paths_of_other_devices(kitti07, zero_copy, host_blur, wide, spli
         assert pipe.early_level0 == split and pipe.batch_quadtree == split
         assert pipe.wide == wide and ("#define WIDE_SCORES" in orb_program_source(20, 7, True, wide=wide)) == wide
         assert ("orb_quadtree" in pipe.last_kernel_ms) == dev_qt
+        assert pipe.cell_wg == (1 if wide else 32)  # fast_weak: a work-item per cell, or one per row of it
         assert pipe.gather == (wide and "avx512" in r.device.name.lower() if gather is None else gather)
 
 

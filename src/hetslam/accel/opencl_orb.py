@@ -63,7 +63,7 @@ def _defines(d: dict) -> str:
 
 
 def orb_program_source(ini_th: int, min_th: int, fp64: bool, texts: dict[str, str] | None = None, wide: bool = False,
-                       gather: bool = False) -> str:  # fmt: skip
+                       gather: bool = False, cell_wg: int = CELL_WG) -> str:  # fmt: skip
     """One OpenCL program: defines, orb_math.cl (the math orb.cu shares), orb.cl; `texts` may give
     other versions of those files (benchmarks/ab_orb_kernels.py builds a git revision's)."""
     texts = texts or {}
@@ -76,6 +76,7 @@ def orb_program_source(ini_th: int, min_th: int, fp64: bool, texts: dict[str, st
         d["WIDE_SCORES"] = WIDE
     if gather:
         d["ORB_GATHER512"] = 1
+    d["CELL_WG"] = cell_wg
     if fp64:
         d["HAVE_FP64"] = 1
         head += "#pragma OPENCL EXTENSION cl_khr_fp64 : enable\n"
@@ -196,7 +197,8 @@ class OrbPipeline:
     def __init__(self, cl, ctx, queue, device, zero_copy: bool, fp64: bool, name: str, host_blur: bool | None = None,
                  texts: dict[str, str] | None = None, wide: bool | None = None,
                  batch_quadtree: bool | None = None, early_level0: bool | None = None,
-                 device_quadtree: bool | None = None, flush: bool | None = None, gather: bool | None = None):  # fmt: skip
+                 device_quadtree: bool | None = None, flush: bool | None = None, gather: bool | None = None,
+                 cell_wg: int | None = None):  # fmt: skip
         self.cl, self.ctx, self.queue, self.name = cl, ctx, queue, name
         self.zero_copy, self.fp64 = zero_copy, fp64
         # the smoothing for the descriptors: where the device computes in host memory (a CPU),
@@ -231,6 +233,10 @@ class OrbPipeline:
         # orb_describe's pattern pixels by AVX-512 gathers (clang target builtins) where PoCL
         # compiles for an AVX-512 CPU (its device name is the LLVM CPU: 'pthread-skylake-avx512-...')
         self.gather = (self.wide and texts is None and "avx512" in device.name.lower()) if gather is None else bool(gather)
+        # fast_weak's work-group per cell: on PoCL CPU devices one work-item per cell that walks
+        # the cell's rows (a strong cell, two in three, costs one test instead of a work-group of
+        # 32 work-items each testing it); elsewhere CELL_WG work-items, one per row
+        self.cell_wg = (1 if self.wide and texts is None else CELL_WG) if cell_wg is None else int(cell_wg)
         self._programs: dict[tuple[int, int], dict] = {}
         mf = cl.mem_flags
         self.b_pattern = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pattern_vectors(orb_pattern()))
@@ -245,7 +251,7 @@ class OrbPipeline:
         k = self._programs.get((ini, mn))
         if k is None:
             cl = self.cl
-            src = orb_program_source(ini, mn, self.fp64, self.texts, wide=self.wide, gather=self.gather)
+            src = orb_program_source(ini, mn, self.fp64, self.texts, wide=self.wide, gather=self.gather, cell_wg=self.cell_wg)
             try:
                 prg = cl.Program(self.ctx, src).build(options=["-cl-std=CL1.2"])
             except cl.Error as exc:
@@ -371,8 +377,9 @@ class OrbPipeline:
             evs.append(("fast_strong", cl.enqueue_nd_range_kernel(q, kern["fast_strong"], (size,), None,
                                                                   global_work_offset=offset)))  # fmt: skip
             lo, hi = item_range(LV_FIELDS.index("CELL_BASE"), lay.n_cells)
-            evs.append(("fast_weak", cl.enqueue_nd_range_kernel(q, kern["fast_weak"], ((hi - lo) * CELL_WG,), (CELL_WG,),
-                                                                global_work_offset=(lo * CELL_WG,) if lo else None)))  # fmt: skip
+            wg = self.cell_wg
+            evs.append(("fast_weak", cl.enqueue_nd_range_kernel(q, kern["fast_weak"], ((hi - lo) * wg,), (wg,),
+                                                                global_work_offset=(lo * wg,) if lo else None)))  # fmt: skip
 
         if split:
             enqueue_fast(0, 1)

@@ -69,13 +69,14 @@ typedef char i8w __attribute__((ext_vector_type(64)));
 #define MIN_W(a, b) ((a) < (b) ? (a) : (b))
 #define MAX_W(a, b) ((a) > (b) ? (a) : (b))
 #define ANY_W(m) any(PART(m, 0) | PART(m, 1) | PART(m, 2) | PART(m, 3))
+// (loops unrolled: rolled, clang kept d, m2, m4 in stack memory indexed (k + j) & 15 per step)
 #define ARC9_MAX_MIN_W(d, out)                                                            \
     {                                                                                     \
         u8w m2[16], m4[16];                                                               \
-        for (int k = 0; k < 16; k++) m2[k] = MIN_W(d[k], d[(k + 1) & 15]);               \
-        for (int k = 0; k < 16; k++) m4[k] = MIN_W(m2[k], m2[(k + 2) & 15]);             \
+        _Pragma("unroll") for (int k = 0; k < 16; k++) m2[k] = MIN_W(d[k], d[(k + 1) & 15]); \
+        _Pragma("unroll") for (int k = 0; k < 16; k++) m4[k] = MIN_W(m2[k], m2[(k + 2) & 15]); \
         out = MIN_W(MIN_W(m4[0], m4[4]), d[8]);                                           \
-        for (int k = 1; k < 16; k++) out = MAX_W(out, MIN_W(MIN_W(m4[k], m4[(k + 4) & 15]), d[(k + 8) & 15])); \
+        _Pragma("unroll") for (int k = 1; k < 16; k++) out = MAX_W(out, MIN_W(MIN_W(m4[k], m4[(k + 4) & 15]), d[(k + 8) & 15])); \
     }
 
 inline int fast_candidates_w(u8w c, __global const uchar *p, int step, uchar t)
@@ -90,15 +91,13 @@ inline int fast_candidates_w(u8w c, __global const uchar *p, int step, uchar t)
 
 inline u8w fast_score_w(u8w c, __global const uchar *p, int step)
 {
-    u8w d[16], nd[16];
-    for (int k = 0; k < 16; k++) {
-        u8w q = LOADW(p + CIRCLE_Y[k] * step + CIRCLE_X[k]);
-        d[k] = SUBSAT_W(c, q);
-        nd[k] = SUBSAT_W(q, c);
-    }
-    u8w a, b;
+    // the brighter arcs, then the darker ones with the circle loaded again (16 vectors live at a
+    // time instead of 32: AVX-512 has 32 registers)
+    u8w d[16], a, b;
+    _Pragma("unroll") for (int k = 0; k < 16; k++) d[k] = SUBSAT_W(c, LOADW(p + CIRCLE_Y[k] * step + CIRCLE_X[k]));
     ARC9_MAX_MIN_W(d, a)  // orb_math.cl's ARC9_MAX_MIN with the selects of these vectors
-    ARC9_MAX_MIN_W(nd, b)
+    _Pragma("unroll") for (int k = 0; k < 16; k++) d[k] = SUBSAT_W(LOADW(p + CIRCLE_Y[k] * step + CIRCLE_X[k]), c);
+    ARC9_MAX_MIN_W(d, b)
     return MAX_W(a, b);  // the score plus one
 }
 

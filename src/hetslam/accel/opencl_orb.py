@@ -8,7 +8,9 @@ the corners and orb_blur, which runs while the host distributes the corners with
 quadtree (features/quadtree.py, all levels in one pass); then orb_describe for the kept keypoints
 and one read.
 On CPU devices in host memory the smoothing is cv2's filter on the host, while the FAST kernels
-run, instead of orb_blur (faster in the A/B, docs/accelerators.md). Keypoint
+run, instead of orb_blur (faster in the A/B, docs/accelerators.md). On PoCL CPU devices the
+quadtree is the orb_quadtree kernel (kernels/orb_quadtree.cl) queued between the FAST kernels and
+orb_describe, so the host waits once, reads two small buffers and never reads the corners. Keypoint
 order, angles (from the device's integer moments, with the reference's float64 formula), level-0
 positions and sizes are computed on the host exactly as features/orb_extractor.py does.
 """

@@ -7,7 +7,8 @@
 //                 way features/fast_cells.py runs it (all weak sub-images side by side in a strip)
 //   orb_blur      the 7x7 sigma-2 Gaussian cv2.ORB smooths each level with (float, FMA, as cv2)
 //   orb_describe  per kept keypoint: intensity-centroid moments and angle, 256-bit rBRIEF
-// The quadtree distribution between fast_weak and orb_describe runs on the host.
+// The quadtree distribution between fast_weak and orb_describe runs on the host, or on PoCL CPU
+// devices as the orb_quadtree kernel (orb_quadtree.cl, appended to this program).
 //
 // The FAST score is cv2's: the largest t for which the pixel is a corner at threshold t (an arc
 // of 9 of the 16 circle pixels all brighter than centre + t, or all darker than centre - t), which

@@ -79,6 +79,7 @@ def orb_program_source(ini_th: int, min_th: int, fp64: bool, texts: dict[str, st
     if gather:
         d["ORB_GATHER512"] = 1
     d["CELL_WG"] = cell_wg
+    d["QT_STRIDE"] = QT_STRIDE
     if fp64:
         d["HAVE_FP64"] = 1
         head += "#pragma OPENCL EXTENSION cl_khr_fp64 : enable\n"
@@ -318,8 +319,9 @@ class OrbPipeline:
             if len(self._lv) > 16:
                 self._lv.clear()
             mf = self.cl.mem_flags
-            b = self._lv[key] = (lay, None) if qt is None else (lay, (qt, tuple(self.cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a))
-                                           for a in (qt.qlv, qt.xpart, qt.ypart))))  # fmt: skip
+            bufs = None if qt is None else tuple(self.cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a))
+                                                 for a in (qt.qlv, qt.xpart, qt.ypart))  # fmt: skip
+            b = self._lv[key] = (lay, None if qt is None else (qt, bufs))
         return b[1]
 
     def run(self, inputs: OrbInputs, backend: str) -> OrbResult:
@@ -461,7 +463,6 @@ class OrbPipeline:
                              "quadtree": t_qt - t_fast, "describe + read": t_desc - t_qt, "assemble": t_end - t_desc}  # fmt: skip
         self.last_host_ms = {k: v * 1e3 for k, v in self.last_host_ms.items()}
         return res
-
 
     def _finish_on_device(self, kern, qt_bufs, lay: OrbLayout, levels, b_img, b_lv, b_keys, cap: int, evs,
                           shape, backend: str, t0: float, t_pyr: float) -> OrbResult | None:  # fmt: skip

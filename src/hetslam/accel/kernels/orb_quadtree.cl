@@ -16,7 +16,7 @@
 // the kept count (-1 where its slots did not suffice), then the corner count. Each level's kept
 // keypoints lie row-major in its slots: the reference's order.
 
-#define QT_STRIDE 7
+// (QT_STRIDE is a host define: opencl_orb.QT_STRIDE)
 #define KEY_LOW 0x3FFFFFFFFUL  // y, x, score of a key
 
 // LSD radix sort (8 bits a pass, stable) of n ulongs by bits [lo, lo + nbits); returns the array

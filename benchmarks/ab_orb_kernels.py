@@ -29,7 +29,7 @@ KERNELS = "src/hetslam/accel/kernels"
 def git_texts(rev: str) -> dict[str, str]:
     root = Path(__file__).resolve().parents[1]
     out = {}
-    for name in ("orb.cl", "orb_math.cl"):
+    for name in ("orb.cl", "orb_math.cl", "orb_quadtree.cl"):
         r = subprocess.run(["git", "show", f"{rev}:{KERNELS}/{name}"], cwd=root, capture_output=True, text=True)
         if r.returncode == 0:
             out[name] = r.stdout
@@ -53,8 +53,10 @@ def main() -> int:
         # both sides with the same host path: level 0 queued early where the revision's fast_weak
         # takes its cell from the global id (launches with an offset)
         early = texts is None or "get_global_id(0) / CELL_WG" in texts["orb.cl"]
+        # the quadtree on the device on both sides where the revision has orb_quadtree.cl
+        dev_qt = None if texts is None else "orb_quadtree.cl" in texts
         return OrbPipeline(cl, r.ctx, r.queue, r.device, zero_copy=r.zero_copy, fp64=has_fp64(r.device),
-                           name=r.caps.name, texts=texts, wide=wide, early_level0=early)  # fmt: skip
+                           name=r.caps.name, texts=texts, wide=wide, early_level0=early, device_quadtree=dev_qt)  # fmt: skip
 
     sides = {f"A {args.rev}": make(git_texts(args.rev)), "B working tree": make(None)}
     orb = cv2.ORB_create(2000, 1.2, 8)

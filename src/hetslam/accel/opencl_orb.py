@@ -260,7 +260,7 @@ class OrbPipeline:
             except cl.Error as exc:
                 raise AccelJobError(f"{self.name}: orb_extract program build failed: {exc}") from exc
             k = {name: cl.Kernel(prg, name) for name in ORB_KERNELS}
-            if "orb_quadtree" in src:
+            if "__kernel void orb_quadtree" in src:
                 k["orb_quadtree"] = cl.Kernel(prg, "orb_quadtree")
                 k["orb_quadtree"].set_scalar_arg_dtypes([None, np.int32, np.int32] + [None] * 5 + [np.int32, None])
             i32 = np.int32

@@ -7,7 +7,8 @@
 //                 way features/fast_cells.py runs it (all weak sub-images side by side in a strip)
 //   orb_blur      the 7x7 sigma-2 Gaussian cv2.ORB smooths each level with (float, FMA, as cv2)
 //   orb_describe  per kept keypoint: intensity-centroid moments and angle, 256-bit rBRIEF
-// The quadtree distribution between fast_weak and orb_describe runs on the host.
+// The quadtree distribution between fast_weak and orb_describe runs on the host, or on PoCL CPU
+// devices as the orb_quadtree kernel (orb_quadtree.cl, appended to this program).
 //
 // The FAST score is cv2's: the largest t for which the pixel is a corner at threshold t (an arc
 // of 9 of the 16 circle pixels all brighter than centre + t, or all darker than centre - t), which
@@ -69,13 +70,14 @@ typedef char i8w __attribute__((ext_vector_type(64)));
 #define MIN_W(a, b) ((a) < (b) ? (a) : (b))
 #define MAX_W(a, b) ((a) > (b) ? (a) : (b))
 #define ANY_W(m) any(PART(m, 0) | PART(m, 1) | PART(m, 2) | PART(m, 3))
+// (loops unrolled: rolled, clang kept d, m2, m4 in stack memory indexed (k + j) & 15 per step)
 #define ARC9_MAX_MIN_W(d, out)                                                            \
     {                                                                                     \
         u8w m2[16], m4[16];                                                               \
-        for (int k = 0; k < 16; k++) m2[k] = MIN_W(d[k], d[(k + 1) & 15]);               \
-        for (int k = 0; k < 16; k++) m4[k] = MIN_W(m2[k], m2[(k + 2) & 15]);             \
+        _Pragma("unroll") for (int k = 0; k < 16; k++) m2[k] = MIN_W(d[k], d[(k + 1) & 15]); \
+        _Pragma("unroll") for (int k = 0; k < 16; k++) m4[k] = MIN_W(m2[k], m2[(k + 2) & 15]); \
         out = MIN_W(MIN_W(m4[0], m4[4]), d[8]);                                           \
-        for (int k = 1; k < 16; k++) out = MAX_W(out, MIN_W(MIN_W(m4[k], m4[(k + 4) & 15]), d[(k + 8) & 15])); \
+        _Pragma("unroll") for (int k = 1; k < 16; k++) out = MAX_W(out, MIN_W(MIN_W(m4[k], m4[(k + 4) & 15]), d[(k + 8) & 15])); \
     }
 
 inline int fast_candidates_w(u8w c, __global const uchar *p, int step, uchar t)
@@ -90,15 +92,13 @@ inline int fast_candidates_w(u8w c, __global const uchar *p, int step, uchar t)
 
 inline u8w fast_score_w(u8w c, __global const uchar *p, int step)
 {
-    u8w d[16], nd[16];
-    for (int k = 0; k < 16; k++) {
-        u8w q = LOADW(p + CIRCLE_Y[k] * step + CIRCLE_X[k]);
-        d[k] = SUBSAT_W(c, q);
-        nd[k] = SUBSAT_W(q, c);
-    }
-    u8w a, b;
+    // the brighter arcs, then the darker ones with the circle loaded again (16 vectors live at a
+    // time instead of 32: AVX-512 has 32 registers)
+    u8w d[16], a, b;
+    _Pragma("unroll") for (int k = 0; k < 16; k++) d[k] = SUBSAT_W(c, LOADW(p + CIRCLE_Y[k] * step + CIRCLE_X[k]));
     ARC9_MAX_MIN_W(d, a)  // orb_math.cl's ARC9_MAX_MIN with the selects of these vectors
-    ARC9_MAX_MIN_W(nd, b)
+    _Pragma("unroll") for (int k = 0; k < 16; k++) d[k] = SUBSAT_W(LOADW(p + CIRCLE_Y[k] * step + CIRCLE_X[k]), c);
+    ARC9_MAX_MIN_W(d, b)
     return MAX_W(a, b);  // the score plus one
 }
 
@@ -364,6 +364,28 @@ __kernel void orb_blur(__global const uchar *restrict img, __global const int *r
 // gathers and of the circle's uneven rows did not pay on PoCL): the moments row by row as two
 // 16-lane vectors masked to the circle (wmask: per row |v| the 32 weights u where |u| <= umax[|v|],
 // u = -15..16, 0 outside), then 16 pattern pairs at a time rotated in float16.
+#ifdef ORB_GATHER512
+// PoCL on an AVX-512 CPU: clang's target builtins (the device is this host's CPU, a flat address
+// space); OpenCL's vectors and the builtins' GCC vectors meet through a union (a bitcast)
+typedef int v16si_t __attribute__((__vector_size__(64)));
+typedef union { int16 cl; v16si_t gcc; } v16_cast;
+inline int16 gather16(__global const uchar *base, int16 idx)
+{
+    v16_cast i, z, r;
+    i.cl = idx;
+    z.cl = (int16)0;
+    r.gcc = __builtin_ia32_gathersiv16si(z.gcc, (const void *)(ulong)base, i.gcc, (unsigned short)0xFFFF, 1);
+    return r.cl & (int16)0xFF;
+}
+inline uint less16(int16 a, int16 b)
+{
+    v16_cast x, y;
+    x.cl = a;
+    y.cl = b;
+    return (uint)__builtin_ia32_cmpd512_mask(x.gcc, y.gcc, 1, (unsigned short)0xFFFF);  // 1: signed <
+}
+#endif
+
 __kernel void orb_describe(__global const uchar *restrict img, __global const uchar *restrict blurred,
                            __global const int *restrict lv, __global const int *restrict kp, const int n_kp,
                            __constant float *restrict pattern, __constant short *restrict wmask,
@@ -372,6 +394,7 @@ __kernel void orb_describe(__global const uchar *restrict img, __global const uc
     int i = get_global_id(0);
     if (i >= n_kp) return;
     int l = kp[3 * i], x = kp[3 * i + 1], y = kp[3 * i + 2];
+    if (l < 0) return;  // an unused slot of orb_quadtree's output (orb_quadtree.cl)
     int W = LV(l, LV_W);
     __global const uchar *c = img + LV(l, LV_IMG_OFF) + y * W + x - HALF_PATCH;
     int16 acc10 = (int16)0, acc01 = (int16)0;  // per lane: sum of u I, and of v I
@@ -402,11 +425,17 @@ __kernel void orb_describe(__global const uchar *restrict img, __global const uc
         float16 ax = vload16(0, pg), ay = vload16(1, pg), bx = vload16(2, pg), by = vload16(3, pg);
         int16 ia = convert_int16_rte(ax * fb + ay * fa) * (int16)W + convert_int16_rte(ax * fa - ay * fb);
         int16 ib = convert_int16_rte(bx * fb + by * fa) * (int16)W + convert_int16_rte(bx * fa - by * fb);
+#ifdef ORB_GATHER512
+        // AVX-512 gathers of 16 dwords at the 16 pixels (the low byte is the pixel; the 3 bytes past
+        // it lie inside the level or the buffer's slack), one compare to a 16-bit mask
+        uint bits = less16(gather16(bc, ia), gather16(bc, ib));
+#else
         int oa[16], ob[16];
         vstore16(ia, 0, oa);
         vstore16(ib, 0, ob);
         uint bits = 0;
         for (int k = 0; k < 16; k++) bits |= (uint)(bc[oa[k]] < bc[ob[k]]) << k;
+#endif
         if (g & 1)
             o[g >> 1] = as_int(as_uint(o[g >> 1]) | (bits << 16));
         else

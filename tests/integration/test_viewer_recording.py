@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import logging
+import os
 import re
 import subprocess
 import sys
@@ -46,29 +47,56 @@ class _Drops(logging.Handler):
     def __init__(self) -> None:
         super().__init__(logging.INFO)
         self.frames: int | None = None
+        self.priority: str | None = None
+        self.prepared: int | None = None
 
     def emit(self, record) -> None:
-        m = re.search(r"viewer: dropped (\d+) frame", record.getMessage())
+        m = re.search(r"viewer: dropped (\d+) frame.*\(priority (.+)\); (\d+) map updates prepared",
+                      record.getMessage())
         if m:
-            self.frames = int(m.group(1))
+            self.frames, self.priority, self.prepared = int(m.group(1)), m.group(2), int(m.group(3))
 
 
-@pytest.fixture(scope="module")
-def demo(tmp_path_factory):
-    out = tmp_path_factory.mktemp("viewer") / "demo"
-    rrd = out / "demo.rrd"
+def _record_demo(out, frames: int, *extra: str) -> _Drops:
     drops = _Drops()
     logger = logging.getLogger("hetslam.viewer")
     level = logger.level
     logger.addHandler(drops)
     logger.setLevel(logging.INFO)
     try:
-        assert main(["demo", "--out", str(out), "--frames", str(FRAMES), "--rerun-save", str(rrd)]) == 0
+        assert main(["demo", "--out", str(out), "--frames", str(frames), "--rerun-save", str(out / "demo.rrd"),
+                     *extra]) == 0
     finally:
         logger.removeHandler(drops)
         logger.setLevel(level)
     assert drops.frames is not None, "the viewer did not report its drops"
+    return drops
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    # what a recording holds is checked here, so the viewer's process runs at normal priority: at the
+    # default (idle) it gets only CPU time nothing else wants, and on a box the suite keeps busy it
+    # drops most frames, by design (test_idle_viewer_keeps_the_final_map covers the default)
+    out = tmp_path_factory.mktemp("viewer") / "demo"
+    drops = _record_demo(out, FRAMES, "--viewer-priority", "normal")
+    # the demo maps in a process of its own, which cuts its map updates down for the viewer
+    assert drops.priority == "normal" and drops.prepared > 0
+    rrd = out / "demo.rrd"
     return out, rrd, read_columns(rrd), drops.frames
+
+
+def test_idle_viewer_keeps_the_final_map(tmp_path):
+    """The default: the viewer's process at idle priority (SCHED_IDLE on Linux) may drop frames, but the
+    run ends normally and the recording holds the final map, logged once the run is done."""
+    out = tmp_path / "demo"
+    drops = _record_demo(out, 30)
+    expected = "idle" if hasattr(os, "SCHED_IDLE") else "nice 10"
+    assert drops.priority == expected and 0 <= drops.frames <= 30
+    rows = read_columns(out / "demo.rrd")
+    ply = _ply_points(out / "map.ply")
+    pts = last_array(rows["/world/map_points"], "Points3D:positions")
+    np.testing.assert_allclose(_sorted_rows(pts), _sorted_rows(ply), atol=1e-4)
 
 
 def test_demo_recording_holds_the_trajectory(demo):

@@ -1,6 +1,8 @@
 """The local mapper in a child process, so tracking and mapping use both cores instead of sharing
 one interpreter lock. Messages cross as pickles (they are already copies); at the end the child
-sends its LocalMapper back, map and timings included, for the run's outputs.
+sends its LocalMapper back, map and timings included, for the run's outputs. An observer may have
+the child prepare what it needs of each map update (prepare_updates_with), so that this work is not
+done on the tracker's side.
 
 Inside the child, local mapping runs in its main thread and loop closing (with its global BA) in
 threads beside it (hetslam.system.loop_thread): local mapping hands each keyframe over and goes on,
@@ -8,6 +10,7 @@ and pauses between keyframes only while a loop correction or a global BA merge a
 
 from __future__ import annotations
 
+import importlib
 import multiprocessing as mp
 import pickle
 import queue
@@ -18,6 +21,17 @@ from hetslam.system.loop_thread import LocalMappingStop, LoopClosingThread
 
 _FINISH = "finish"
 _PROCESSED = ("processed",)  # wakes a parent blocked in poll() as soon as a keyframe is done
+_PREPARE = "prepare"  # (_PREPARE, "module:function"): apply it to every map update from now on
+_PREPARED = "prepared"  # (_PREPARED, update, what the function made of it)
+
+
+def _import_function(path: str):
+    module, _, name = path.partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def _emit_prepared(outbox, prepare):
+    return lambda update: outbox.put((_PREPARED, update, prepare(update)))
 
 
 def _serve(mapper, inbox, outbox, processed, abort_ba) -> None:
@@ -43,6 +57,8 @@ def _serve(mapper, inbox, outbox, processed, abort_ba) -> None:
             while msg is not None:
                 if msg == _FINISH:
                     finishing = True
+                elif isinstance(msg, tuple) and msg and msg[0] == _PREPARE:
+                    mapper.emit = _emit_prepared(outbox, _import_function(msg[1]))
                 else:
                     if isinstance(msg, ResetMap):  # queued keyframes are dropped: count them as done
                         with processed.get_lock():
@@ -85,7 +101,7 @@ class MapperProcess:
         self._processed = ctx.Value("q", 0)
         self._abort_ba = ctx.Event()  # the tracker's InterruptBA, read by the mapper's local BA
         self._sent = 0
-        self._updates: list = []
+        self._updates: list[tuple[object, object]] = []  # (message, what the preparer made of it, or None)
         self.error: str | None = None
         self.result = None
         self._proc = ctx.Process(target=_serve, args=(mapper, self._inbox, self._outbox, self._processed, self._abort_ba),
@@ -97,6 +113,11 @@ class MapperProcess:
             self._sent += 1
             self._abort_ba.set()  # ORB-SLAM2 InsertKeyFrame: a new keyframe stops the local BA running
         self._inbox.put(msg)
+
+    def prepare_updates_with(self, function: str) -> None:
+        """Have the child apply `function` ("module:function", importable there) to every map update it
+        sends from now on; drain_prepared hands the result out beside the update."""
+        self._inbox.put((_PREPARE, function))
 
     def idle(self) -> bool:
         return self._processed.value >= self._sent
@@ -124,13 +145,19 @@ class MapperProcess:
                 self.error = item[1]
             elif isinstance(item, tuple) and item and item[0] == "mapper":
                 self.result = pickle.loads(item[1])
-            else:
-                self._updates.append(item)
+            elif isinstance(item, tuple) and item and item[0] == _PREPARED:
+                self._updates.append((item[1], item[2]))
+            else:  # a map update, or a closed loop's record
+                self._updates.append((item, None))
         if self.error is None and self.result is None and not self._proc.is_alive():
             self.error = f"the mapper process exited (code {self._proc.exitcode}) without a result"
         return n
 
     def drain(self) -> list:
+        return [msg for msg, _ in self.drain_prepared()]
+
+    def drain_prepared(self) -> list[tuple[object, object]]:
+        """What the child sent since the last drain: (message, what the preparer made of it, or None)."""
         self.poll()
         out, self._updates = self._updates, []
         return out

@@ -42,9 +42,15 @@ class RunObserver(Protocol):
 
     def on_frame(self, view: FrameView) -> None: ...
 
-    def on_map_message(self, msg) -> None:
+    # Optional: "module:function" that the mapper's process (the concurrent modes) applies to each
+    # MapUpdate it sends; the result comes to on_map_message as `prepared`, so that the observer's own
+    # work on updates is not done on the tracker's side. None: nothing prepared.
+    map_update_preparer: str | None
+
+    def on_map_message(self, msg, prepared=None) -> None:
         """InitialMap / NewKeyFrame / ResetMap (tracker -> mapper), MapUpdate (mapper -> tracker),
-        LoopClosure (a loop the loop closer closed)."""
+        LoopClosure (a loop the loop closer closed). prepared: what map_update_preparer made of msg in
+        the mapper's process, or None."""
 
     def close(self) -> None: ...
 

@@ -104,7 +104,7 @@ def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = Non
     vocab, vocab_name = system.vocabulary, system.components.vocabulary_name
     if observer is not None:
         observer.on_start(system.run, cfg.camera)
-        system.observer = observer
+        system.attach_observer(observer)
     out = Path(out)
     bad, stopped = 0, ""
     n = len(ds) if max_frames is None else min(max_frames, len(ds))

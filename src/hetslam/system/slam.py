@@ -144,17 +144,31 @@ class SlamSystem:
         if self._error is not None:
             raise RuntimeError(f"local mapping failed: {self._error!r}") from self._error
 
+    def attach_observer(self, observer) -> None:
+        """Show the run to `observer` (system/observer.py) from the next frame on. One that names a
+        map_update_preparer gets it applied to each map update in the mapper's process."""
+        self.observer = observer
+        preparer = getattr(observer, "map_update_preparer", None)
+        if preparer and self._proc is not None:
+            self._proc.prepare_updates_with(preparer)
+
     # ---- tracker side ------------------------------------------------------------------------
+    def _drain_updates(self) -> list[tuple[object, object]]:
+        """The mapper's messages since the last call, each with what the observer's preparer made of it
+        in the mapper's process (None in sync mode, or without a preparer)."""
+        if self._proc is not None:
+            return self._proc.drain_prepared()
+        return [(msg, None) for msg in self.to_tracker.drain()]
+
     def process(self, index: int, timestamp: float, image: np.ndarray) -> TrackResult:
         if self._started is None:
             self._started = time.perf_counter()
         self._check_mapper()
-        updates = self._proc.drain() if self._proc is not None else self.to_tracker.drain()
-        for msg in updates:
+        for msg, prepared in self._drain_updates():
             if isinstance(msg, MapUpdate):
                 self.tracker.on_map_update(msg)
             if self.observer is not None:  # map updates and closed loops (LoopClosure)
-                self.observer.on_map_message(msg)
+                self.observer.on_map_message(msg, prepared)
         res = self.tracker.track(index, timestamp, image)
         if res.state == TrackingState.OK and self.tracker.last_init is not None:
             ref_index, kf0 = self.tracker.last_init
@@ -203,8 +217,8 @@ class SlamSystem:
             self._run_mapper_now()
             self._observe_inline_loops()
         if self.observer is not None:  # the map updates that came after the last frame, then the final map
-            for msg in self._proc.drain() if self._proc is not None else self.to_tracker.drain():
-                self.observer.on_map_message(msg)
+            for msg, prepared in self._drain_updates():
+                self.observer.on_map_message(msg, prepared)
             # whole, as an InitialMap (start over with this): exact even if the observer dropped updates
             m = self.mapper.map
             self.observer.on_map_message(InitialMap(self.run, [m.keyframe_state(k) for k in sorted(m.keyframes)],

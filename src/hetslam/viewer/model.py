@@ -8,11 +8,13 @@ arrays)."""
 
 from __future__ import annotations
 
+import pickle
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from hetslam.map.messages import InitialMap, MapUpdate, NewKeyFrame, ResetMap
+from hetslam.viewer.drop_queue import MAP
 
 # ORB-SLAM2's MapDrawer draws covisibility edges of at least 100 shared points
 COVISIBILITY_DRAW_WEIGHT = 100
@@ -87,6 +89,12 @@ def compact(msg) -> MapDelta | None:
                     np.array([p.pos for p in pts], float).reshape(-1, 3),
                     np.fromiter((p.first_kf for p in pts), np.int64, len(pts)),
                     np.asarray(removed, np.int64), np.asarray(removed_kfs, np.int64))
+
+
+def pickled_map_item(msg) -> bytes:
+    """(MAP, compact(msg)) pickled, as the viewer's process reads its items (child.read_item). The mapper's
+    process runs this on each of its map updates (ViewerProcess.map_update_preparer)."""
+    return pickle.dumps((MAP, compact(msg) or msg), protocol=pickle.HIGHEST_PROTOCOL)
 
 
 def stored_loop(rec) -> Loop:

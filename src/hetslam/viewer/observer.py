@@ -50,7 +50,7 @@ class _QueuedObserver:
     def on_frame(self, view) -> None:
         self.queue.put(FRAME, view)
 
-    def on_map_message(self, msg) -> None:
+    def on_map_message(self, msg, prepared=None) -> None:
         self.queue.put(MAP, msg)
 
 
@@ -109,17 +109,28 @@ class RerunObserver(_QueuedObserver):
 
 
 
+class Prepared:
+    """A map item the mapper's process made ready for the viewer's (model.pickled_map_item): forwarded as is."""
+
+    __slots__ = ("data",)
+
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+
+
 class ViewerProcess(_QueuedObserver):
     """The viewer as a run observer in a process of its own (what `--view` / `--rerun-save` use).
 
     The tracking thread only puts items into a DropQueue; a sender thread here pickles them down a
     pipe to a child interpreter (`python -m hetslam.viewer.child`, a plain subprocess: any script may
     start it, no __main__ guard needed) that owns the rerun recording and does all the logging, so the
-    viewer's work never holds this process's interpreter lock. When the child falls behind, the pipe
-    fills, the sender waits, the queue fills and frames are dropped first (counted)."""
+    viewer's work never holds this process's interpreter lock. Map updates come cut down and pickled
+    by the mapper's process (map_update_preparer) and are forwarded as those bytes. The child runs at idle CPU priority (child.py), so on
+    a busy box it falls behind instead of taking CPU from tracking and mapping: the pipe fills, the
+    sender waits, the queue fills and frames are dropped first (counted)."""
 
     def __init__(self, run: str, save: str | None = None, spawn: bool = False, capacity: int = 32,
-                 command: str = "hetslam --view") -> None:
+                 command: str = "hetslam --view", priority: str = "idle") -> None:
         import subprocess
         import sys
 
@@ -127,15 +138,26 @@ class ViewerProcess(_QueuedObserver):
         argv = [sys.executable, "-m", "hetslam.viewer.child", "--run", run]
         argv += ["--save", str(save)] if save else []
         argv += ["--spawn"] if spawn else []
+        argv += ["--priority", priority]
         self._proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         self.queue = DropQueue(capacity)
         self.stats: dict = {}
+        self.prepared = 0  # map updates that came prepared by the mapper's process
         self.send_errors = 0
         self._thread = threading.Thread(target=self._send_loop, name="hetslam-viewer-send", daemon=True)
         self._thread.start()
 
+    # The mapper's process cuts each of its map updates down to what is drawn and pickles that
+    # (model.pickled_map_item): done here, it took ~1 ms of this process's CPU per update, beside tracking.
+    map_update_preparer = "hetslam.viewer.model:pickled_map_item"
+
+    def on_map_message(self, msg, prepared=None) -> None:
+        if prepared is not None:
+            self.prepared += 1
+        self.queue.put(MAP, msg if prepared is None else Prepared(prepared))
+
     def _send_loop(self) -> None:
-        from hetslam.viewer.child import write_item
+        from hetslam.viewer.child import write_item, write_pickled
         from hetslam.viewer.model import compact
 
         while True:
@@ -143,9 +165,12 @@ class ViewerProcess(_QueuedObserver):
             if got is None:
                 return
             kind, item = got
-            if kind == MAP:  # a map message pickled whole (descriptors, keypoints) costs ~20x its MapDelta
-                item = compact(item) or item
             try:
+                if isinstance(item, Prepared):
+                    write_pickled(self._proc.stdin, item.data)
+                    continue
+                if kind == MAP:  # a map message pickled whole (descriptors, keypoints) costs ~20x its MapDelta
+                    item = compact(item) or item
                 write_item(self._proc.stdin, (kind, item))
             except (OSError, ValueError) as exc:  # the viewer process is gone: the run goes on without it
                 self.send_errors += 1
@@ -168,5 +193,6 @@ class ViewerProcess(_QueuedObserver):
         d, st = self.queue.dropped, self.stats
         n = max(st.get("frames_logged", 0), 1)
         log.info("viewer: dropped %d frame and %d map items of %d / %d; %d frames logged, %.2f ms CPU per frame "
-                 "in the viewer's process", d[FRAME], d[MAP], self.queue.put_count[FRAME], self.queue.put_count[MAP],
-                 st.get("frames_logged", 0), st.get("cpu_s", 0.0) * 1e3 / n)
+                 "in the viewer's process (priority %s); %d map updates prepared by the mapper's process",
+                 d[FRAME], d[MAP], self.queue.put_count[FRAME], self.queue.put_count[MAP], st.get("frames_logged", 0),
+                 st.get("cpu_s", 0.0) * 1e3 / n, st.get("priority", "?"), self.prepared)

@@ -12,6 +12,10 @@ def add_view_flags(p) -> None:
     p.add_argument("--rerun-save", metavar="FILE.rrd",
                    help="record the run for rerun into FILE.rrd without showing it (CI, SSH; needs the viewer extra); "
                         "open it later with `rerun FILE.rrd` or `hetslam view FILE.rrd --web`")
+    p.add_argument("--viewer-priority", choices=["idle", "nice", "normal"], default="idle",
+                   help="CPU priority of the viewer's process (default idle: only CPU time that tracking and "
+                        "mapping leave, so it never slows them and drops frames on a busy box; nice: nice 10; "
+                        "normal: shows more frames on a busy box, at the cost of tracking time)")
 
 
 def observer_from_args(args, run: str, command: str):
@@ -27,4 +31,5 @@ def observer_from_args(args, run: str, command: str):
     if save:
         save = str(Path(save).resolve())
         Path(save).parent.mkdir(parents=True, exist_ok=True)
-    return ViewerProcess(run, save=save, spawn=args.view, command=f"{command} --view/--rerun-save")
+    return ViewerProcess(run, save=save, spawn=args.view, command=f"{command} --view/--rerun-save",
+                         priority=getattr(args, "viewer_priority", "idle"))

@@ -9,7 +9,7 @@ the recording's size, and lscpu's model name. The tracker's own orb_extraction m
 run too: a pure compute block, it shows how much CPU the box left each run (other jobs share it).
 
     PYTHONPATH=$PWD/src .venv/bin/python benchmarks/bench_viewer.py [--rounds 3] [--mode offline|sync]
-        [--frames N] [DATASET]
+        [--frames N] [--viewer-priority idle|nice|normal] [DATASET]
 """
 
 from __future__ import annotations
@@ -39,13 +39,13 @@ def cpu_model() -> str:
         return "unknown (no lscpu)"
 
 
-def run_once(dataset: str, work: Path, mode: str, frames: int, record: bool) -> dict:
+def run_once(dataset: str, work: Path, mode: str, frames: int, record: bool, priority: str = "idle") -> dict:
     out = Path(tempfile.mkdtemp(prefix="rec-" if record else "plain-", dir=work))
     cmd = [sys.executable, "-m", "hetslam.cli", "run", dataset, "--settings", "KITTI04-12", "--out", str(out),
            "--mode", mode, "--accel", "numpy", "--no-progress"]
     cmd += ["--max-frames", str(frames)] if frames else []
     rrd = out / "run.rrd"
-    cmd += ["--rerun-save", str(rrd)] if record else []
+    cmd += ["--rerun-save", str(rrd), "--viewer-priority", priority] if record else []
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ))
     cmd_s = time.perf_counter() - t0
@@ -68,6 +68,8 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--mode", default="offline", choices=["offline", "sync", "realtime"])
     ap.add_argument("--frames", type=int, default=0, help="first N frames only (0: all)")
+    ap.add_argument("--viewer-priority", default="idle", choices=["idle", "nice", "normal"],
+                    help="the recorded runs' --viewer-priority (default idle, the run's default)")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="bench-viewer-"))
     runs: dict[bool, list[dict]] = {False: [], True: []}
@@ -75,7 +77,7 @@ def main() -> int:
     for r in range(args.rounds):
         yard.append(cv2_orb_ms(args.dataset))
         for record in ((False, True) if r % 2 == 0 else (True, False)):
-            res = run_once(args.dataset, work, args.mode, args.frames, record)
+            res = run_once(args.dataset, work, args.mode, args.frames, record, args.viewer_priority)
             runs[record].append(res)
             print(f"round {r + 1} {'on ' if record else 'off'}: tracking median {res['median_ms']:.1f} ms, "
                   f"mean {res['mean_ms']:.1f} ms, wall {res['wall_s']:.1f} s", file=sys.stderr, flush=True)
@@ -84,7 +86,7 @@ def main() -> int:
         return float(np.median([x[key] for x in runs[record]]))
 
     print(f"\n## --rerun-save on vs off: {Path(args.dataset).name}, mode {args.mode}, {args.rounds} rounds "
-          f"(interleaved), {cpu_model()}\n")
+          f"(interleaved), viewer priority {args.viewer_priority}, {cpu_model()}\n")
     print("| measure (median over rounds) | off | on | on / off |")
     print("|---|---:|---:|---:|")
     for key, label, unit in (("median_ms", "tracking_total, per-run median", "ms"),

@@ -81,9 +81,9 @@ log "BASE_IMAGE=$BASE_IMAGE"
 config_clean() {  # no error and nothing on stderr (compose warns there about unset variables, obsolete keys)
     local err="$LOGS/config.err"
     compose config -q 2>"$err" && [ ! -s "$err" ] || { cat "$err" >&2; return 1; }
-    compose --profile gpu --profile fpga --profile feed config -q 2>"$err" && [ ! -s "$err" ] || { cat "$err" >&2; return 1; }
+    compose --profile gpu --profile fpga --profile feed --profile viewer config -q 2>"$err" && [ ! -s "$err" ] || { cat "$err" >&2; return 1; }
 }
-step "compose config (default and gpu, fpga, feed profiles): clean" config_clean
+step "compose config (default and gpu, fpga, feed, viewer profiles): clean" config_clean
 
 # The router first: its dependency layer is the one every other image reuses from the cache.
 step "compose build router (the shared dependency layer)" quiet build-router compose build router
@@ -208,6 +208,29 @@ NEWEST=$(comm -13 <(echo "$BEFORE_SCALE") <(worker_ids))
 check snapshot --api "$API" --out "$LOGS/served-b.json" >/dev/null
 VICTIM=$(for c in $(compose ps -q accel-worker); do [ "$(docker inspect -f '{{.Config.Hostname}}' "$c")" = "$NEWEST" ] || echo "$c"; done)
 VICTIM=${VICTIM%%$'\n'*}
+# the optional viewer profile: rerun's web viewer of RUN_B, attached to the bus (as the viewer role when secure)
+step "compose build viewer (the viewer profile)" quiet build-viewer compose --profile viewer build viewer
+viewer_up() {  # healthy = its page is served; then wait until it watches the run (subscribed) before the feed
+    HETSLAM_RUN=$RUN_B compose --profile viewer up -d --wait --wait-timeout 120 --no-deps viewer
+    local c; c=$(compose ps -q viewer)
+    for _ in $(seq 60); do docker logs "$c" 2>&1 | grep -q "^watching run $RUN_B" && return 0; sleep 1; done
+    docker logs "$c" 2>&1 | tail -20 >&2; return 1
+}
+viewer_saw_run() {  # docker stop (SIGTERM) ends `hetslam view` as Ctrl-C does: it prints what it received
+    local c line; c=$(compose ps -q viewer)
+    docker stop -t 30 "$c" >/dev/null
+    line=$(docker logs "$c" 2>&1 | grep "^received:" | tail -1)
+    [ -n "$line" ] || { docker logs "$c" 2>&1 | tail -20 >&2; return 1; }
+    log "viewer: $line"
+    "$PYTHON" -c '
+import ast, sys
+line, n = sys.argv[1], int(sys.argv[2])
+got = ast.literal_eval(line.split("received: ", 1)[1].split("; dropped", 1)[0])
+assert got["poses"] >= n and got["keyframes"] >= 1 and got["frames"] >= 1, f"the viewer received {got}, {n} frames fed"
+' "$line" "$FRAMES_B"
+}
+step "compose --profile viewer up: the web viewer of $RUN_B served, watching the run" viewer_up
+
 kill_when_started() {  # docker kill of one worker as soon as the run has its first frame (still initializing)
     check wait-frames --api "$API" --run "$RUN_B" --frames 1 --timeout 180 >/dev/null && docker kill "$VICTIM" >/dev/null
 }
@@ -217,6 +240,7 @@ step "feed $FRAMES_B frames with 3 workers, one killed mid-run" \
 step "the worker was killed during the run" wait "$KILLER"
 step "the third worker ($NEWEST) served jobs" check served-since --api "$API" --snapshot "$LOGS/served-b.json" --ids "$NEWEST"
 step "no frame lost: all $FRAMES_B frames over REST" check trajectory --api "$API" --run "$RUN_B" --dataset "$DATASET" --frames "$FRAMES_B"
+step "the viewer received every pose of $RUN_B, its keyframes and images" viewer_saw_run
 
 step "compose down (seconds, not the kill timeout)" down_fast
 step "compose up -d --wait again" quiet up4 compose up -d --wait --wait-timeout 120 router api

@@ -4,6 +4,10 @@ keys), plus the loops the store holds, and records them (read back with rerun's 
 
 from __future__ import annotations
 
+import re
+import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -81,6 +85,10 @@ def test_attached_viewer_records_what_the_run_publishes(tmp_path):
         base = dict(att.received)
         _put(pub, keys.keyframes(RUN), sm.map_message_to_proto(
             InitialMap(RUN, [_kf(0, 0.0, [1, 2, 3]), _kf(1, 1.0, [1, 2, 3], parent=0)], [_pt(1), _pt(2), _pt(3)])))
+        # keys are not ordered against each other (a subscriber each): the update below must come after
+        # the initial map it changes, so wait for that first (under load the two crossed, and the
+        # InitialMap then reset the map the update had changed)
+        _wait(lambda: att.received["keyframes"] - base["keyframes"] == 1, "the initial map")
         for i in range(1, 6):
             _put(pub, keys.frames(RUN), sm.frame_to_proto(RUN, i, i / 10, img))
             _put(pub, keys.poses(RUN), sm.pose_to_proto(RUN, PoseRecord(i, i / 10, _T_wc(0.2 * i), "OK")))
@@ -105,3 +113,38 @@ def test_attached_viewer_records_what_the_run_publishes(tmp_path):
     assert any("loop closed: keyframe 1" in r["TextLog:text"][0] for r in rows["/log/loops"])
     assert len(last_array(rows["/world/graph/loops"], "LineStrips3D:strips")) == 1
     assert att.rejected == 0 and not att.queue.dropped
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_view_connect_web_ends_on_a_signal_with_its_counts(tmp_path, sig):
+    """`hetslam view RUN --connect ... --web` as the compose viewer runs it: Ctrl-C and SIGTERM (docker
+    stop) both end it at once, cleanly, with the counts of what it received (it once served the page
+    again after the first Ctrl-C, and SIGTERM killed it without them)."""
+    router, endpoint = start_router(tmp_path)
+    cmd = [sys.executable, "-m", "hetslam.cli", "view", RUN, "--connect", endpoint, "--web",
+           "--web-port", str(_free_port()), "--grpc-port", str(_free_port())]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = []
+        for line in proc.stdout:  # until it watches the run
+            lines.append(line)
+            if line.startswith(f"watching run {RUN}"):
+                break
+        assert proc.poll() is None, "".join(lines)
+        proc.send_signal(sig)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        router.stop()
+    assert proc.returncode == 0, out
+    assert re.search(r"^received: \{'poses': 0, 'keyframes': 0, 'map': 0, 'frames': 0\}", out, re.M), out

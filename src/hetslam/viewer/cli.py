@@ -10,6 +10,7 @@ bound to 127.0.0.1 unless --bind says otherwise, until Ctrl-C or --for), `--reru
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
@@ -43,6 +44,9 @@ def cmd_view(args) -> int:
     from hetslam.viewer.extra import import_rerun
 
     rr = import_rerun("hetslam view")
+    # SIGTERM (`docker stop`, a supervisor) ends it as Ctrl-C does: the counts printed, the recording
+    # flushed; by default it would kill the process with neither
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     recording = Path(args.run) if args.run.endswith(".rrd") else None
     if recording is None and not args.db and not args.connect:
         raise HetslamError(f"hetslam view {args.run}: say where the run is: --db STORE (replay) and/or --connect "
@@ -71,8 +75,8 @@ def cmd_view(args) -> int:
 
         rec.set_sinks(*sinks, default_blueprint=default_blueprint())
     try:
-        _feed(rr, rec, run, args, recording)
-        if args.web:
+        served = _feed(rr, rec, run, args, recording)
+        if args.web and not served:  # a replay or a recording: keep serving the page after it
             _serve(args.for_s)
     finally:
         rec.flush()
@@ -81,22 +85,24 @@ def cmd_view(args) -> int:
     return 0
 
 
-def _feed(rr, rec, run: str, args, recording: Path | None) -> None:
+def _feed(rr, rec, run: str, args, recording: Path | None) -> bool:
+    """Log the run into rec; True when it has served until the end already (a live attachment)."""
     from hetslam.viewer.rerun_log import RerunSink
 
     if recording is not None:
         rec.log_file_from_path(recording)
         print(f"recording {recording} loaded", file=sys.stderr)
-        return
+        return False
     sink = RerunSink(rec, rr)
     if args.connect:
         _attach(args, run, sink, args.db)
-        return
+        return True
     from hetslam.store import SqliteStore
     from hetslam.viewer.replay import replay_store
 
     counts = replay_store(SqliteStore(args.db, readonly=True), run, sink)
     print(f"replayed run {run}: " + ", ".join(f"{v} {k}" for k, v in counts.items()), file=sys.stderr)
+    return False
 
 
 def _attach(args, run: str, sink, store_path) -> None:
@@ -108,9 +114,11 @@ def _attach(args, run: str, sink, store_path) -> None:
 
     session = open_session("client", connect=[args.connect], role="viewer", secrets=args.secrets)
     att = ZenohAttachment(session, run, sink, images=not args.no_images, store_path=store_path)
-    print(f"watching run {run} on {args.connect} (Ctrl-C to stop)", file=sys.stderr, flush=True)
     try:
+        print(f"watching run {run} on {args.connect} (Ctrl-C to stop)", file=sys.stderr, flush=True)
         _serve(args.for_s)
+    except KeyboardInterrupt:  # one that came before _serve was waiting
+        pass
     finally:
         att.close()
         session.close()
@@ -118,7 +126,7 @@ def _attach(args, run: str, sink, store_path) -> None:
 
 
 def _serve(for_s: float | None) -> None:
-    """Keep the process (and the servers in it) up until Ctrl-C or for_s seconds."""
+    """Keep the process (and the servers in it) up until Ctrl-C (or SIGTERM, see cmd_view) or for_s seconds."""
     end = None if for_s is None else time.monotonic() + for_s
     try:
         while end is None or time.monotonic() < end:

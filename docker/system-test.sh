@@ -51,7 +51,8 @@ summary() {
     docker rm -f systest-outside-worker >/dev/null 2>&1 || true
     for pid in ${REF_PID:-} ${KILLER:-}; do kill "$pid" 2>/dev/null || true; done   # our background jobs, by PID
     if [ "${SYSTEST_KEEP:-0}" != 1 ] && docker info >/dev/null 2>&1; then
-        step "teardown: compose down -v" compose down -v --remove-orphans -t 10 >/dev/null 2>&1 || true
+        # the profiles too: a profile's container left behind keeps its volumes (the secrets) from removal
+        step "teardown: compose down -v" compose --profile viewer --profile feed down -v --remove-orphans -t 10 >/dev/null 2>&1 || true
         if [ "$ENGINE_OURS" = 1 ]; then
             # our engine's data root is a cache: drop the images this run's rebuilds left untagged
             docker image prune -f >/dev/null 2>&1 || true
@@ -221,6 +222,7 @@ viewer_saw_run() {  # docker stop (SIGTERM) ends `hetslam view` as Ctrl-C does: 
     docker stop -t 30 "$c" >/dev/null
     line=$(docker logs "$c" 2>&1 | grep "^received:" | tail -1)
     [ -n "$line" ] || { docker logs "$c" 2>&1 | tail -20 >&2; return 1; }
+    docker rm "$c" >/dev/null
     log "viewer: $line"
     "$PYTHON" -c '
 import ast, sys

@@ -40,13 +40,14 @@ def _gather_observations(the_map: Map, pids: list[int]):
 
 def optimize_map(the_map: Map, camera: PinholeCamera, fixed: set[int], iterations: int, kf_subset=None,
                  robust: bool = True, remove_outliers: bool = True,
-                 should_stop: Callable[[], bool] | None = None) -> int:
+                 should_stop: Callable[[], bool] | None = None, solver: str = "gtsam") -> int:
     """Bundle-adjust keyframes (kf_subset or all) and their points; write results back; drop outlier observations.
 
     Keyframes that observe the points but are outside kf_subset are held fixed (ORB-SLAM2's local BA).
     should_stop (ORB-SLAM2's pbStopFlag): asked between LM iterations; when it stops the run, the result
     so far is written back and its outliers dropped, and if it stopped the run before its first
-    iteration, the map is left as it was. Returns the number of outlier observations removed.
+    iteration, the map is left as it was. solver: bundle_adjust's (gtsam | schur).
+    Returns the number of outlier observations removed.
     """
     keyframes, points = the_map.keyframes, the_map.points
     local = set(keyframes) if kf_subset is None else set(kf_subset)
@@ -69,6 +70,7 @@ def optimize_map(the_map: Map, camera: PinholeCamera, fixed: set[int], iteration
         iterations=iterations,
         robust=robust,
         should_stop=should_stop,
+        solver=solver,
     )
     if result.stopped and result.iterations == 0:
         return 0

@@ -19,6 +19,7 @@ from hetslam.map.messages import KeyFrameState
 from hetslam.mapping.culling import cull_keyframes, cull_recent_points
 from hetslam.mapping.fusion import search_in_neighbours
 from hetslam.mapping.new_points import create_new_points
+from hetslam.optimize.bundle import SOLVERS
 
 LOCAL_BA_ITERATIONS = 5
 # ORB-SLAM2 optimizes every covisible keyframe; with Python building the GTSAM graph the window is
@@ -33,12 +34,15 @@ def keyframe_from_state(s: KeyFrameState) -> KeyFrame:
 
 class LocalMapper:
     def __init__(self, camera: PinholeCamera, pyramid: ScalePyramid, emit: Callable[[object], None], run: str = "default",
-                 local_ba: bool = True, loop_closer=None) -> None:
+                 local_ba: bool = True, loop_closer=None, ba_solver: str = "gtsam") -> None:
         self.camera = camera
         self.pyramid = pyramid
         self.emit = emit
         self.run = run
         self.local_ba = local_ba
+        if ba_solver not in SOLVERS:
+            raise ValueError(f"LocalMapper: ba_solver must be one of {SOLVERS}, got {ba_solver!r}")
+        self.ba_solver = ba_solver  # the local BA's LM: gtsam | schur (optimize/bundle.py)
         self.point_ids = IdAllocator(MAPPER)
         self.queue: deque[NewKeyFrame] = deque()
         self.busy = False
@@ -180,7 +184,8 @@ class LocalMapper:
         if not self.queue and not interrupted and self.local_ba and len(self.map.keyframes) > 2:
             local = [kf.id] + self.map.best_covisibles(kf.id, MAX_LOCAL_BA_KEYFRAMES - 1)
             optimize_map(self.map, self.camera, fixed={self.first_kf}, iterations=LOCAL_BA_ITERATIONS, kf_subset=local,
-                         should_stop=self._ba_interrupted if self.abort_ba is not None else None)
+                         should_stop=self._ba_interrupted if self.abort_ba is not None else None,
+                         solver=getattr(self, "ba_solver", "gtsam"))  # getattr: mappers pickled before the setting
             interrupted = self._ba_interrupted()
         if interrupted:
             self.interrupted_ba += 1

@@ -1,6 +1,10 @@
-"""Bundle adjustment of keyframe poses and map points on GTSAM, as ORB-SLAM2
+"""Bundle adjustment of keyframe poses and map points, as ORB-SLAM2
 Optimizer::LocalBundleAdjustment (robust pass, outlier marking, clean second pass) and
 Optimizer::GlobalBundleAdjustemnt (second_pass_iterations=0).
+
+Two solvers run the LM passes (solver="gtsam" | "schur"); the passes, the outlier rules and the
+result are the same. "schur" is optimize/schur_lm.py: g2o's Levenberg-Marquardt with the Schur
+complement on the points (ORB-SLAM2's own solver) as array code. "gtsam" is described here:
 
 Free keyframes are gtsam.Pose3 variables holding T_wc (GTSAM's camera-in-world convention) and observe
 points through GenericProjectionFactorCal3_S2; fixed keyframes are not variables at all: their
@@ -18,9 +22,11 @@ import numpy as np
 from hetslam.errors import OptimizationError
 from hetslam.geometry.poses import invert_pose
 from hetslam.optimize.robust import CHI2_MONO, HUBER_DELTA
+from hetslam.optimize.schur_lm import schur_lm
 
 LOCAL_BA_ITERATIONS = 5        # ORB-SLAM2 LocalBundleAdjustment: optimize(5) ...
 SECOND_PASS_ITERATIONS = 10    # ... then optimize(10) without outliers and without the robust kernel
+SOLVERS = ("gtsam", "schur")
 
 
 @dataclass(frozen=True)
@@ -130,6 +136,16 @@ class _Problem:
         self.cams = {k: gtsam.PinholeCameraCal3_S2(gtsam.Pose3(invert_pose(poses_cw[k])), self.cal) for k in fixed}
 
 
+class _ArrayProblem:
+    """What _solve_schur's passes share: the observations as arrays (no GTSAM objects)."""
+
+    def __init__(self, poses_cw, fixed, kf_ids, pt_ids, uv, inv_sigma2, K):
+        self.fixed, self.K = fixed, K
+        self.kf_ids, self.pt_ids, self.uv_arr, self.inv_sigma2 = kf_ids, pt_ids, uv, inv_sigma2
+        self.pt_u, self.pt_inv = np.unique(pt_ids, return_inverse=True)
+        self.unique = np.unique(kf_ids, return_inverse=True) + (self.pt_u, self.pt_inv)
+
+
 def _run_lm(graph, values, params, should_stop):
     """GTSAM's LM loop (NonlinearOptimizer::defaultOptimize) stepped from Python, so that
     should_stop is asked before every iteration (ORB-SLAM2's force-stop flag of g2o). Returns the
@@ -202,9 +218,43 @@ def _solve(prob: _Problem, poses_cw, points, use, robust, iterations, should_sto
     return new_poses, new_points, len(opt_pts), n_iter
 
 
+def _solve_schur(prob: _Problem, poses_cw, points, use, robust, iterations, should_stop=None):
+    """_solve's contract on optimize/schur_lm.py: the same observations, points and keyframes are
+    left out (points with < 2 used observations, keyframes with no used observation); keyframes
+    in `fixed` enter as constant cameras."""
+    used_per_point = np.bincount(prob.pt_inv[use], minlength=len(prob.pt_u))
+    sel = use & (used_per_point[prob.pt_inv] >= 2)
+    if not sel.any():
+        return dict(poses_cw), dict(points), 0, 0
+    kf_u, kf_inv = prob.unique[0], prob.unique[1]
+    cams, cam = np.unique(kf_inv[sel], return_inverse=True)
+    pts_i, pt = np.unique(prob.pt_inv[sel], return_inverse=True)
+    cam_ids = kf_u[cams].tolist()
+    pt_ids = prob.pt_u[pts_i].tolist()
+    T = np.stack([poses_cw[k] for k in cam_ids])
+    X = np.stack([points[p] for p in pt_ids])
+    free = np.array([k not in prob.fixed for k in cam_ids], bool)
+    R, t, X, n_iter = schur_lm(T[:, :3, :3], T[:, :3, 3], X, free, cam, pt, prob.uv_arr[sel],
+                               prob.inv_sigma2[sel], prob.K, iterations, HUBER_DELTA if robust else None,
+                               should_stop)
+    if n_iter == 0:
+        return dict(poses_cw), dict(points), len(pt_ids), 0
+    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t)) and np.all(np.isfinite(X))):
+        raise OptimizationError("bundle_adjust: the Schur LM solver ended on a non-finite state")
+    new_poses = dict(poses_cw)
+    for i in np.flatnonzero(free).tolist():
+        Ti = np.eye(4)
+        Ti[:3, :3], Ti[:3, 3] = R[i], t[i]
+        new_poses[cam_ids[i]] = Ti
+    new_points = dict(points)
+    new_points.update(zip(pt_ids, X))
+    return new_poses, new_points, len(pt_ids), n_iter
+
+
 def bundle_adjust(poses: dict, fixed, points: dict, obs, K, iterations: int = LOCAL_BA_ITERATIONS,
                   robust: bool = True, second_pass_iterations: int = SECOND_PASS_ITERATIONS,
-                  chi2_threshold: float = CHI2_MONO, should_stop: Callable[[], bool] | None = None) -> BAResult:
+                  chi2_threshold: float = CHI2_MONO, should_stop: Callable[[], bool] | None = None,
+                  solver: str = "gtsam") -> BAResult:
     """Bundle-adjust keyframes {kf_id: T_cw} and points {pt_id: xyz} from observations
     obs = (kf_ids (K,), pt_ids (K,), uv (K,2) undistorted pixels, inv_sigma2 (K,)).
 
@@ -215,7 +265,11 @@ def bundle_adjust(poses: dict, fixed, points: dict, obs, K, iterations: int = LO
     outliers are classified again at the end.
     should_stop (ORB-SLAM2's pbStopFlag): asked before every LM iteration; once it returns True the
     run ends with the result so far, the second pass is skipped, and BAResult.stopped is set.
+    solver: "gtsam" (GTSAM's LM) or "schur" (g2o's LM as array code, optimize/schur_lm.py).
     """
+    if solver not in SOLVERS:
+        raise OptimizationError(f"bundle_adjust: solver must be one of {SOLVERS}, got {solver!r}")
+    solve = _solve if solver == "gtsam" else _solve_schur
     fixed, kf_ids, pt_ids, uv, inv_sigma2, K = _check(poses, fixed, points, obs, K)
     kf_ids, pt_ids = kf_ids.astype(np.int64), pt_ids.astype(np.int64)
     if kf_ids.min() < 0 or pt_ids.min() < 0 or max(kf_ids.max(), pt_ids.max()) >= 1 << 56:
@@ -223,7 +277,7 @@ def bundle_adjust(poses: dict, fixed, points: dict, obs, K, iterations: int = LO
     poses_cw = {int(k): np.asarray(T, dtype=np.float64) for k, T in poses.items()}
     pts = {int(p): np.asarray(x, dtype=np.float64).reshape(3) for p, x in points.items()}
     fixed = {int(k) for k in fixed}
-    prob = _Problem(poses_cw, fixed, kf_ids, pt_ids, uv, inv_sigma2, K)
+    prob = (_Problem if solver == "gtsam" else _ArrayProblem)(poses_cw, fixed, kf_ids, pt_ids, uv, inv_sigma2, K)
     stopped = False
     if should_stop is not None:
         asked = should_stop
@@ -235,11 +289,11 @@ def bundle_adjust(poses: dict, fixed, points: dict, obs, K, iterations: int = LO
 
     chi2_0, _ = observation_chi2(poses_cw, pts, kf_ids, pt_ids, uv, inv_sigma2, K, prob.unique)
     use = np.ones(len(kf_ids), dtype=bool)
-    poses_cw, pts, n_opt, n_iter = _solve(prob, poses_cw, pts, use, robust, iterations, should_stop)
+    poses_cw, pts, n_opt, n_iter = solve(prob, poses_cw, pts, use, robust, iterations, should_stop)
     chi2, depth = observation_chi2(poses_cw, pts, kf_ids, pt_ids, uv, inv_sigma2, K, prob.unique)
     outlier = (chi2 > chi2_threshold) | (depth <= 0)
     if second_pass_iterations > 0 and not (should_stop is not None and should_stop()):  # ORB-SLAM2's bDoMore
-        poses_cw, pts, n_opt2, n_iter2 = _solve(prob, poses_cw, pts, ~outlier, False, second_pass_iterations,
+        poses_cw, pts, n_opt2, n_iter2 = solve(prob, poses_cw, pts, ~outlier, False, second_pass_iterations,
                                                 should_stop)
         chi2, depth = observation_chi2(poses_cw, pts, kf_ids, pt_ids, uv, inv_sigma2, K, prob.unique)
         outlier = (chi2 > chi2_threshold) | (depth <= 0)

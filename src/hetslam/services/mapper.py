@@ -89,6 +89,8 @@ class MapperServiceConfig(BaseModel):
     db: str = Field("hetslam-runs.db", description="SQLite store of every run (this process is its writer)")
     settings: str = Field("KITTI04-12", description="ORB-SLAM2 settings YAML or shipped name, for every run")
     local_ba: bool = Field(DEFAULTS.local_ba, description="local bundle adjustment after each keyframe")
+    ba_solver: Literal["gtsam", "schur"] = Field(DEFAULTS.ba_solver, description="the local BA's Levenberg-Marquardt "
+                                                 "(optimize/bundle.py), as `hetslam run --ba-solver`")
     loop_closing: bool = Field(DEFAULTS.loop_closing, description="detect and close loops after each keyframe (as `hetslam run`)")
     vocabulary: str = Field("", description="ORB vocabulary (.hsv) for loop detection; empty: the shipped one")
     run_idle_timeout_s: float = Field(DEFAULT_RUN_IDLE_TIMEOUT_S, gt=0,
@@ -305,7 +307,8 @@ class MapperService:
         # the same components as an in-process run (system/components.py); the vocabulary once per
         # process: every run's LoopCloser shares it (read-only)
         self.components = SlamComponents(SlamOptions(loop_closing=config.loop_closing, local_ba=config.local_ba,
-                                                     relocalization=False, vocabulary=config.vocabulary or None))
+                                                     relocalization=False, vocabulary=config.vocabulary or None,
+                                                     ba_solver=config.ba_solver))
         self.vocabulary = self.components.vocabulary
         self.store = SqliteStore(config.db)
         self.recorder = RunRecorder(session, self.store, streams=("poses", "status"))
@@ -439,6 +442,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--db")
     p.add_argument("--settings")
     p.add_argument("--no-local-ba", dest="local_ba", action="store_const", const=False)
+    p.add_argument("--ba-solver", choices=["gtsam", "schur"], help="the local BA's LM (default: hetslam run's)")
     p.add_argument("--loop-closing", dest="loop_closing", action="store_const", const=True)
     p.add_argument("--no-loop-closing", dest="loop_closing", action="store_const", const=False,
                    help="do not detect and close loops")

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from hetslam.errors import DatasetError, HetslamError
 from hetslam.eval.cli import evaluate_into
+from hetslam.system.components import DEFAULTS
 from hetslam.system.run import RunSummary, resolve_settings, run_dataset
 from hetslam.system.slam import MODES
 from hetslam.tracking.extraction import ORB_BACKENDS
@@ -33,6 +34,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--accel", choices=ORB_BACKENDS, default="auto",
                    help="where ORB extraction runs, in this process: auto (default: the fastest backend found, "
                         "measured at start-up), numpy (the reference), opencl, cuda")
+    p.add_argument("--ba-solver", choices=("gtsam", "schur"), default=DEFAULTS.ba_solver,
+                   help="the local BA's Levenberg-Marquardt: gtsam or schur (g2o's LM with the Schur complement as "
+                        f"array code, optimize/schur_lm.py); default {DEFAULTS.ba_solver}")
     p.add_argument("--stop-on-bad-frame", action="store_true", help="stop at an unreadable frame instead of skipping it")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--eval", action="store_true", help="evaluate against the dataset's ground truth afterwards")
@@ -102,6 +106,9 @@ def services_argv(args) -> list[str]:
         refused.append("--view/--rerun-save (watch a services run with `hetslam view RUN`)")
     if getattr(args, "speed", 1.0) != 1.0:
         refused.append("--speed (the feed plays a dataset at its own timestamps)")
+    if getattr(args, "ba_solver", DEFAULTS.ba_solver) != DEFAULTS.ba_solver:
+        refused.append("--ba-solver (the mapper service takes it from its own config: ba_solver, or "
+                       "`hetslam-mapper --ba-solver`)")
     if args.mode == "sync":
         refused.append("--mode sync (tracker and mapper are separate processes: sync exists in-process only)")
     if refused:
@@ -143,7 +150,8 @@ def cmd_run(args) -> int:
                         progress=not args.no_progress, loop_closing=not args.no_loop_closing,
                         relocalization=not args.no_relocalization, vocabulary=args.vocabulary, save_map=args.save_map,
                         load_map=args.load_map, localize_only=args.localize_only, accel=args.accel, observer=observer,
-                        topic=args.topic, camera_info_topic=args.camera_info, rosbag2=args.rosbag2)
+                        topic=args.topic, camera_info_topic=args.camera_info, rosbag2=args.rosbag2,
+                        ba_solver=args.ba_solver)
     finally:
         if observer is not None:
             observer.close()

@@ -23,6 +23,7 @@ class SlamOptions:
     relocalization: bool = True  # a LOST tracker relocalizes on its map (needs the vocabulary)
     loop_closing: bool = True  # the mapper detects and closes loops after each keyframe (needs the vocabulary)
     local_ba: bool = True  # local bundle adjustment after each keyframe
+    ba_solver: str = "gtsam"  # the local BA's LM (optimize/bundle.py): gtsam | schur (g2o's LM as array code)
     accel: str = "auto"  # where ORB extraction runs (tracking/extraction.py): auto | numpy | opencl | cuda
     localize_only: bool = False  # track against a loaded map, no new keyframes or points
     vocabulary: str | None = None  # ORB vocabulary file (.hsv); None: the shipped one, loaded when needed
@@ -101,4 +102,4 @@ class SlamComponents:
         if pyramid is None:
             pyramid = ScalePyramid(settings.orb.scale_factor, settings.orb.n_levels)
         return LocalMapper(settings.camera, pyramid, emit, run=run, local_ba=self.options.local_ba,
-                           loop_closer=self.loop_closer(settings))
+                           loop_closer=self.loop_closer(settings), ba_solver=self.options.ba_solver)

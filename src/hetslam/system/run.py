@@ -75,14 +75,14 @@ def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = Non
                 vocabulary=None, save_map: str | Path | None = None, load_map: str | Path | None = None,
                 localize_only: bool = False, accel: str = DEFAULTS.accel, speed: float = 1.0,
                 topic: str | None = None, camera_info_topic: str | None = None, rosbag2: str | Path | None = None,
-                observer=None, **tracker_overrides) -> RunSummary:
+                observer=None, ba_solver: str = DEFAULTS.ba_solver, **tracker_overrides) -> RunSummary:
     """mode live: frames released at their timestamps, played `speed` times faster (system/live.py);
     vocabulary: a .hsv file (default: the shipped one); save_map: write the final map there;
     load_map: start from a saved map; localize_only: track against it without mapping (needs load_map).
     topic / camera_info_topic: a ROS bag's image and CameraInfo topics (hetslam.ros.bag_dataset);
     rosbag2: also write the run as a rosbag2 (MCAP) folder there (hetslam.ros.bag_output);
     observer: a RunObserver (system/observer.py, e.g. the viewer) fed from the tracking thread; the
-    caller closes it.
+    caller closes it. ba_solver: the local BA's LM, gtsam | schur (optimize/bundle.py).
     The defaults are the services' too (system/components.py)."""
     if not speed > 0:
         raise HetslamError(f"speed must be > 0, got {speed!r}")
@@ -98,7 +98,8 @@ def run_dataset(dataset: str | Path, out: str | Path, settings: str | None = Non
     width, height = ds.image_size
     cfg = cfg.with_image_size(width, height)
     options = SlamOptions(relocalization=relocalization, loop_closing=loop_closing, accel=accel,
-                          localize_only=localize_only, vocabulary=str(vocabulary) if vocabulary is not None else None)
+                          localize_only=localize_only, vocabulary=str(vocabulary) if vocabulary is not None else None,
+                          ba_solver=ba_solver)
     system = SlamSystem(cfg, run=Path(dataset).name, mode=mode, run_job=run_job, options=options,
                         load_map=load_map, need_vocabulary=save_map is not None, **tracker_overrides)
     vocab, vocab_name = system.vocabulary, system.components.vocabulary_name

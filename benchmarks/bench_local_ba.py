@@ -11,7 +11,10 @@ Prints ms per problem (median over rounds, then mean and median over problems), 
 how far the new results are from the old ones (pose translation/rotation, points, outlier sets).
 
     PYTHONPATH=$PWD/src .venv/bin/python benchmarks/bench_local_ba.py --old 101d6e2 [--rounds 3]
-        [--record-dir DIR] [--map-every 5] [--frames N] [DATASET]
+        [--record-dir DIR] [--map-every 5] [--frames N] [--solver gtsam|schur] [DATASET]
+
+--solver: the new tree's bundle_adjust / optimize_map solver (default: its own default); the old
+tree runs as it is.
 
 --record-dir keeps the recording (and reuses one that is there): recording takes one whole run.
 """
@@ -19,9 +22,14 @@ how far the new results are from the old ones (pose translation/rotation, points
 from __future__ import annotations
 
 import argparse
+import functools
 import gc
 import importlib.util
 import os
+
+# as hetslam/__init__.py sets it for every run; here numpy is loaded before hetslam, and the
+# multi-threaded OpenBLAS on this 2-core box makes small dense products many times slower
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import pickle
 import subprocess
 import sys
@@ -90,7 +98,7 @@ def load_module(name: str, path: Path):
     return mod
 
 
-def load_trees(old_ref: str, work: Path):
+def load_trees(old_ref: str, work: Path, solver: str | None = None):
     """(old, new) pairs of (bundle_adjust, optimize_map): the old ones from git show OLD:..., loaded
     under other module names beside this checkout's hetslam (the rest of hetslam is shared)."""
     import hetslam.map.bundle as new_map
@@ -105,8 +113,10 @@ def load_trees(old_ref: str, work: Path):
         path.write_text(text)
         mods[name] = load_module(name, path)
     mods["old_map_bundle"].bundle_adjust = mods["old_optimize_bundle"].bundle_adjust  # its own BA, not ours
-    return {"old": (mods["old_optimize_bundle"].bundle_adjust, mods["old_map_bundle"].optimize_map),
-            "new": (new_opt.bundle_adjust, new_map.optimize_map)}
+    new = (new_opt.bundle_adjust, new_map.optimize_map)
+    if solver:
+        new = tuple(functools.partial(f, solver=solver) for f in new)
+    return {"old": (mods["old_optimize_bundle"].bundle_adjust, mods["old_map_bundle"].optimize_map), "new": new}
 
 
 def rot_deg(Ra, Rb) -> float:
@@ -148,6 +158,7 @@ def main() -> int:
     ap.add_argument("--record-dir", default="", help="keep the recording here (reused when it is there)")
     ap.add_argument("--map-every", type=int, default=5, help="pickle the whole map for every N-th local BA")
     ap.add_argument("--frames", type=int, default=0, help="first N frames only (0: all)")
+    ap.add_argument("--solver", default="", help="the new tree's solver (gtsam | schur; default: its default)")
     args = ap.parse_args()
     if not Path(args.dataset).exists():
         print(f"dataset not found: {args.dataset}", file=sys.stderr)
@@ -159,7 +170,7 @@ def main() -> int:
             rec.mkdir(parents=True, exist_ok=True)
             old_src = export_old(args.old, Path(tempfile.mkdtemp(dir=work)))
             record(old_src, args.dataset, rec, args.frames, args.map_every)
-        trees = load_trees(args.old, work)
+        trees = load_trees(args.old, work, args.solver or None)
         ba_files, map_files = sorted(rec.glob("ba_*.pkl")), sorted(rec.glob("map_*.pkl"))
         problems = [pickle.loads(f.read_bytes()) for f in ba_files]
         # The recording held here is millions of objects that a run never has: keep the cyclic GC off
@@ -195,7 +206,8 @@ def main() -> int:
                   f"ms/problem; optimize_map old {map_ms['old'][r].mean():.1f} new {map_ms['new'][r].mean():.1f}",
                   file=sys.stderr)
     orb_ms = float(np.median(orb))
-    print(f"{args.rounds} rounds (alternating order), old = {args.old}, new = working tree; {len(problems)} local BAs "
+    solver = f" (solver={args.solver})" if args.solver else ""
+    print(f"{args.rounds} rounds (alternating order), old = {args.old}, new = working tree{solver}; {len(problems)} local BAs "
           f"of one sync run of {Path(args.dataset).name}, {len(map_files)} of them with the whole map; "
           f"cv2 ORB yardstick {orb_ms:.2f} ms (median of rounds)\n")
     print("| what (ms per local BA, median over rounds) | problems | old mean | old median | new mean | new median "

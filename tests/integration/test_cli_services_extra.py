@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from hetslam.system.cli import add_commands, services_argv
+from hetslam.system.components import DEFAULTS
 
 HIDE_EXTRA = """
 import sys
@@ -105,6 +106,7 @@ def test_run_services_defaults_to_the_datasets_own_settings(tmp_path):
     (["--load-map", "m.hsmap", "--localize-only"], "--localize-only"),
     (["--stop-on-bad-frame"], "--stop-on-bad-frame"),
     (["--mode", "sync"], "--mode sync"),
+    (["--ba-solver", "schur" if DEFAULTS.ba_solver == "gtsam" else "gtsam"], "--ba-solver"),
 ])
 def test_run_services_refuses_what_the_services_cannot_do_by_name(tmp_path, flags, named):
     from hetslam.errors import HetslamError

@@ -62,3 +62,14 @@ def test_topology_flags_reach_the_tracker_and_mapper_configs(tmp_path):
     assert plain.mapper_args == () and plain.tracker_args == ()
     assert _service_config(mapper_service, mapper_service.MapperServiceConfig, []).loop_closing is True
     assert _service_config(tracker_service, tracker_service.TrackerServiceConfig, []).relocalization is True
+
+
+def test_the_mapper_takes_the_local_ba_solver():
+    from hetslam.services.mapper import MapperServiceConfig, build_parser
+    from hetslam.system.components import DEFAULTS
+
+    assert MapperServiceConfig().ba_solver == DEFAULTS.ba_solver
+    assert MapperServiceConfig(ba_solver="schur").ba_solver == "schur"
+    with pytest.raises(ValueError, match="ba_solver"):
+        MapperServiceConfig(ba_solver="ceres")
+    assert build_parser().parse_args(["--ba-solver", "schur"]).ba_solver == "schur"

@@ -215,3 +215,14 @@ def test_unknown_solver_is_named():
     poses, pts, obs, _ = ba_scene(n_kf=2, n_pts=20, seed=8)
     with pytest.raises(OptimizationError, match="solver"):
         bundle_adjust(poses, {10}, pts, obs, K_TUM1, solver="ceres")
+
+
+def test_the_run_options_default_to_the_local_mappers_solver():
+    from hetslam.mapping.local_mapper import LocalMapper
+    from hetslam.optimize.bundle import LOCAL_BA_SOLVER
+    from hetslam.system.components import DEFAULTS
+
+    assert DEFAULTS.ba_solver == LOCAL_BA_SOLVER
+    assert LocalMapper.__init__.__defaults__[-1] == LOCAL_BA_SOLVER
+    with pytest.raises(ValueError, match="ba_solver"):
+        LocalMapper(None, None, lambda m: None, ba_solver="ceres")

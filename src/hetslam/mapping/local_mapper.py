@@ -19,7 +19,7 @@ from hetslam.map.messages import KeyFrameState
 from hetslam.mapping.culling import cull_keyframes, cull_recent_points
 from hetslam.mapping.fusion import search_in_neighbours
 from hetslam.mapping.new_points import create_new_points
-from hetslam.optimize.bundle import SOLVERS
+from hetslam.optimize.bundle import LOCAL_BA_SOLVER, SOLVERS
 
 LOCAL_BA_ITERATIONS = 5
 # ORB-SLAM2 optimizes every covisible keyframe; with Python building the GTSAM graph the window is
@@ -34,7 +34,7 @@ def keyframe_from_state(s: KeyFrameState) -> KeyFrame:
 
 class LocalMapper:
     def __init__(self, camera: PinholeCamera, pyramid: ScalePyramid, emit: Callable[[object], None], run: str = "default",
-                 local_ba: bool = True, loop_closer=None, ba_solver: str = "gtsam") -> None:
+                 local_ba: bool = True, loop_closer=None, ba_solver: str = LOCAL_BA_SOLVER) -> None:
         self.camera = camera
         self.pyramid = pyramid
         self.emit = emit
@@ -185,7 +185,7 @@ class LocalMapper:
             local = [kf.id] + self.map.best_covisibles(kf.id, MAX_LOCAL_BA_KEYFRAMES - 1)
             optimize_map(self.map, self.camera, fixed={self.first_kf}, iterations=LOCAL_BA_ITERATIONS, kf_subset=local,
                          should_stop=self._ba_interrupted if self.abort_ba is not None else None,
-                         solver=getattr(self, "ba_solver", "gtsam"))  # getattr: mappers pickled before the setting
+                         solver=getattr(self, "ba_solver", LOCAL_BA_SOLVER))  # getattr: mappers pickled before it
             interrupted = self._ba_interrupted()
         if interrupted:
             self.interrupted_ba += 1

@@ -27,7 +27,7 @@ demo: $(STAMP)
 # HETSLAM_REQUIRE=data,opencl,zenoh (set by .ci/run) turns the skips for missing data, OpenCL or Zenoh
 # into failures; pytest's exit 5 (no test collected) fails as every non-zero status does.
 test: $(STAMP)
-	@$(BIN)/python -m pytest -q -rs $(TESTS); rc=$$?; \
+	@$(BIN)/python -m pytest -q -rs --durations=30 $(TESTS); rc=$$?; \
 	[ $$rc != 5 ] || echo "make test: pytest collected no tests (exit 5): that is a failure"; exit $$rc
 
 test-fast: $(STAMP)

@@ -36,3 +36,37 @@ def kitti07() -> Path:
         skip_or_fail("data", f"real KITTI test data not found at {KITTI07} ({missing}; it lives "
                              "outside the repository, in ../shared beside the checkout, or set HETSLAM_SHARED)")  # fmt: skip
     return KITTI07
+
+
+@pytest.fixture(scope="session")
+def rendered(tmp_path_factory):
+    """rendered(name, frames=None): the simulator scenario's TUM folder (seed 0), rendered once per
+    session: the corridor (548 frames, ~20 s of CPU) and the kidnap sweep are each read by two
+    modules. Readers must not write into it (they write their runs elsewhere)."""
+    from hetslam.sim import render_scenario
+
+    done: dict[tuple[str, int | None], Path] = {}
+
+    def get(name: str, frames: int | None = None) -> Path:
+        if (name, frames) not in done:
+            folder = tmp_path_factory.mktemp(f"sim-{name}-{frames or 'all'}")
+            done[(name, frames)] = render_scenario(name, folder / "seq", seed=0, frames=frames)
+        return done[(name, frames)]
+
+    return get
+
+
+@pytest.fixture(scope="session")
+def kitti07_cli_run(kitti07, tmp_path_factory):
+    """`hetslam run` (in-process, mode offline, accel auto) on the 160 KITTI frames with --eval, once
+    per session: test_kitti_end_to_end.py checks the run and its files, test_services_kitti.py holds
+    the services' ATE against this in-process run's. -> (out folder, stdout)."""
+    import subprocess
+    import sys
+
+    out = tmp_path_factory.mktemp("kitti07")
+    cmd = [sys.executable, "-m", "hetslam.cli", "run", str(kitti07), "--settings", "KITTI04-12", "--out", str(out),
+           "--no-progress", "--eval"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1500)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out, proc.stdout

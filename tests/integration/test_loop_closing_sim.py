@@ -2,7 +2,9 @@
 start is detected and corrected (from the revisit on the camera tracks the first keyframes' map again),
 and the loop-closing criterion holds: with loop closing the Sim(3)-aligned ATE is at most a third of the
 same run's without it. No loop is accepted on the nonplanar scenario (no revisit). Two sync runs of
-the 548-frame corridor and one of the 200-frame nonplanar scenario: ~6-10 minutes on 2 cores.
+the 548-frame corridor and one of the 200-frame nonplanar scenario, side by side in two child
+processes (tests/side_by_side.py: sync runs repeat frame for frame whatever runs beside them):
+~3-5 minutes on 2 cores, ~6-10 one after the other.
 
 The `corridor` scenario (hetslam.sim.scenarios) walks from rest along a corridor round a block,
 1.4 laps of a 23.9 m loop: the map initializes at frame ~36, the camera is back at its first pose
@@ -19,11 +21,11 @@ import json
 
 import numpy as np
 import pytest
+from side_by_side import sync_runs_at_once
 
 from hetslam.eval import evaluate
-from hetslam.sim import corridor_start_revisit, render_scenario, scenario_poses
+from hetslam.sim import corridor_start_revisit, scenario_poses
 from hetslam.sim.scenarios import FPS
-from hetslam.system.run import run_dataset
 
 pytestmark = pytest.mark.slow
 
@@ -31,15 +33,26 @@ SCENARIO = "corridor"
 
 
 @pytest.fixture(scope="module")
-def loop_runs(tmp_path_factory):
+def sync_runs(tmp_path_factory, rendered):
+    """The three sync runs of the module (corridor with and without loop closing, nonplanar with),
+    started together; the nonplanar one takes the core that the first finished corridor run frees."""
     root = tmp_path_factory.mktemp("loop")
-    seq = render_scenario(SCENARIO, root / "seq", seed=0)
+    corridor, nonplanar = rendered(SCENARIO), rendered("nonplanar")
+    runs = {"with": dict(dataset=corridor, out=root / "with", loop_closing=True),
+            "without": dict(dataset=corridor, out=root / "without", loop_closing=False),
+            "nonplanar": dict(dataset=nonplanar, out=root / "nonplanar", loop_closing=True)}
+    summaries = sync_runs_at_once({name: dict(kw, mode="sync", progress=False) for name, kw in runs.items()})
+    return {name: (summaries[name], runs[name]["dataset"], runs[name]["out"]) for name in runs}
+
+
+@pytest.fixture(scope="module")
+def loop_runs(sync_runs):
     out = {}
-    for name, closing in (("with", True), ("without", False)):
-        summary = run_dataset(seq, root / name, mode="sync", progress=False, loop_closing=closing)
-        result = evaluate(root / name / "trajectory.tum", seq / "groundtruth.txt", keep_aligned=True)
-        (root / name / "eval.json").write_text(json.dumps({k: v for k, v in result.items() if not k.startswith("_")}))
-        out[name] = (summary, result, root / name)
+    for name in ("with", "without"):
+        summary, seq, run_out = sync_runs[name]
+        result = evaluate(run_out / "trajectory.tum", seq / "groundtruth.txt", keep_aligned=True)
+        (run_out / "eval.json").write_text(json.dumps({k: v for k, v in result.items() if not k.startswith("_")}))
+        out[name] = (summary, result, run_out)
     return out
 
 
@@ -104,13 +117,11 @@ def test_loop_closing_timing_is_reported(loop_runs):
     assert not (loop_runs["without"][2] / "loops.json").exists()
 
 
-def test_no_false_loop_without_a_revisit(tmp_path_factory):
-    root = tmp_path_factory.mktemp("nonplanar")
-    seq = render_scenario("nonplanar", root / "seq", seed=0)
-    summary = run_dataset(seq, root / "out", mode="sync", progress=False, loop_closing=True)
+def test_no_false_loop_without_a_revisit(sync_runs):
+    summary, _, out = sync_runs["nonplanar"]
     assert summary.tracked > 150
-    assert summary.loops == 0, (root / "out" / "loops.json").read_text()
-    report = json.loads((root / "out" / "timing.json").read_text())
+    assert summary.loops == 0, (out / "loops.json").read_text()
+    report = json.loads((out / "timing.json").read_text())
     # the detector ran on every keyframe that local mapping kept (a culled one is not looked up)
     processed = report["local_mapping"]["local_mapping_total"]["count"]
     assert processed >= 8 and report["loop_closing"]["candidate_detection"]["count"] >= processed - 2

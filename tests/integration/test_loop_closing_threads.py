@@ -14,7 +14,7 @@ import json
 import pytest
 
 from hetslam.eval import evaluate
-from hetslam.sim import corridor_start_revisit, render_scenario, scenario_poses
+from hetslam.sim import corridor_start_revisit, scenario_poses
 from hetslam.system.run import run_dataset
 
 pytestmark = pytest.mark.slow
@@ -23,9 +23,9 @@ SCENARIO = "corridor"
 
 
 @pytest.fixture(scope="module")
-def offline_runs(tmp_path_factory):
+def offline_runs(tmp_path_factory, rendered):
     root = tmp_path_factory.mktemp("loop-threads")
-    seq = render_scenario(SCENARIO, root / "seq", seed=0)
+    seq = rendered(SCENARIO)  # the corridor test_loop_closing_sim.py rendered
     out = {}
     for name, closing in (("with", True), ("without", False)):
         summary = run_dataset(seq, root / name, mode="offline", progress=False, loop_closing=closing)

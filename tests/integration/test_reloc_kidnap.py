@@ -14,7 +14,6 @@ import pytest
 
 from hetslam.eval import evaluate
 from hetslam.io import read_trajectory
-from hetslam.sim import render_scenario
 from hetslam.sim.scenarios import kidnap_frames
 from hetslam.system.run import run_dataset
 
@@ -29,9 +28,9 @@ def _states(out):
 
 
 @pytest.fixture(scope="module")
-def kidnap(tmp_path_factory):
+def kidnap(tmp_path_factory, rendered):
     root = tmp_path_factory.mktemp("kidnap")
-    seq = render_scenario("kidnap", root / "seq", seed=0)
+    seq = rendered("kidnap")
     summary = run_dataset(seq, root / "map", mode="sync", progress=False, save_map=root / "kidnap.hsmap")
     return seq, root, summary
 

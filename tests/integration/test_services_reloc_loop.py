@@ -24,7 +24,6 @@ import_or_skip("zenoh", "zenoh", "eclipse-zenoh (the 'services' extra) is not in
 httpx = pytest.importorskip("httpx", reason="httpx is not installed")
 
 from hetslam.eval import evaluate  # noqa: E402
-from hetslam.sim import render_scenario  # noqa: E402
 from hetslam.sim.scenarios import FPS, kidnap_frames  # noqa: E402
 from hetslam.store import SqliteStore  # noqa: E402
 from hetslam.services.config import load_config  # noqa: E402
@@ -68,9 +67,9 @@ def _health(session) -> dict:
 
 
 @pytest.fixture(scope="module")
-def kidnap(tmp_path_factory):
+def kidnap(tmp_path_factory, rendered):
     tmp = tmp_path_factory.mktemp("services-kidnap")
-    seq = _subset(render_scenario("kidnap", tmp / "rendered", seed=0), tmp / "fed", FED)
+    seq = _subset(rendered("kidnap"), tmp / "fed", FED)
     topo = Topology(tmp / "topo", workers=1, router_port=0, api_port=0, settings=str(seq / "settings.yaml"))
     try:
         topo.start()

@@ -1,10 +1,10 @@
-"""End to end on 160 real KITTI frames (sequence 07): initialization, tracking, accuracy against ground truth."""
+"""End to end on 160 real KITTI frames (sequence 07): initialization, tracking, accuracy against ground truth.
+The run is the session's `hetslam run --eval` (tests/conftest.py kitti07_cli_run), which
+test_services_kitti.py also compares the services against."""
 
 from __future__ import annotations
 
 import csv
-import subprocess
-import sys
 
 import pytest
 
@@ -12,13 +12,8 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def kitti_run(kitti07, tmp_path_factory):
-    out = tmp_path_factory.mktemp("kitti07")
-    cmd = [sys.executable, "-m", "hetslam.cli", "run", str(kitti07), "--settings", "KITTI04-12", "--out", str(out),
-           "--no-progress", "--eval"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1500)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return out, proc.stdout
+def kitti_run(kitti07_cli_run):
+    return kitti07_cli_run
 
 
 def test_initializes_early_and_never_loses_track(kitti_run):

@@ -2,18 +2,16 @@
 REST API as real processes on loopback (started here, stopped by PID), fed with `hetslam feed`'s
 feeder at rate max.
 
-One topology serves the module; the in-process reference run (run_dataset, mode offline) runs in a
-child process beside the first services run. Order matters and is kept by pytest's file order:
+One topology serves the module; the in-process reference run is the session's `hetslam run --eval`
+on the same frames (mode offline; tests/conftest.py kitti07_cli_run, which test_kitti_end_to_end.py
+checks), made before the topology starts. Order matters and is kept by pytest's file order:
 a full run -> a hard mapper restart -> two runs at once while a worker is killed.
 """
 
 from __future__ import annotations
 
+import csv
 import json
-import os
-import signal
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -27,7 +25,7 @@ httpx = pytest.importorskip("httpx", reason="httpx is not installed")
 from hetslam.eval import evaluate  # noqa: E402
 from hetslam.services.feed import feed  # noqa: E402
 from hetslam.services.health import query_health  # noqa: E402
-from hetslam.services.topology import SERVICE_ENV, Topology  # noqa: E402
+from hetslam.services.topology import Topology  # noqa: E402
 
 pytestmark = pytest.mark.slow
 SETTINGS = "KITTI04-12"
@@ -35,41 +33,31 @@ N_FRAMES = 160
 N_SMALL = 40  # frames of each of the two concurrent runs
 OUTCOME_STATES = {"OK", "LOST", "NOT_INITIALIZED", "INITIALIZING"}
 
-_REFERENCE = """
-import json, sys
-from hetslam.system.run import run_dataset
-from hetslam.eval import evaluate
-s = run_dataset(sys.argv[1], sys.argv[2], settings=sys.argv[3], mode="offline", progress=False)
-r = evaluate(s.files["trajectory"], s.groundtruth)
-print(json.dumps({"ate_rmse_m": r["ate_rmse_m"], "ate_percent": r["ate_percent"], "frames": s.frames, "tracked": s.tracked}))
-"""
-
-
 @pytest.fixture(scope="module")
-def world(kitti07, tmp_path_factory):
+def world(kitti07, kitti07_cli_run, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("services-kitti")
-    ref = subprocess.Popen([sys.executable, "-c", _REFERENCE, str(kitti07), str(tmp / "ref"), SETTINGS],
-                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=dict(os.environ, **SERVICE_ENV), text=True)  # fmt: skip
     topo = Topology(tmp / "topo", workers=2, router_port=0, api_port=0, settings=SETTINGS)
     try:
         topo.start()
         session = topo.session()
         try:
-            yield {"topo": topo, "session": session, "ref": ref, "tmp": tmp, "api": httpx.Client(base_url=topo.api_url, timeout=30),
-                   "kitti": kitti07}  # fmt: skip
+            yield {"topo": topo, "session": session, "ref": kitti07_cli_run[0], "tmp": tmp,
+                   "api": httpx.Client(base_url=topo.api_url, timeout=30), "kitti": kitti07}  # fmt: skip
         finally:
             session.close()
     finally:
-        if ref.poll() is None:
-            os.kill(ref.pid, signal.SIGKILL)
-            ref.wait()
         topo.stop()
 
 
 def _reference(world) -> dict:
-    out, _ = world["ref"].communicate(timeout=600)
-    assert world["ref"].returncode == 0, "the in-process reference run failed"
-    return json.loads(out.strip().splitlines()[-1])
+    """The in-process run's ATE (its eval.json) and its number of tracked (OK) frames."""
+    out = world["ref"]
+    result = json.loads((out / "eval.json").read_text())
+    with open(out / "states.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == N_FRAMES
+    return {"ate_rmse_m": result["ate_rmse_m"], "ate_percent": result["ate_percent"], "frames": len(rows),
+            "tracked": sum(r["state"] == "OK" for r in rows)}
 
 
 def _all_frames(api, run: str) -> list[dict]:
@@ -111,8 +99,8 @@ def test_full_run_matches_the_in_process_run_and_uses_both_workers(world):
     print(f"\nATE services {services['ate_rmse_m']:.4f} m ({services['ate_percent']:.3f} %, {services['matched_poses']} poses) "
           f"vs in-process {ref['ate_rmse_m']:.4f} m ({ref['ate_percent']:.3f} %, {ref['tracked']} tracked); "
           f"services {summary.fps:.2f} frames/s")  # fmt: skip
-    # Both runs are concurrent (the in-process one offline), so neither repeats frame for frame: the
-    # in-process ATE alone varies 0.31-0.37 % between runs of one tree on this subset. The services
+    # Both runs are concurrent modes (the in-process one offline), so neither repeats frame for
+    # frame: the in-process ATE alone varies 0.31-0.37 % between runs of one tree on this subset. The services
     # must meet the accuracy the in-process run is held to (at most 0.4 % of the path, ORB-SLAM2's
     # 0.30-0.37 % on these frames) and stay near this run's in-process figure.
     assert services["ate_percent"] <= 0.40, services

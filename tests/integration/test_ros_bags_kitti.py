@@ -37,16 +37,10 @@ def _hetslam(*args, timeout=600):
                           timeout=timeout)
 
 
-def _run(source, out, *extra):
+def _run_argv(source, out, *extra) -> list[str]:
     # sync: the mapper between frames, so a run repeats and two inputs with the same pixels agree
-    proc = _hetslam("run", source, "--out", out, "--max-frames", N, "--mode", "sync", "--no-progress", *extra)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return out
-
-
-@pytest.fixture(scope="module")
-def folder_run(kitti07, tmp_path_factory):
-    return _run(kitti07, tmp_path_factory.mktemp("folder") / "out", "--settings", "KITTI04-12")
+    return [sys.executable, "-m", "hetslam.cli", *map(str, ("run", source, "--out", out, "--max-frames", N, "--mode", "sync",
+                                                            "--no-progress", *extra))]  # fmt: skip
 
 
 def _kitti_frames(kitti07, n=N):
@@ -59,18 +53,45 @@ def _kitti_frames(kitti07, n=N):
 CASES = {"mcap-image-camerainfo": ("mcap", "mono8", True), "sqlite3-jpeg": ("sqlite3", "jpeg", False)}
 
 
+@pytest.fixture(scope="module")
+def runs(kitti07, tmp_path_factory):
+    """The folder's run and each case's bag run (with --rosbag2), the three `hetslam run` processes at
+    once: sync runs are one thread each and repeat frame for frame whatever runs beside them, so the
+    2-core machine runs them in about half the time of one after the other. -> {name: (out folder, its case's folder)}."""
+    root = tmp_path_factory.mktemp("ros-bags")
+    (root / "folder").mkdir()
+    argvs = {"folder": _run_argv(kitti07, root / "folder" / "out", "--settings", "KITTI04-12")}
+    for case, (storage, kind, with_info) in CASES.items():
+        tmp = root / case
+        tmp.mkdir()
+        camera = load_settings(find_settings("KITTI04-12")).camera if with_info else None
+        bag = write_image_bag(_kitti_frames(kitti07), tmp / "bag", topic=TOPIC, kind=kind, storage=storage,
+                              camera=camera, jpeg_quality=95)
+        if with_info:
+            (tmp / "orb_only.yaml").write_text(ORB_ONLY)
+            settings = tmp / "orb_only.yaml"
+        else:
+            settings = "KITTI04-12"
+        argvs[case] = _run_argv(bag, tmp / "out", "--topic", TOPIC, "--settings", settings, "--rosbag2", tmp / "run_bag")
+    logs = {name: open(root / f"{name}.stderr", "w") for name in argvs}  # a file: no pipe to fill while waiting on another
+    procs = {name: subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=logs[name]) for name, argv in argvs.items()}
+    for name, p in procs.items():
+        p.wait(timeout=600)
+        logs[name].close()
+    for name, p in procs.items():
+        assert p.returncode == 0, (name, (root / f"{name}.stderr").read_text()[-3000:])
+    return {"folder": (root / "folder" / "out", root / "folder")} | {case: (root / case / "out", root / case) for case in CASES}
+
+
+@pytest.fixture(scope="module")
+def folder_run(runs):
+    return runs["folder"][0]
+
+
 @pytest.mark.parametrize("case", list(CASES))
-def test_bag_runs_to_the_folders_trajectory(kitti07, folder_run, tmp_path, case):
-    storage, kind, with_info = CASES[case]
-    camera = load_settings(find_settings("KITTI04-12")).camera if with_info else None
-    bag = write_image_bag(_kitti_frames(kitti07), tmp_path / "bag", topic=TOPIC, kind=kind, storage=storage,
-                          camera=camera, jpeg_quality=95)
-    if with_info:
-        (tmp_path / "orb_only.yaml").write_text(ORB_ONLY)
-        settings = tmp_path / "orb_only.yaml"
-    else:
-        settings = "KITTI04-12"
-    out = _run(bag, tmp_path / "out", "--topic", TOPIC, "--settings", settings, "--rosbag2", tmp_path / "run_bag")
+def test_bag_runs_to_the_folders_trajectory(runs, folder_run, case):
+    _, kind, _ = CASES[case]
+    out, case_dir = runs[case]
 
     result = evaluate(out / "trajectory.tum", folder_run / "trajectory.tum")
     print(f"\n{case}: ATE vs the folder's trajectory {result['ate_rmse_m']:.4f} m ({result['ate_percent']:.3f} % of "
@@ -88,7 +109,7 @@ def test_bag_runs_to_the_folders_trajectory(kitti07, folder_run, tmp_path, case)
 
     stamps, T_tum = read_trajectory(out / "trajectory.tum")
     got: dict[str, list] = {}
-    with AnyReader([tmp_path / "run_bag"]) as reader:
+    with AnyReader([case_dir / "run_bag"]) as reader:
         for conn, t_ns, raw in reader.messages():
             got.setdefault(conn.topic, []).append((t_ns, reader.deserialize(raw, conn.msgtype)))
     run = "bag"

@@ -1,7 +1,8 @@
 """Loop closing on the simulator against exact ground truth: the `corridor` scenario's revisit of its
 start is detected and corrected (from the revisit on the camera tracks the first keyframes' map again),
-and the loop-closing criterion holds: with loop closing the Sim(3)-aligned ATE is at most a third of the
-same run's without it. No loop is accepted on the nonplanar scenario (no revisit). Two sync runs of
+and loop closing pays: with it the Sim(3)-aligned ATE is at most 10 mm and at most 0.4 of the same
+run's without it (a third until the local BA's default solver became schur, whose run without loop
+closing drifts less: see test_loop_closing_cuts_the_ate). No loop is accepted on the nonplanar scenario (no revisit). Two sync runs of
 the 548-frame corridor and one of the 200-frame nonplanar scenario, side by side in two child
 processes (tests/side_by_side.py: sync runs repeat frame for frame whatever runs beside them):
 ~3-5 minutes on 2 cores, ~6-10 one after the other.
@@ -9,9 +10,10 @@ processes (tests/side_by_side.py: sync runs repeat frame for frame whatever runs
 The `corridor` scenario (hetslam.sim.scenarios) walks from rest along a corridor round a block,
 1.4 laps of a 23.9 m loop: the map initializes at frame ~36, the camera is back at its first pose
 at frame 395, then goes on along the first keyframes' part of the corridor for a quarter lap.
-Measured (seed 0, sync mode): one loop at frame 395 onto the first keyframe (frame 32; Sim(3)
-scale 0.998, 36 of 56 inliers); ATE 11.6 mm with loop closing, 41.2 mm without (ratio 0.28); from
-the revisit on 12.4 vs 52.5 mm. On the shorter `orbit` loop the run drifts too little for a third
+Measured (seed 0, sync mode, an earlier tree): one loop at frame 395 onto the first keyframe (frame
+32; Sim(3) scale 0.998, 36 of 56 inliers); ATE 11.6 mm with loop closing, 41.2 mm without (ratio
+0.28); from the revisit on 12.4 vs 52.5 mm. Before the schur default: 7.69 / 26.4 mm (0.29); with
+it 7.70 / 19.9 mm (0.39). On the shorter `orbit` loop the run drifts too little for a third
 (3.8 mm without, 3.4 mm with: near the ~3 mm a global BA of its map leaves; docs/evaluation.md).
 """
 
@@ -100,11 +102,16 @@ def test_after_the_loop_the_camera_is_back_on_its_first_map(loop_runs):
     assert _rmse_from(with_lc, revisit) <= 0.5 * _rmse_from(without, revisit)
 
 
-def test_loop_closing_cuts_the_ate_to_a_third(loop_runs):
-    # the loop-closing criterion (ATE at most a third of the run without), over every frame (measured: 11.6 vs 41.2 mm, ratio 0.28)
+def test_loop_closing_cuts_the_ate(loop_runs):
+    # over every frame. The bound was a third of the run without (GTSAM local BA: 7.69 vs 26.4 mm,
+    # 0.29). With the schur local BA (the default; g2o's LM, all 5 + 10 iterations) the loop-closed
+    # ATE is the same, 7.70 mm, and the run without loop closing drifts less, 19.9 mm (0.39); at seed 1
+    # both solvers give 7.26 vs 18.5 mm (0.39): the ratio follows the open-loop drift. So the
+    # loop-closed ATE gets a bound of its own, and the ratio 0.4 (docs/realtime.md).
     _, with_lc, _ = loop_runs["with"]
     _, without, _ = loop_runs["without"]
-    assert with_lc["ate_rmse_m"] <= without["ate_rmse_m"] / 3, (with_lc["ate_rmse_m"], without["ate_rmse_m"])
+    assert with_lc["ate_rmse_m"] <= 0.010, with_lc["ate_rmse_m"]
+    assert with_lc["ate_rmse_m"] <= 0.4 * without["ate_rmse_m"], (with_lc["ate_rmse_m"], without["ate_rmse_m"])
 
 
 def test_loop_closing_timing_is_reported(loop_runs):

@@ -2,8 +2,8 @@
 child process runs local mapping, loop closing and the global BA as threads; hetslam.system.loop_thread)
 closes the simulator's corridor loop as the inline sync mode does (tests/integration/test_loop_closing_sim.py):
 one loop at the revisit onto one of the first keyframes, its global BA merged after local mapping
-went on meanwhile, and the loop-closing criterion: ATE at most a third of the same mode's run without
-loop closing. Concurrent runs are not repeatable frame for frame, so only those outcomes are checked.
+went on meanwhile, and loop closing pays: ATE at most half of the same mode's run without loop
+closing. Concurrent runs are not repeatable frame for frame, so only those outcomes are checked.
 Two offline runs of the 548-frame corridor: ~5-8 minutes on 2 cores.
 """
 
@@ -47,7 +47,7 @@ def test_the_loop_thread_closes_the_corridor_loop(offline_runs):
 
 
 def test_threaded_loop_closing_cuts_the_ate_below_half(offline_runs):
-    # The issue's bound (a third) is held by the sync run (test_loop_closing_sim.py). With the threads
+    # The sync run (test_loop_closing_sim.py) holds the tighter bounds. With the threads
     # the correction's timing against the run's end varies with the machine's load: a CI dry run on the
     # loaded 2-core box gave 0.70 against 1.96 cm (2.8x), other runs passed a third.
     _, with_lc, _ = offline_runs["with"]

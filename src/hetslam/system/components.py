@@ -23,7 +23,7 @@ class SlamOptions:
     relocalization: bool = True  # a LOST tracker relocalizes on its map (needs the vocabulary)
     loop_closing: bool = True  # the mapper detects and closes loops after each keyframe (needs the vocabulary)
     local_ba: bool = True  # local bundle adjustment after each keyframe
-    ba_solver: str = "gtsam"  # the local BA's LM: gtsam | schur (g2o's LM as array code); = optimize.bundle.LOCAL_BA_SOLVER
+    ba_solver: str = "schur"  # the local BA's LM: gtsam | schur (g2o's LM as array code); = optimize.bundle.LOCAL_BA_SOLVER
     accel: str = "auto"  # where ORB extraction runs (tracking/extraction.py): auto | numpy | opencl | cuda
     localize_only: bool = False  # track against a loaded map, no new keyframes or points
     vocabulary: str | None = None  # ORB vocabulary file (.hsv); None: the shipped one, loaded when needed

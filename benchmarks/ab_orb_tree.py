@@ -30,6 +30,9 @@ from hetslam.accel.opencl_orb import OrbPipeline
 from hetslam.accel.opencl_runtime import cl, has_fp64
 from hetslam.bench.accel import CV2_ORB, orb_bench_image
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_orb_extract import one_thread  # noqa: E402  cv2 at one thread, as the tracker runs it
+
 ROOT = Path(__file__).resolve().parents[1]
 FIELDS = ("uv", "octave", "angle", "response", "size", "desc")
 
@@ -54,15 +57,6 @@ for line in sys.stdin:
 def cpu_model() -> str:
     out = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
     return next((l.split(":", 1)[1].strip() for l in out.splitlines() if l.startswith("Model name")), "?")
-
-
-def one_thread(fn):
-    n = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    try:
-        return fn()
-    finally:
-        cv2.setNumThreads(n)
 
 
 def main() -> int:

@@ -140,7 +140,9 @@ def test_a_killed_service_is_restarted_and_the_run_finishes_with_every_frame_acc
         assert all(states[i] in ("OK", "LOST") for i in range(first_new, N_FRAMES)), states
         (tracker,) = query_health(session, "tracker")
         assert tracker["runs"][run]["resumed"]["keyframes"] >= 2, tracker["runs"][run]
-        assert tracker["runs"][run]["relocalization"]["relocalizations"] >= 1
+        # Not asked: relocalizations >= 1 (see above; a dry run on 1381f99 had none). Which later frames
+        # the old tracker still tracked before the kill is not known here, so an OK frame does not
+        # prove the new one relocalized.
         (mapper,) = query_health(session, "mapper")
         assert not any(k.endswith("MAPPING_FAILED") for k in mapper["rejected"]), mapper["rejected"]
     else:

@@ -25,13 +25,23 @@ _PREPARE = "prepare"  # (_PREPARE, "module:function"): apply it to every map upd
 _PREPARED = "prepared"  # (_PREPARED, update, what the function made of it)
 
 
-def _import_function(path: str):
+def _emit_prepared(outbox, path: str):
+    """The mapper's emit with an observer's preparer ("module:function") applied to each update. An
+    observer's helper never stops mapping: if it cannot be imported or fails, the update goes alone."""
     module, _, name = path.partition(":")
-    return getattr(importlib.import_module(module), name)
+    try:
+        prepare = getattr(importlib.import_module(module), name)
+    except Exception:  # (ImportError, AttributeError, or the module's own error)
+        return outbox.put
 
+    def emit(update) -> None:
+        try:
+            prepared = prepare(update)
+        except Exception:
+            prepared = None
+        outbox.put((_PREPARED, update, prepared))
 
-def _emit_prepared(outbox, prepare):
-    return lambda update: outbox.put((_PREPARED, update, prepare(update)))
+    return emit
 
 
 def _serve(mapper, inbox, outbox, processed, abort_ba) -> None:
@@ -58,7 +68,7 @@ def _serve(mapper, inbox, outbox, processed, abort_ba) -> None:
                 if msg == _FINISH:
                     finishing = True
                 elif isinstance(msg, tuple) and msg and msg[0] == _PREPARE:
-                    mapper.emit = _emit_prepared(outbox, _import_function(msg[1]))
+                    mapper.emit = _emit_prepared(outbox, msg[1])
                 else:
                     if isinstance(msg, ResetMap):  # queued keyframes are dropped: count them as done
                         with processed.get_lock():
@@ -152,9 +162,6 @@ class MapperProcess:
         if self.error is None and self.result is None and not self._proc.is_alive():
             self.error = f"the mapper process exited (code {self._proc.exitcode}) without a result"
         return n
-
-    def drain(self) -> list:
-        return [msg for msg, _ in self.drain_prepared()]
 
     def drain_prepared(self) -> list[tuple[object, object]]:
         """What the child sent since the last drain: (message, what the preparer made of it, or None)."""

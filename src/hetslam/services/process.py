@@ -7,24 +7,41 @@ import argparse
 import signal
 import sys
 import threading
+import time
 from typing import Callable
 
 
 class StopSignal:
-    """Install handlers for SIGTERM and SIGINT that set an event; the main thread waits on it."""
+    """Install handlers for SIGTERM and SIGINT; the main thread waits (wait()) until one came or
+    another thread called set().
+
+    The handler only sets a plain attribute. It must not call Event.set(): a handler runs in the main
+    thread between bytecodes, and when the main thread is inside Event.wait() it may hold the Event's
+    (non-reentrant) lock just then, so set() would wait on that lock forever. That deadlock was seen:
+    `hetslam up` stayed up after SIGTERM (and after a second one) in a CI dry run."""
+
+    POLL_S = 0.1  # how soon wait() sees a signal
 
     def __init__(self, signals=(signal.SIGTERM, signal.SIGINT)):
-        self.event = threading.Event()
-        self.received: str | None = None
+        self.event = threading.Event()  # set() by other threads
+        self.received: str | None = None  # the signal's name, set by the handler
         for sig in signals:
             signal.signal(sig, self._handler)
 
     def _handler(self, signum, _frame) -> None:
         self.received = signal.Signals(signum).name
-        self.event.set()
+
+    def is_set(self) -> bool:
+        return self.received is not None or self.event.is_set()
 
     def wait(self, timeout: float | None = None) -> bool:
-        return self.event.wait(timeout)
+        end = None if timeout is None else time.monotonic() + timeout
+        while not self.is_set():
+            step = self.POLL_S if end is None else min(self.POLL_S, end - time.monotonic())
+            if step <= 0:
+                return False
+            self.event.wait(step)
+        return True
 
     def set(self) -> None:
         self.event.set()

@@ -70,3 +70,18 @@ def kitti07_cli_run(kitti07, tmp_path_factory):
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1500)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return out, proc.stdout
+
+
+@pytest.fixture(scope="session")
+def kitti07_map40(kitti07, tmp_path_factory):
+    """The first 40 KITTI 07 frames mapped in sync (no loop closing), saved once per session:
+    -> (the .hsmap file, the run's Settings). Each reader loads its own copy (load_map), so none sees
+    another's changes."""
+    from hetslam.io import load_settings, open_dataset
+    from hetslam.system.run import resolve_settings, run_dataset
+
+    root = tmp_path_factory.mktemp("kitti07-map40")
+    run_dataset(kitti07, root / "run", settings="KITTI04-12", mode="sync", progress=False, max_frames=40,
+                loop_closing=False, save_map=root / "map.hsmap")
+    cfg = load_settings(resolve_settings(kitti07, "KITTI04-12")).with_image_size(*open_dataset(kitti07).image_size)
+    return root / "map.hsmap", cfg

@@ -8,22 +8,17 @@ import numpy as np
 import pytest
 
 from hetslam.geometry import invert_pose, make_pose, rotation_angle_deg, so3_exp
-from hetslam.io import load_settings, open_dataset
 from hetslam.map.bundle import _gather_observations
 from hetslam.map.persistence import load_map
 from hetslam.optimize import bundle_adjust
-from hetslam.system.run import resolve_settings, run_dataset
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def local_ba_problem(kitti07, tmp_path_factory):
-    root = tmp_path_factory.mktemp("local-ba")
-    run_dataset(kitti07, root / "run", settings="KITTI04-12", mode="sync", progress=False, max_frames=40,
-                loop_closing=False, save_map=root / "map.hsmap")
-    cfg = load_settings(resolve_settings(kitti07, "KITTI04-12")).with_image_size(*open_dataset(kitti07).image_size)
-    m = load_map(root / "map.hsmap").map
+def local_ba_problem(kitti07_map40):
+    path, cfg = kitti07_map40
+    m = load_map(path).map
     newest = max(m.keyframes)
     local = [newest] + m.best_covisibles(newest, 14)  # as LocalMapper: 15 keyframes at most
     pids = np.unique(np.concatenate([m.keyframes[k].tracked_points() for k in local])).tolist()

@@ -9,22 +9,17 @@ import copy
 import numpy as np
 import pytest
 
-from hetslam.io import load_settings, open_dataset
 from hetslam.map import MapPoint
 from hetslam.map.persistence import load_map
 from hetslam.mapping.fusion import fuse_into
-from hetslam.system.run import resolve_settings, run_dataset
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def real_map(kitti07, tmp_path_factory):
-    root = tmp_path_factory.mktemp("batched")
-    run_dataset(kitti07, root / "run", settings="KITTI04-12", mode="sync", progress=False, max_frames=40,
-                loop_closing=False, save_map=root / "map.hsmap")
-    cfg = load_settings(resolve_settings(kitti07, "KITTI04-12")).with_image_size(*open_dataset(kitti07).image_size)
-    return load_map(root / "map.hsmap").map, cfg.camera
+def real_map(kitti07_map40):
+    path, cfg = kitti07_map40
+    return load_map(path).map, cfg.camera
 
 
 def _assert_points_equal(a, b, ids):

@@ -45,6 +45,14 @@ def pipeline_at(rev: str):
     return mod.OrbPipeline, texts
 
 
+def print_ratio_table(t: dict, c: float, c1: float) -> None:
+    """Each target's median and min ms, and its median over cv2's (c) and cv2 at one thread's (c1)."""
+    print(f"{'target':50s} {'median ms':>10s} {'min ms':>8s} {'/ cv2':>7s} {'/ cv2 1 thread':>15s}")
+    for name, ts in t.items():
+        m = float(np.median(ts))
+        print(f"{name:50s} {m:10.3f} {np.min(ts):8.3f} {m / c:7.2f} {m / c1:15.2f}")
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("rev")
@@ -97,10 +105,7 @@ def main() -> int:
     c, c1 = float(np.median(t[CV2_ORB])), float(np.median(t[cv2_1t]))
     print(f"load average {load_before:.1f} before, {load_after:.1f} after; {what}, {img.shape[1]}x{img.shape[0]}; "
           f"{args.rounds} rounds, random order; opencl device {r.caps.name}")  # fmt: skip
-    print(f"{'target':50s} {'median ms':>10s} {'min ms':>8s} {'/ cv2':>7s} {'/ cv2 1 thread':>15s}")
-    for name, ts in t.items():
-        m = float(np.median(ts))
-        print(f"{name:50s} {m:10.3f} {np.min(ts):8.3f} {m / c:7.2f} {m / c1:15.2f}")
+    print_ratio_table(t, c, c1)
     return 0
 
 

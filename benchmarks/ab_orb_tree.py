@@ -31,6 +31,7 @@ from hetslam.accel.opencl_runtime import cl, has_fp64
 from hetslam.bench.accel import CV2_ORB, orb_bench_image
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from ab_orb_extract_rev import print_ratio_table  # noqa: E402
 from bench_orb_extract import one_thread  # noqa: E402  cv2 at one thread, as the tracker runs it
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -133,10 +134,7 @@ def main() -> int:
     c, c1 = float(np.median(t[CV2_ORB])), float(np.median(t[cv2_1t]))
     print(f"load average {load_before:.1f} before, {load_after:.1f} after; cpu: {cpu_model()}; opencl device {r.caps.name}")
     print(f"{what}, {img.shape[1]}x{img.shape[0]}; {args.rounds} rounds, random order; results identical to the reference")
-    print(f"{'target':50s} {'median ms':>10s} {'min ms':>8s} {'/ cv2':>7s} {'/ cv2 1 thread':>15s}")
-    for name, ts in t.items():
-        m = float(np.median(ts))
-        print(f"{name:50s} {m:10.3f} {np.min(ts):8.3f} {m / c:7.2f} {m / c1:15.2f}")
+    print_ratio_table(t, c, c1)
     return 0
 
 

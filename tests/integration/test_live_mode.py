@@ -77,3 +77,34 @@ def test_speed_needs_live_mode(kitti07, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "hetslam.cli", "run", str(kitti07), "--settings", "KITTI04-12",
                            "--out", str(tmp_path), "--speed", "2"], capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0 and "--speed 2 paces live input: it needs --mode live" in proc.stderr
+
+
+def test_a_dropped_frame_does_not_lose_the_track(kitti07):
+    """Live input drops a frame when the tracker is late; the next frame is then two frame intervals
+    on, and the motion model must predict over both (Tracker._track_motion_model). Frame 32 of the
+    KITTI subset comes where the map holds few points (about 100 tracked): predicting one interval
+    there lost the track for good at frame 33 (27 frames OK, in a live benchmark run and here in
+    sync mode, which repeats it frame for frame); over the gap, every later frame tracks."""
+    from hetslam.io import load_settings, open_dataset
+    from hetslam.system.run import resolve_settings
+    from hetslam.system.slam import SlamSystem
+
+    ds = open_dataset(kitti07)
+    cfg = load_settings(resolve_settings(kitti07, "KITTI04-12")).with_image_size(*ds.image_size)
+    system = SlamSystem(cfg, run="drop", mode="sync")
+    states = {}
+    try:
+        for frame in ds:
+            if frame.index >= 60:
+                break
+            if frame.index == 32:
+                system.record_dropped(frame.index, frame.timestamp, "dropped by the test")
+                continue
+            states[frame.index] = system.process(frame.index, frame.timestamp, frame.image).state.value
+        system.finish()
+    finally:
+        system.close()
+    first_ok = min(i for i, s in states.items() if s == "OK" and i > 0)
+    assert first_ok <= 20, states
+    after = {i: s for i, s in states.items() if i > first_ok}
+    assert all(s == "OK" for s in after.values()), {i: s for i, s in after.items() if s != "OK"}

@@ -9,6 +9,7 @@ from hetslam.geometry import (
     fundamental_from_poses,
     invert_pose,
     make_pose,
+    scale_motion,
     se3_exp,
     se3_log,
     skew,
@@ -38,6 +39,18 @@ def test_so3_and_se3_round_trip(angle):
     np.testing.assert_allclose(so3_exp(so3_log(R)), R, atol=1e-9)
     xi = np.concatenate([[0.1, -2.0, 0.5], w])
     np.testing.assert_allclose(se3_exp(se3_log(se3_exp(xi))), se3_exp(xi), atol=1e-9)
+
+
+def test_scale_motion_repeats_and_divides_a_motion():
+    rng = np.random.default_rng(3)
+    T = random_pose(rng, angle=0.2, trans=1.0)
+    assert scale_motion(T, 1) is not None and np.array_equal(scale_motion(T, 1), T)  # bit for bit
+    np.testing.assert_allclose(scale_motion(T, 2), T @ T, atol=1e-12)
+    np.testing.assert_allclose(scale_motion(T, 3), T @ T @ T, atol=1e-12)
+    half = scale_motion(T, 0.5)
+    np.testing.assert_allclose(half @ half, T, atol=1e-12)
+    np.testing.assert_allclose(scale_motion(scale_motion(T, 1 / 3), 3), T, atol=1e-12)
+    np.testing.assert_allclose(scale_motion(np.eye(4), 5), np.eye(4), atol=1e-15)
 
 
 def test_skew_is_cross_product():

@@ -11,6 +11,7 @@ from hetslam.geometry.poses import (
     invert_pose,
     make_pose,
     rotation_angle_deg,
+    scale_motion,
     se3_exp,
     se3_log,
     skew,
@@ -33,7 +34,8 @@ from hetslam.geometry.triangulation import triangulate, triangulate_many
 __all__ = [
     "MotionScores", "Reconstruction", "Sim3Ransac", "check_motions", "check_rt", "decompose_essential",
     "epipolar_line_distance_sq", "essential_from_fundamental", "fundamental_from_poses", "homography_motions",
-    "invert_pose", "make_pose", "reconstruct_f", "reconstruct_h", "rotation_angle_deg", "se3_exp", "se3_log",
+    "invert_pose", "make_pose", "reconstruct_f", "reconstruct_h", "rotation_angle_deg", "scale_motion",
+    "se3_exp", "se3_log",
     "skew", "so3_exp", "so3_log", "sim3_horn", "sim3_ransac", "smallest_right_singular_vectors",
     "solve_pnp_ransac", "triangulate", "triangulate_many",
 ]

@@ -98,6 +98,14 @@ def se3_log(T: np.ndarray) -> np.ndarray:
     return np.concatenate([rho, phi])
 
 
+def scale_motion(T: np.ndarray, k: float) -> np.ndarray:
+    """The rigid motion T applied k times, k real (exp(k log T)): a constant-velocity step over k
+    frame intervals; k = 1 returns T itself, unchanged to the bit."""
+    if k == 1:
+        return _as_pose(T)
+    return se3_exp(k * se3_log(T))
+
+
 def rotation_angle_deg(R: np.ndarray) -> float:
     """Angle of a rotation in degrees (geodesic distance to the identity)."""
     return float(np.degrees(np.linalg.norm(so3_log(R))))

@@ -19,6 +19,7 @@ import numpy as np
 from hetslam.camera import PinholeCamera
 from hetslam.errors import HetslamError
 from hetslam.features import match_by_descriptors, search_by_projection, search_for_initialization
+from hetslam.geometry.poses import scale_motion
 from hetslam.initializer import initialize
 from hetslam.map import TRACKER, IdAllocator, InitialMap, Map, MapUpdate, NewKeyFrame, ResetMap, ScalePyramid
 from hetslam.map.entities import KeypointsView, grid_of
@@ -296,7 +297,9 @@ class Tracker:
 
     def _track_motion_model(self, frame: Frame) -> tuple[bool, str]:
         last = self.last
-        frame.T_cw = self.velocity @ last.T_cw
+        # the velocity is per frame interval; live input drops frames (a gap in the indices), and the
+        # camera moved on meanwhile: predict over the whole gap, not one interval
+        frame.T_cw = scale_motion(self.velocity, max(frame.index - last.index, 1)) @ last.T_cw
         idx = last.matched()
         if len(idx) == 0:
             return False, "no points in the last frame"
@@ -419,7 +422,9 @@ class Tracker:
     # ---- after a tracked frame ---------------------------------------------------------------
     def _update_motion(self, frame: Frame) -> None:
         if self.last is not None and self.last.T_cw is not None and self.state == TrackingState.OK:
-            self.velocity = frame.T_cw @ np.linalg.inv(self.last.T_cw)
+            # per frame interval, also after a gap of dropped frames
+            step = frame.T_cw @ np.linalg.inv(self.last.T_cw)
+            self.velocity = scale_motion(step, 1.0 / max(frame.index - self.last.index, 1))
         else:
             self.velocity = None
         ref = self.map.keyframes.get(frame.ref_kf)

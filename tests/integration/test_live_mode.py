@@ -79,12 +79,9 @@ def test_speed_needs_live_mode(kitti07, tmp_path):
     assert proc.returncode != 0 and "--speed 2 paces live input: it needs --mode live" in proc.stderr
 
 
-def test_a_dropped_frame_does_not_lose_the_track(kitti07):
-    """Live input drops a frame when the tracker is late; the next frame is then two frame intervals
-    on, and the motion model must predict over both (Tracker._track_motion_model). Frame 32 of the
-    KITTI subset comes where the map holds few points (about 100 tracked): predicting one interval
-    there lost the track for good at frame 33 (27 frames OK, in a live benchmark run and here in
-    sync mode, which repeats it frame for frame); over the gap, every later frame tracks."""
+def _sync_states(kitti07, frames) -> dict[int, str]:
+    """States of a sync run (repeatable frame for frame) fed only `frames`; the others are DROPPED as
+    live input drops them."""
     from hetslam.io import load_settings, open_dataset
     from hetslam.system.run import resolve_settings
     from hetslam.system.slam import SlamSystem
@@ -95,16 +92,40 @@ def test_a_dropped_frame_does_not_lose_the_track(kitti07):
     states = {}
     try:
         for frame in ds:
-            if frame.index >= 60:
+            if frame.index > max(frames):
                 break
-            if frame.index == 32:
+            if frame.index not in frames:
                 system.record_dropped(frame.index, frame.timestamp, "dropped by the test")
                 continue
             states[frame.index] = system.process(frame.index, frame.timestamp, frame.image).state.value
         system.finish()
     finally:
         system.close()
-    first_ok = min(i for i, s in states.items() if s == "OK" and i > 0)
-    assert first_ok <= 20, states
-    after = {i: s for i, s in states.items() if i > first_ok}
-    assert all(s == "OK" for s in after.values()), {i: s for i, s in after.items() if s != "OK"}
+    return states
+
+
+def _tracked_after_initialization(states: dict[int, str], first: int) -> dict[int, str]:
+    """The states after the initializing frame (the first OK after the run's first frame), which
+    must come within 20 frames; returns those that are not OK."""
+    first_ok = min(i for i, s in states.items() if s == "OK" and i > first)
+    assert first_ok <= first + 20, states
+    return {i: s for i, s in states.items() if i > first_ok and s != "OK"}
+
+
+def test_a_dropped_frame_does_not_lose_the_track(kitti07):
+    """Live input drops a frame when the tracker is late; the next frame is then two frame intervals
+    on, and the motion model must predict over both (Tracker._track_motion_model). Frame 32 of the
+    KITTI subset comes where the map holds few points (about 100 tracked): predicting one interval
+    there lost the track for good at frame 33 (27 frames OK, in a live benchmark run and here in
+    sync mode, which repeats it frame for frame); over the gap, every later frame tracks."""
+    states = _sync_states(kitti07, set(range(60)) - {32})
+    assert not _tracked_after_initialization(states, 0)
+
+
+def test_a_run_that_starts_mid_sequence_tracks(kitti07):
+    """A live run whose first frames were dropped (the services' tracker busy with its first frame)
+    initialized at frame 26 from 24, small-baseline and turning, and the next frame's pose
+    optimization, from 50 px off, came back unmoved with no inlier: map reset, again and again (80 of
+    136 frames OK). The pose optimization now damps as g2o does (optimize/pose.py)."""
+    states = _sync_states(kitti07, set(range(24, 60)))
+    assert not _tracked_after_initialization(states, 24)

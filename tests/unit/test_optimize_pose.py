@@ -107,3 +107,33 @@ def test_bad_input_is_named():
         optimize_pose(T_cw, Xw, uv, w, K_TUM1, outlier=np.zeros(3, bool))
     with pytest.raises(OptimizationError, match="inv_sigma2 positive"):
         optimize_pose(T_cw, Xw, uv, -w, K_TUM1)
+
+
+K_KITTI = np.array([[707.1, 0.0, 601.9], [0.0, 707.1, 183.1], [0.0, 0.0, 1.0]])
+
+
+def initial_map_scene(m, seed):
+    """Points as a fresh monocular map holds them (median depth ~1, ORB-SLAM2's initial scale) seen
+    by a 1226x370 camera at the identity pose, pixels with the noise of their pyramid level."""
+    rng = np.random.default_rng(seed)
+    uv0 = rng.uniform([0, 0], [1226, 370], size=(m, 2))
+    rays = np.column_stack([(uv0 - K_KITTI[:2, 2]) / np.diag(K_KITTI)[:2], np.ones(m)])
+    Xw = rays * rng.uniform(0.5, 3.0, size=(m, 1))
+    sigma = 1.2 ** rng.integers(0, 4, size=m)
+    uv = uv0 + rng.normal(0, 1, size=(m, 2)) * sigma[:, None]
+    return np.eye(4), Xw, uv, 1.0 / sigma**2
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_start_far_off_on_a_fresh_map_converges(seed):
+    """The frame after a small-baseline initialization while the car turns starts ~3 degrees and 6 %
+    of the map's depth off (KITTI 07 started at frame 24: 52 px median). GTSAM's LM, whose damping
+    starts at 1e-5 and gives up at 1e5, below this Hessian's ~1e7 diagonal, returned that start
+    unmoved with every point an outlier (here too: 3.0 deg, 0 inliers); g2o's schedule (ORB-SLAM2's,
+    now used) raises the damping until a step lowers the cost."""
+    T_cw, Xw, uv, w = initial_map_scene(90, seed)
+    T0 = make_pose(so3_exp([0.0, np.radians(3.0), 0.0]), [0.0, 0.0, 0.06]) @ T_cw
+    T, outlier, n_in = optimize_pose(T0, Xw, uv, w, K_KITTI)
+    rot, trans = pose_error(T, T_cw)
+    assert rot < 0.1 and trans < 0.005, (rot, trans)
+    assert n_in >= 0.9 * len(Xw)

@@ -1,30 +1,35 @@
-"""Motion-only bundle adjustment of one frame, as ORB-SLAM2 Optimizer::PoseOptimization, on GTSAM.
+"""Motion-only bundle adjustment of one frame, as ORB-SLAM2 Optimizer::PoseOptimization.
 
-The tracker calls this twice per frame with 300-1500 points, so instead of one GTSAM factor per point
-(whose Python construction would dominate) all projections of one round live in a single vectorized
-gtsam.CustomFactor on the pose: numpy computes the (2M,) residual and (2M,6) Jacobian, GTSAM's
-Levenberg-Marquardt does the rest. A round whose inliers and kernel equal the previous round's is not
-solved again (same start pose, deterministic solver: it would return the same pose).
+The tracker calls this twice per frame with 300-1500 points. All projections of one round are one
+vectorized residual: numpy computes the (2M,) residual and (2M,6) Jacobian, and a 6x6
+Levenberg-Marquardt with g2o's damping schedule (OptimizationAlgorithmLevenberg, as in
+optimize/schur_lm.py: lambda from tau times the Hessian's largest diagonal entry, grown until a step
+lowers the cost) does the rest. GTSAM's LM was used here before; its damping starts at 1e-5 whatever the
+problem's scale and gives up at 1e5, below this Hessian's diagonal (~1e6-1e8 in whitened pixels), so
+from a start tens of pixels off (the frame after a small-baseline initialization, while the car turns)
+it returned the start pose unmoved with every point an outlier, where g2o converges in a few
+iterations. A round whose inliers and kernel equal the previous round's is not solved again (same
+start pose, deterministic solver: it would return the same pose).
 
-GTSAM convention: the variable is the camera pose in the world, T_wc (gtsam.Pose3, as PinholeCamera
-uses it), with GTSAM's right perturbation T_wc Exp(xi), xi = (omega, v). The core's T_cw is converted
-in and out here.
+The variable is the camera pose in the world, T_wc, with the right perturbation T_wc Exp(xi),
+xi = (omega, v) (GTSAM's convention, kept for the Jacobian's layout; g2o perturbs T_cw on the left,
+the same step up to its sign). The core's T_cw is converted in and out here.
 """
 
 from __future__ import annotations
 
-import gtsam
 import numpy as np
 
 from hetslam.errors import OptimizationError
-from hetslam.geometry.poses import invert_pose
+from hetslam.geometry.poses import invert_pose, se3_exp
 from hetslam.optimize.robust import CHI2_MONO, HUBER_DELTA, huber_residuals
+from hetslam.optimize.schur_lm import GOOD_STEP_LOWER_SCALE, GOOD_STEP_UPPER_SCALE, MAX_TRIALS_AFTER_FAILURE, TAU
 
-POSE_KEY = gtsam.symbol("x", 0)
 ROUNDS = 4                 # ORB-SLAM2: 4 optimizations ...
 ITERATIONS_PER_ROUND = 10  # ... of 10 iterations each
 ROBUST_ROUNDS = 3          # the Huber kernel is dropped after the third round's classification
 MIN_EDGES_FOR_MORE_ROUNDS = 10
+ERROR_TOL = 1e-5           # relative and absolute (see _converged)
 
 
 def _check(T_cw, points_w, uv, inv_sigma2, K, outlier):
@@ -128,25 +133,56 @@ def projection_residuals(T_wc: np.ndarray, P, uv, sqrt_w, K, robust: bool, want_
     return e, (None if Jt is None else Jt.T)
 
 
-def _vectorized_factor(P, uv, sqrt_w, K, robust):
-    def error(this, values, H):
-        T_wc = values.atPose3(POSE_KEY).matrix()
-        e, J = projection_residuals(T_wc, P, uv, sqrt_w, K, robust, H is not None)
-        if H is not None:
-            H[0] = J
-        return e
+def _lm_g2o(residuals, T_wc: np.ndarray, iterations: int) -> np.ndarray:
+    """`iterations` of g2o's Levenberg-Marquardt on one pose; residuals(T_wc, want_jacobian) ->
+    (e (2M,), J (2M,6) or None), cost e.e (g2o's robust chi2 when e is Huber-transformed)."""
+    lam, ni = 0.0, 2.0
+    eye = np.eye(6)
+    for it in range(iterations):
+        e, J = residuals(T_wc, True)
+        current = float(e @ e)
+        H = J.T @ J
+        b = -(J.T @ e)
+        if it == 0:  # g2o computeLambdaInit
+            if not np.all(np.isfinite(H)):
+                break
+            lam = TAU * float(np.max(np.abs(np.diag(H))))
+        trials, rho, converged = 0, 0.0, False
+        while True:
+            try:
+                dx = np.linalg.solve(H + lam * eye, b)
+            except np.linalg.LinAlgError:
+                dx = None
+            if dx is not None and np.all(np.isfinite(dx)):
+                cand = T_wc @ se3_exp(np.concatenate([dx[3:], dx[:3]]))  # se3_exp takes (v, omega)
+                e_new, _ = residuals(cand, False)
+                new = float(e_new @ e_new)
+                scale = float(dx @ (lam * dx + b)) + 1e-3  # g2o computeScale: the predicted decrease
+            else:
+                cand, new, scale = None, np.inf, 1e-3
+            rho = (current - new) / scale
+            if rho > 0 and np.isfinite(new):  # a good step: lambda shrinks
+                lam *= max(GOOD_STEP_LOWER_SCALE, min(1.0 - (2.0 * rho - 1.0) ** 3, GOOD_STEP_UPPER_SCALE))
+                ni = 2.0
+                T_wc = cand
+                converged = _converged(current, new)
+            else:  # rejected: lambda grows
+                lam *= ni
+                ni *= 2.0
+            trials += 1
+            if not (rho < 0 and trials < MAX_TRIALS_AFTER_FAILURE):
+                break
+        if converged or trials == MAX_TRIALS_AFTER_FAILURE or rho == 0 or not np.isfinite(lam):
+            break  # converged, or g2o returns Terminate
+    return T_wc
 
-    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(2 * len(P)), [POSE_KEY], error)
 
-
-def _lm_gtsam(P, uv, sqrt_w, K, robust, T_wc0, iterations):
-    graph = gtsam.NonlinearFactorGraph()
-    graph.add(_vectorized_factor(P, uv, sqrt_w, K, robust))
-    values = gtsam.Values()
-    values.insert(POSE_KEY, gtsam.Pose3(T_wc0))
-    params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(iterations)
-    return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize().atPose3(POSE_KEY).matrix()
+def _converged(before: float, after: float) -> bool:
+    """GTSAM's stop rule, kept from when this ran on GTSAM (its relative and absolute error tolerances,
+    1e-5, on its error 0.5 e.e): g2o would run all iterations, which moves the pose by ~1e-8 more at
+    3x the time (measured on 148 KITTI calls)."""
+    decrease = 0.5 * (before - after)
+    return decrease <= ERROR_TOL or decrease <= ERROR_TOL * 0.5 * before
 
 
 def optimize_pose(T_cw, points_w, uv, inv_sigma2, K, outlier=None, chi2_threshold: float = CHI2_MONO,
@@ -179,7 +215,8 @@ def optimize_pose(T_cw, points_w, uv, inv_sigma2, K, outlier=None, chi2_threshol
                 # A round whose inliers and kernel equal the last run's would repeat it exactly (same
                 # start pose, deterministic solver): its result is T_wc already. Often true of the third.
                 if last is None or last[1] != robust or not np.array_equal(last[0], keep):
-                    T_wc = _lm_gtsam(P[keep], x[keep], sqrt_w[keep], K, robust, T_wc0, iterations)
+                    Pk, xk, wk, rk = P[keep], x[keep], sqrt_w[keep], robust
+                    T_wc = _lm_g2o(lambda T, jac: projection_residuals(T, Pk, xk, wk, K, rk, jac), T_wc0, iterations)
                     last = (keep, robust)
             chi2, depth = reprojection_chi2(invert_pose(T_wc), P, x, w, K)
             out = (chi2 > chi2_threshold) | (depth <= 0)

@@ -2,10 +2,14 @@
 on loopback (router, one worker, mapper, tracker, REST API; started here, stopped by PID).
 
 The simulator's kidnap scenario (240 frames: a sideways sweep, 1.5 cm per frame, then at frame 144 a
-jump of 1.9 m back to the pose of frame 20), fed as every second frame of the sweep and then the 26
-frames from the jump on, so the module stays near a minute on two cores (a shorter scenario jumps
-less far and the tracker simply tracks through it). Fed at rate max, the tracker must be LOST at
-the jump, relocalize on its replica of the map within 10 frames and never start a new map; the mapper must run loop detection on every keyframe it maps and accept no loop — after
+jump of 1.9 m back to the pose of frame 20), fed as every second frame of the sweep, one black frame
+(the lens covered while the camera is carried off), then the 26 frames from the jump on, so the
+module stays near a minute on two cores. The covered frame makes the jump a kidnap whatever the
+pose optimization can do: without it the tracker, matching the jump frame against its reference
+keyframe, now often tracks through the 1.9 m jump at the right pose (the pose optimization damps as
+g2o does since it converges from far off; before, it came back unmoved and the jump frame was LOST).
+Fed at rate max, the tracker must be LOST at the covered frame, relocalize on its replica of the map
+within 10 frames and never start a new map; the mapper must run loop detection on every keyframe it maps and accept no loop — after
 the jump the camera is relocalized onto the same map, so its new keyframes see the old keyframes'
 points (covisible, never loop candidates): there is no loop to close, and one closed would be false.
 """
@@ -17,6 +21,7 @@ import os
 import shutil
 import time
 
+import numpy as np
 import pytest
 from needs import import_or_skip
 
@@ -34,16 +39,30 @@ from hetslam.services.topology import Topology  # noqa: E402
 pytestmark = pytest.mark.slow
 RUN = "kidnap"
 JUMP, BACK = kidnap_frames(240)  # frames of the rendered scenario
-FED = list(range(0, JUMP, 2)) + list(range(JUMP, JUMP + 26))  # rendered frame of each fed frame
+COVERED = "covered"  # a black frame with the timestamp of the rendered frame before the jump
+FED = list(range(0, JUMP, 2)) + [COVERED] + list(range(JUMP, JUMP + 26))  # rendered frame of each fed frame
 FRAMES = len(FED)
+COVERED_AT = FED.index(COVERED)  # the fed frame of the covered lens, just before the jump
 JUMP_AT = FED.index(JUMP)  # the fed frame of the jump
 
 
 def _subset(seq, out, indices):
-    """A TUM folder of some frames of `seq` (same images, timestamps and ground truth)."""
+    """A TUM folder of some frames of `seq` (same images, timestamps and ground truth); COVERED is a
+    black image with the timestamp of the frame before the next listed one."""
+    import cv2
+
     out.mkdir()
     lines = [ln for ln in (seq / "rgb.txt").read_text().splitlines() if ln and not ln.startswith("#")]
-    (out / "rgb.txt").write_text("# timestamp filename\n" + "\n".join(lines[i] for i in indices) + "\n")
+    rows = []
+    for n, i in enumerate(indices):
+        if i == COVERED:
+            before = lines[indices[n + 1] - 1]
+            shape = cv2.imread(str(seq / before.split()[1]), cv2.IMREAD_UNCHANGED).shape
+            cv2.imwrite(str(out / "covered.png"), np.zeros(shape, np.uint8))
+            rows.append(f"{before.split()[0]} covered.png")
+        else:
+            rows.append(lines[i])
+    (out / "rgb.txt").write_text("# timestamp filename\n" + "\n".join(rows) + "\n")
     os.symlink((seq / "rgb").resolve(), out / "rgb")
     for name in ("groundtruth.txt", "settings.yaml"):
         shutil.copy(seq / name, out / name)
@@ -107,12 +126,12 @@ def test_tracker_service_relocalizes_after_the_jump_on_the_same_map(kidnap):
     frames = kidnap["frames"]
     assert [f["frame_index"] for f in frames] == list(range(FRAMES)) and kidnap["summary"].sent == FRAMES
     state = {f["frame_index"]: f["state"] for f in frames}
-    assert all(state[i] == "OK" for i in range(15, JUMP_AT)), "the sweep before the jump must be tracked"
-    assert state[JUMP_AT] == "LOST"
-    back = next(i for i in range(JUMP_AT, FRAMES) if state[i] == "OK")
+    assert all(state[i] == "OK" for i in range(15, COVERED_AT)), "the sweep before the jump must be tracked"
+    assert state[COVERED_AT] == "LOST"
+    back = next(i for i in range(COVERED_AT, FRAMES) if state[i] == "OK")
     assert back - JUMP_AT <= 10, f"relocalized only at fed frame {back}"
     # no new map: nothing initializes again, nothing was reset, the first keyframes are still there
-    assert not [f for f in frames if f["frame_index"] > JUMP_AT and f["state"] in ("NOT_INITIALIZED", "INITIALIZING")]
+    assert not [f for f in frames if f["frame_index"] > COVERED_AT and f["state"] in ("NOT_INITIALIZED", "INITIALIZING")]
     assert not [f for f in frames if "reset" in f["reason"]]
     assert min(k["timestamp"] for k in kidnap["keyframes"]) < BACK / FPS + 0.5
     logs = kidnap["topo"].logs
@@ -122,7 +141,7 @@ def test_tracker_service_relocalizes_after_the_jump_on_the_same_map(kidnap):
     assert kidnap["health"]["tracker"]["runs"][RUN]["relocalization"] == {"enabled": True, "relocalizations": len(relocs)}
     recall = sum(state[i] == "OK" for i in range(JUMP_AT, FRAMES)) / (FRAMES - JUMP_AT)
     result = evaluate(kidnap["traj"], kidnap["seq"] / "groundtruth.txt")
-    print(f"\nservices kidnap ({FRAMES} fed frames): LOST at rendered frame {JUMP}, relocalized at {FED[back]}, "
+    print(f"\nservices kidnap ({FRAMES} fed frames): LOST at the covered frame, relocalized at rendered frame {FED[back]}, "
           f"recall {recall:.3f}, "
           f"ATE {result['ate_rmse_m']:.4f} m ({result['ate_percent']:.3f} %, {result['matched_poses']} poses)")
     assert recall >= 0.9, recall

@@ -95,9 +95,10 @@ def _homogeneous_t(x: np.ndarray) -> np.ndarray:
     return np.vstack([x.T, np.ones(x.shape[0])])
 
 
-def _transfer_chi2(H: np.ndarray, src: np.ndarray, dst: np.ndarray, inv_sigma2: float) -> np.ndarray:
-    """(C,N) squared distance between dst and H*src, over sigma^2 (NaN/Inf where H sends a point to infinity)."""
-    p = H @ _homogeneous_t(src)  # (C,3,N), one batched BLAS product
+def _transfer_chi2(H: np.ndarray, src: np.ndarray, dst: np.ndarray, inv_sigma2: float, src_h=None) -> np.ndarray:
+    """(C,N) squared distance between dst and H*src, over sigma^2 (NaN/Inf where H sends a point to infinity).
+    src_h: _homogeneous_t(src) when the caller has it already."""
+    p = H @ (_homogeneous_t(src) if src_h is None else src_h)  # (C,3,N), one batched BLAS product
     winv = 1.0 / p[:, 2]
     du = p[:, 0] * winv
     du -= dst[:, 0]
@@ -115,16 +116,18 @@ def _score_side(chi: np.ndarray, th_test: float, th_score: float) -> tuple[np.nd
     return np.where(inside, th_score - chi, 0.0).sum(axis=1), inside
 
 
-def check_homography(H21: np.ndarray, H12: np.ndarray, x1, x2, sigma: float):
+def check_homography(H21: np.ndarray, H12: np.ndarray, x1, x2, sigma: float, homogeneous=None):
     """CheckHomography for a chunk (C,3,3): -> scores (C,), inliers (C,N).
 
     score += th - chi2 for each direction within th; a match is an inlier only if both are.
     A non-finite chi2 (point mapped to infinity) counts as outside, where ORB-SLAM2 would add NaN.
+    homogeneous: (_homogeneous_t(x1), _homogeneous_t(x2)) when the caller scores several chunks.
     """
     inv_s2 = 1.0 / (sigma * sigma)
+    h1, h2 = homogeneous or (None, None)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        s1, in1 = _score_side(_transfer_chi2(H12, x2, x1, inv_s2), TH_H, TH_H)  # x2 into image 1
-        s2, in2 = _score_side(_transfer_chi2(H21, x1, x2, inv_s2), TH_H, TH_H)  # x1 into image 2
+        s1, in1 = _score_side(_transfer_chi2(H12, x2, x1, inv_s2, h2), TH_H, TH_H)  # x2 into image 1
+        s2, in2 = _score_side(_transfer_chi2(H21, x1, x2, inv_s2, h1), TH_H, TH_H)  # x1 into image 2
     return s1 + s2, in1 & in2
 
 
@@ -141,14 +144,15 @@ def _line_chi2(lines: np.ndarray, pts: np.ndarray, inv_sigma2: float) -> np.ndar
     return num
 
 
-def check_fundamental(F21: np.ndarray, x1, x2, sigma: float):
+def check_fundamental(F21: np.ndarray, x1, x2, sigma: float, homogeneous=None):
     """CheckFundamental for a chunk (C,3,3): point-to-epipolar-line distance^2 / sigma^2 in both images,
-    inlier test at 3.841, score += 5.991 - chi2."""
+    inlier test at 3.841, score += 5.991 - chi2. homogeneous: as for check_homography."""
     inv_s2 = 1.0 / (sigma * sigma)
+    h1, h2 = homogeneous or (_homogeneous_t(x1), _homogeneous_t(x2))
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        l2 = F21 @ _homogeneous_t(x1)  # l2 = F21 x1, lines in image 2
+        l2 = F21 @ h1  # l2 = F21 x1, lines in image 2
         s1, in1 = _score_side(_line_chi2(l2, x2, inv_s2), TH_F, TH_F_SCORE)
-        l1 = np.swapaxes(F21, 1, 2) @ _homogeneous_t(x2)  # l1 = x2' F21, lines in image 1
+        l1 = np.swapaxes(F21, 1, 2) @ h2  # l1 = x2' F21, lines in image 1
         s2, in2 = _score_side(_line_chi2(l1, x1, inv_s2), TH_F, TH_F_SCORE)
     return s1 + s2, in1 & in2
 

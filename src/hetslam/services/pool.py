@@ -15,7 +15,8 @@ max_attempts; with no worker left the job runs in-process (numpy) unless fallbac
 A BAD_JOB reply raises AccelJobError at once: every worker validates the same way.
 Checks (docs/protocol.md, "Checked workers"): every result is checked against its job on this host
 before it is used (accel/result_checks.py: the best models re-scored, a few iterations re-fitted,
-ORB keypoints' counts and bounds); a wrong answer, a timeout, a lost job or an undecodable reply
+ORB keypoints' counts and bounds; what needs no result, the job's validation and the iterations
+drawn for re-fitting, is done once per job while the first worker computes); a wrong answer, a timeout, a lost job or an undecodable reply
 opens the worker's circuit breaker (services/breaker.py): it gets no job until its backoff has
 passed, then one probe; its job goes to the next worker or to the local fallback.
 
@@ -36,7 +37,7 @@ from dataclasses import asdict, dataclass, field
 
 from hetslam.accel import AccelJobError
 from hetslam.accel.errors import AccelResultError
-from hetslam.accel.result_checks import check_result
+from hetslam.accel.result_checks import prepare_check
 from hetslam.transport import accel_messages as am
 from hetslam.transport import codec, keys
 from hetslam.transport.errors import BadKeyError, WireError, WorkerPoolError
@@ -86,6 +87,31 @@ class _Worker:
 
     def backends(self) -> set[str]:
         return set(self.devices.values())
+
+
+class _LazyCheck:
+    """A job's result check (accel/result_checks.py), prepared at most once per job: the part that
+    needs no result runs in prepare(), which the pool calls once its query is out, so that it
+    overlaps the worker's work; check() finishes on a result. A job the check's validation refuses
+    (an AccelJobError) has that error kept and raised by check(), as a one-part check raised it."""
+
+    __slots__ = ("_job", "_prepared", "_error")
+
+    def __init__(self, job):
+        self._job, self._prepared, self._error = job, None, None
+
+    def prepare(self) -> None:
+        if self._prepared is None and self._error is None:
+            try:
+                self._prepared = prepare_check(self._job)
+            except (AccelResultError, AccelJobError) as exc:
+                self._error = exc
+
+    def check(self, result) -> None:
+        self.prepare()
+        if self._error is not None:
+            raise self._error
+        self._prepared.check(result)
 
 
 class WorkerPool:
@@ -200,6 +226,7 @@ class WorkerPool:
         want_backend = backend or self.backend
         payload, encoding = am.pack_job(job, job_id=job_id, device_type=device_type, backend=want_backend)
         tried: set[str] = set()
+        check = _LazyCheck(job) if self.check_results else None  # made once, while the first worker computes
         for attempt in range(self.max_attempts):
             w = self._choose(tried, device_type, want_backend)
             if w is None:
@@ -208,7 +235,7 @@ class WorkerPool:
             if attempt:
                 with self._lock:
                     self.retries += 1
-            result = self._attempt(w, op, job_id, payload, encoding, job)
+            result = self._attempt(w, op, job_id, payload, encoding, check)
             if result is not None:
                 return result
         if not self.fallback:
@@ -220,8 +247,9 @@ class WorkerPool:
         log.info("%s job %s runs in-process (%s): tried workers %s", op, job_id, self.fallback_backend, sorted(tried))
         return run_job(job, backend=self.fallback_backend)
 
-    def _attempt(self, w: _Worker, op: str, job_id: str, payload: bytes, encoding: str, job=None):
-        """One try on one worker: the result (checked against job), or None when the next worker should try."""
+    def _attempt(self, w: _Worker, op: str, job_id: str, payload: bytes, encoding: str, check: "_LazyCheck | None" = None):
+        """One try on one worker: the result (checked by `check`, when given), or None when the next
+        worker should try."""
         load = w.load
         t0 = time.perf_counter()
         outcome = "lost"
@@ -229,6 +257,8 @@ class WorkerPool:
         try:
             replies = self._session.get(w.job_key(op), payload=payload, encoding=encoding, timeout=self.timeout_s,
                                         consolidation=self._no_consolidation)  # fmt: skip
+            if check is not None:
+                check.prepare()  # the query is out: this overlaps the worker's computing and the network
             for reply in replies:
                 ok = reply.ok
                 if ok is not None:
@@ -238,9 +268,9 @@ class WorkerPool:
                         log.warning("worker %s sent an undecodable result for %s: %s", w.worker_id, job_id, exc)
                         outcome = "undecodable"
                         continue
-                    if self.check_results and job is not None:
+                    if check is not None:
                         try:
-                            check_result(job, result)
+                            check.check(result)
                         except (AccelResultError, AccelJobError) as exc:
                             log.warning("worker %s answered %s job %s wrong: %s", w.worker_id, op, job_id, exc)
                             outcome, reason = "wrong", str(exc)

@@ -16,6 +16,13 @@ measured in every round: cv2.ORB_create(2000, 1.2, 8).detectAndCompute on the KI
 orb_extract (new code only: the old tree has no such job) also runs with Zenoh's shared memory
 turned off on all three processes, and the bare round trip of its sizes with the frame written
 into an explicit zenoh.shm buffer, to show what shared memory gives a 1226x370 frame.
+
+Links: "old" and "new, routed" are clients of the router (the job crosses the router: how a secure
+topology runs); "new" runs as `hetslam up` now runs a plain topology (services/topology.py, "Direct
+links"): the worker a Zenoh peer listening on its own loopback port, the driver a peer, linked
+directly by Zenoh's gossip through the router. The bare floor is measured both ways. The "check"
+column: the median time of the result check on the job's path in that version, timed apart after
+each pool job (old: the whole check_result; new: the part left once prepare_check has run).
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_FRAME = "/work/shared/datasets/kitti07-000-159/rgb"
 SHM_OFF = '{transport: {shared_memory: {enabled: false}}}'
 OPS = ("normalize", "ransac_hf", "orb_extract")
+DIRECT_LISTEN = "tcp/127.0.0.1:0"  # a direct worker's own listener (services/topology.py)
 
 
 # -- helpers shared by every process -----------------------------------------------------------------
@@ -106,14 +114,37 @@ def _ms(t0: int) -> float:
 
 
 # -- driver: one client of one code version, commands on stdin, answers on stdout --------------------
-def driver(endpoint: str, backend: str, frame: Path) -> int:
+def _check_on_path():
+    """-> f(job, result) that runs the version's result check and returns the ms of the part on a
+    job's path (None when the version has no checks)."""
+    try:
+        checks = importlib.import_module("hetslam.accel.result_checks")
+    except ImportError:
+        return None
+    prepare = getattr(checks, "prepare_check", None)
+
+    def timed(job, result) -> float:
+        if prepare is None:
+            t0 = time.perf_counter_ns()
+            checks.check_result(job, result)
+            return _ms(t0)
+        pc = prepare(job)
+        t0 = time.perf_counter_ns()
+        pc.check(result)
+        return _ms(t0)
+
+    return timed
+
+
+def driver(endpoint: str, backend: str, frame: Path, mode: str = "client") -> int:
     from hetslam.accel import run_job
     from hetslam.transport.session import open_session
 
     WorkerPool = importlib.import_module(_runtime(Path(hetslam_src()), "pool")).WorkerPool
 
     jobs = _jobs(frame)
-    session = open_session("client", [endpoint])
+    check_ms = _check_on_path()
+    session = open_session(mode, [endpoint])
     pool = WorkerPool(session, timeout_s=30.0, fallback=False)
     if pool.wait_for_workers(1, 60.0) < 1:
         raise SystemExit("worker did not come up")
@@ -138,33 +169,36 @@ def driver(endpoint: str, backend: str, frame: Path) -> int:
             break
         op, reps = cmd["op"], cmd["reps"]
         job = jobs[op]
-        local, remote, cpu_local, cpu_pool = [], [], 0, 0
+        local, remote, checks, cpu_local, cpu_pool = [], [], [], 0, 0
         run_job(job, backend=local_backend[op]), pool.run_job(job)  # warm-up
         for _ in range(reps):
             c0, t0 = time.process_time_ns(), time.perf_counter_ns()
             run_job(job, backend=local_backend[op])
             local.append(_ms(t0))
             c1, t0 = time.process_time_ns(), time.perf_counter_ns()
-            pool.run_job(job)
+            result = pool.run_job(job)
             remote.append(_ms(t0))
             cpu_pool += time.process_time_ns() - c1
             cpu_local += c1 - c0
-        print(json.dumps({"local": local, "pool": remote, "cpu_local": cpu_local / 1e6, "cpu_pool": cpu_pool / 1e6}), flush=True)
+            if check_ms is not None:  # apart, outside the timed pairs
+                checks.append(check_ms(job, result))
+        print(json.dumps({"local": local, "pool": remote, "check": checks, "cpu_local": cpu_local / 1e6,
+                          "cpu_pool": cpu_pool / 1e6}), flush=True)  # fmt: skip
     pool.close()
     session.close()
     return 0
 
 
 # -- bare Zenoh: a queryable answering N bytes, and its client ----------------------------------------
-def bare_server(endpoint: str) -> int:
+def bare_server(endpoint: str, direct: bool = False) -> int:
     """Answers hetslam-bench/bare/<reply bytes>/<wait ms> with that many bytes after that wait,
-    from a second thread as the worker does."""
+    from a second thread as the worker does; direct: a peer with its own listener, as the worker."""
     import queue
     import threading
 
     from hetslam.transport.session import open_session
 
-    session = open_session("client", [endpoint])
+    session = open_session("peer", [endpoint], [DIRECT_LISTEN]) if direct else open_session("client", [endpoint])
     todo: queue.SimpleQueue = queue.SimpleQueue()
 
     def serve() -> None:
@@ -194,13 +228,13 @@ def bare_server(endpoint: str) -> int:
     return 0
 
 
-def bare_client(endpoint: str) -> int:
+def bare_client(endpoint: str, mode: str = "client") -> int:
     import zenoh
     from zenoh import shm
 
     from hetslam.transport.session import open_session
 
-    session = open_session("client", [endpoint])
+    session = open_session(mode, [endpoint])
     deadline = time.monotonic() + 30
     while not list(session.liveliness().get("hetslam-bench/bare-up", timeout=1.0)):
         if time.monotonic() > deadline:
@@ -239,9 +273,15 @@ def bare_client(endpoint: str) -> int:
 class Topology:
     """router + worker (+ bare server) + driver of one code version, all subprocesses."""
 
-    def __init__(self, name: str, src: Path, backend: str, frame: Path, zenoh_config: str | None, bare: bool):
+    def __init__(self, name: str, src: Path, backend: str, frame: Path, zenoh_config: str | None, bare: bool,
+                 direct: bool = False):  # fmt: skip
         self.name = name
-        self.env = dict(os.environ, PYTHONPATH=str(src))
+        self.direct = direct
+        peer = ["--mode", "peer", "--listen", DIRECT_LISTEN] if direct else []
+        as_peer = ["--peer"] if direct else []
+        # one BLAS thread, as every service runs (services/topology.py SERVICE_ENV): BLAS threads of the
+        # driver's checks and the worker's jobs would fight the other processes for the 2 cores
+        self.env = dict(os.environ, PYTHONPATH=str(src), OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
         if zenoh_config:
             self.env["HETSLAM_ZENOH_CONFIG"] = zenoh_config
         port = _free_port()
@@ -251,15 +291,15 @@ class Topology:
         self.procs = [subprocess.Popen([py, "-m", _runtime(src, "router"), "--listen", self.endpoint], **quiet)]
         _wait_port(port)
         self.procs.append(subprocess.Popen([py, "-m", _runtime(src, "worker"), "--connect", self.endpoint, "--worker-id", "bench",
-                                            "--backends", f"{backend},numpy" if backend != "numpy" else "numpy"], **quiet))  # fmt: skip
+                                            "--backends", f"{backend},numpy" if backend != "numpy" else "numpy", *peer], **quiet))  # fmt: skip
         pipes = dict(stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=self.env, text=True)
         self.driver = subprocess.Popen([py, me, "--as", "driver", "--endpoint", self.endpoint, "--backend", backend,
-                                        "--frame", str(frame)], **pipes)  # fmt: skip
+                                        "--frame", str(frame), *as_peer], **pipes)  # fmt: skip
         self.procs.append(self.driver)
         self.bare = None
         if bare:
-            self.procs.append(subprocess.Popen([py, me, "--as", "bare-server", "--endpoint", self.endpoint], **quiet))
-            self.bare = subprocess.Popen([py, me, "--as", "bare-client", "--endpoint", self.endpoint], **pipes)
+            self.procs.append(subprocess.Popen([py, me, "--as", "bare-server", "--endpoint", self.endpoint, *as_peer], **quiet))
+            self.bare = subprocess.Popen([py, me, "--as", "bare-client", "--endpoint", self.endpoint, *as_peer], **pipes)
             self.procs.append(self.bare)
         self.info = self._read(self.driver)
         if self.bare:
@@ -333,25 +373,29 @@ def main() -> int:
                    help="one more code version to compare: a src/ directory (repeatable)")
     p.add_argument("--as", dest="role", default="main", help=argparse.SUPPRESS)
     p.add_argument("--endpoint", help=argparse.SUPPRESS)
+    p.add_argument("--peer", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
     frame = _frame_path(args.frame)
+    mode = "peer" if args.peer else "client"
     if args.role == "driver":
-        return driver(args.endpoint, args.backend, frame)
+        return driver(args.endpoint, args.backend, frame, mode)
     if args.role == "bare-server":
-        return bare_server(args.endpoint)
+        return bare_server(args.endpoint, args.peer)
     if args.role == "bare-client":
-        return bare_client(args.endpoint)
+        return bare_client(args.endpoint, mode)
 
+    load0 = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix="bench-pool-"))
     old_src = export_tree(args.old_rev, tmp)
     shm_off_cfg = tmp / "shm-off.json5"
     shm_off_cfg.write_text(SHM_OFF)
     tops: list[Topology] = []
     try:
-        tops.append(Topology("new", REPO / "src", args.backend, frame, None, bare=True))
+        tops.append(Topology("new", REPO / "src", args.backend, frame, None, bare=True, direct=True))
         tops.append(Topology("old", old_src, args.backend, frame, None, bare=False))
+        tops.append(Topology("new, routed", REPO / "src", args.backend, frame, None, bare=True))
         if not args.no_shm_off:
-            tops.append(Topology("new, SHM off", REPO / "src", args.backend, frame, str(shm_off_cfg), bare=True))
+            tops.append(Topology("new, SHM off", REPO / "src", args.backend, frame, str(shm_off_cfg), bare=True, direct=True))
         for spec in args.also:
             name, _, src = spec.partition("=")
             tops.append(Topology(name, Path(src), args.backend, frame, None, bare=False))
@@ -367,20 +411,23 @@ def main() -> int:
                     if op not in top.info["ops"] or (top.name == "new, SHM off" and op != "orb_extract"):
                         continue
                     got = top.ask(top.driver, op=op, reps=args.reps)
-                    d = samples.setdefault((top.name, op), {"local": [], "pool": [], "cpu": [0.0, 0.0, 0.0, 0.0, 0]})
+                    d = samples.setdefault((top.name, op), {"local": [], "pool": [], "check": [], "cpu": [0.0, 0.0, 0.0, 0.0, 0]})
                     d["local"] += got["local"]
                     d["pool"] += got["pool"]
+                    d["check"] += got.get("check", [])
                     for i, k in enumerate(("cpu_local", "cpu_pool", "cpu_router", "cpu_worker")):
                         d["cpu"][i] += got[k]
                     d["cpu"][4] += args.reps
             for op in OPS:
                 req, rep = sizes[op]
                 wait = statistics.median(samples[("new", op)]["local"])
-                runs = [("bare", new, 0.0, False), ("bare+wait", new, wait, False)]
+                routed = tops[2]
+                runs = [("bare direct", new, 0.0, False), ("bare direct+wait", new, wait, False),
+                        ("bare routed", routed, 0.0, False), ("bare routed+wait", routed, wait, False)]  # fmt: skip
                 if op == "orb_extract":
-                    runs.append(("bare, explicit SHM", new, 0.0, True))
+                    runs.append(("bare direct, expl. SHM", new, 0.0, True))
                     if not args.no_shm_off:
-                        runs.append(("bare, SHM off", tops[2], 0.0, False))
+                        runs.append(("bare direct, SHM off", tops[3], 0.0, False))
                 for label, top, w, explicit in runs:
                     got = top.ask(top.bare, req=req, rep=rep, wait_ms=w, reps=args.reps, explicit_shm=explicit)
                     bare.setdefault((label, op), []).extend(got["t"])
@@ -395,30 +442,34 @@ def main() -> int:
         return statistics.quantiles(v, n=4)[0]
 
     y = med(yard)
-    print(f"backend {args.backend}; client -> router -> worker on loopback; {args.rounds} rounds x {args.reps} pairs per op "
-          f"and version, interleaved; medians in ms")  # fmt: skip
+    print(f"backend {args.backend}; loopback, pool -> worker direct ('new') or through the router (routed, old); "
+          f"{args.rounds} rounds x {args.reps} pairs per op and version, interleaved; medians in ms")  # fmt: skip
     print(f"old = {args.old_rev} (exported tree), new = working tree; yardstick cv2.ORB_create(2000, 1.2, 8)."
           f"detectAndCompute on {frame.name} {y:.3f} ms")  # fmt: skip
     print()
-    print(f"load average at the end {os.getloadavg()[0]:.2f} (2 cores)")
+    print(f"load average at the start {load0:.2f}, at the end {os.getloadavg()[0]:.2f} ({os.cpu_count()} cores)")
     print()
-    print(f"{'op':<12} {'version':<13} {'in-process':>10} {'pool':>8} {'overhead':>9} {'p25 ovh':>8} {'ovh/yard':>8} {'job B':>7} {'result B':>8}")
+    print(f"{'op':<12} {'version':<13} {'in-process':>10} {'pool':>8} {'overhead':>9} {'p25 ovh':>8} {'ovh/yard':>8} "
+          f"{'check':>6} {'job B':>7} {'result B':>8}")  # fmt: skip
     for op in OPS:
-        for version in ("old", "new", "new, SHM off", *(a.partition("=")[0] for a in args.also)):
+        for version in ("old", "new, routed", "new", "new, SHM off", *(a.partition("=")[0] for a in args.also)):
             d = samples.get((version, op))
             if d is None:
                 continue
             diffs = [r - lo for lo, r in zip(d["local"], d["pool"])]
             ovh = med(diffs)
             req, rep = sizes[op]
+            chk = f"{med(d['check']):>6.3f}" if d["check"] else f"{'-':>6}"
             print(f"{op:<12} {version:<13} {med(d['local']):>10.3f} {med(d['pool']):>8.3f} {ovh:>9.3f} {p25(diffs):>8.3f} "
-                  f"{ovh / y:>8.3f} {req:>7d} {rep:>8d}")  # fmt: skip
-        old, new_ = samples.get(("old", op)), samples.get(("new", op))
-        if old and new_:
-            print(f"{'':<12} new/old in-process {med(new_['local']) / med(old['local']):.2f} (the same code: the noise)")
-            o = med([r - lo for lo, r in zip(old["local"], old["pool"])])
-            n = med([r - lo for lo, r in zip(new_["local"], new_["pool"])])
-            print(f"{'':<12} new/old overhead {n / o:.2f}")
+                  f"{ovh / y:>8.3f} {chk} {req:>7d} {rep:>8d}")  # fmt: skip
+        old = samples.get(("old", op))
+        for version in ("new, routed", "new"):
+            new_ = samples.get((version, op))
+            if old and new_:
+                o = med([r - lo for lo, r in zip(old["local"], old["pool"])])
+                n = med([r - lo for lo, r in zip(new_["local"], new_["pool"])])
+                print(f"{'':<12} {version}/old: overhead {n / o:.2f}, in-process {med(new_['local']) / med(old['local']):.2f} "
+                      f"(in-process is the same job: its ratio is the noise)")  # fmt: skip
     print()
     print("CPU per pool job (ms, all threads of each process; worker includes the job itself; in-process = the driver's "
           "own run of the job, for comparison)")  # fmt: skip
@@ -428,11 +479,11 @@ def main() -> int:
         loc, cli, rou, wor = (v / n for v in (loc, cli, rou, wor))
         print(f"{op:<12} {version:<13} {loc:>10.3f} {cli:>8.3f} {rou:>8.3f} {wor:>8.3f} {cli + rou + wor - loc:>9.3f}")
     print()
-    print("bare Zenoh round trip, same sizes (new job/result bytes; 'bare+wait': the server waits the op's in-process median "
-          "first, that wait subtracted)")  # fmt: skip
-    print(f"{'op':<12} {'floor':<20} {'round trip':>10} {'p25':>7} {'/yard':>7}")
+    print("bare Zenoh round trip, same sizes (new job/result bytes; direct: peer to peer as 'new', routed: clients of the "
+          "router; '+wait': the server waits the op's in-process median first, that wait subtracted)")  # fmt: skip
+    print(f"{'op':<12} {'floor':<24} {'round trip':>10} {'p25':>7} {'/yard':>7}")
     for (label, op), t in bare.items():
-        print(f"{op:<12} {label:<20} {med(t):>10.3f} {p25(t):>7.3f} {med(t) / y:>7.3f}")
+        print(f"{op:<12} {label:<24} {med(t):>10.3f} {p25(t):>7.3f} {med(t) / y:>7.3f}")
     return 0
 
 

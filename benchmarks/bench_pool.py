@@ -144,7 +144,7 @@ def driver(endpoint: str, backend: str, frame: Path, mode: str = "client") -> in
 
     jobs = _jobs(frame)
     check_ms = _check_on_path()
-    session = open_session(mode, [endpoint])
+    session = open_session(mode, [endpoint], [DIRECT_LISTEN] if mode == "peer" else [])
     pool = WorkerPool(session, timeout_s=30.0, fallback=False)
     if pool.wait_for_workers(1, 60.0) < 1:
         raise SystemExit("worker did not come up")
@@ -234,7 +234,7 @@ def bare_client(endpoint: str, mode: str = "client") -> int:
 
     from hetslam.transport.session import open_session
 
-    session = open_session(mode, [endpoint])
+    session = open_session(mode, [endpoint], [DIRECT_LISTEN] if mode == "peer" else [])
     deadline = time.monotonic() + 30
     while not list(session.liveliness().get("hetslam-bench/bare-up", timeout=1.0)):
         if time.monotonic() > deadline:

@@ -15,6 +15,13 @@ secure=True (`hetslam up --secure`): <workdir>/secrets holds a CA, one certifica
 API's token (made on first start, reused afterwards: transport/certificates.py); the router listens
 on TLS only and enforces the per-role access control (transport/roles.py), every process joins with
 its role's certificate (--secrets).
+
+Direct links (a plain topology only): the workers join as Zenoh peers listening on a loopback port
+of their own, the tracker as a peer, so that Zenoh's gossip through the router links the tracker's
+worker pool straight to each worker and a job crosses one link, not two through the router (the
+bare round trip of a 64 kB job and reply: ~0.3 ms instead of ~0.7 ms on this box, docs/protocol.md).
+Everything else goes through the router as before. A secure topology keeps every process a client
+of the router: peers that link directly would bypass its access control.
 """
 
 from __future__ import annotations
@@ -147,9 +154,16 @@ class Topology:
         wait_port(self.router_port, proc=svc)
         return svc
 
+    # A plain topology's workers and tracker listen here for their direct links (module doc, "Direct links").
+    DIRECT_LISTEN = "tcp/127.0.0.1:0"
+
+    def direct_links(self) -> bool:
+        return self.secrets is None
+
     def start_worker(self, i: int) -> Service:
+        direct = ["--mode", "peer", "--listen", self.DIRECT_LISTEN] if self.direct_links() else []
         return self._spawn(f"worker-w{i}", ["-m", "hetslam.services.accel_worker", "--connect", self.endpoint,
-                                           "--worker-id", f"w{i}", "--backends", self.worker_backends])  # fmt: skip
+                                           "--worker-id", f"w{i}", "--backends", self.worker_backends, *direct])  # fmt: skip
 
     def start_mapper(self) -> Service:
         return self._spawn("mapper", ["-m", "hetslam.services.mapper", "--connect", self.endpoint,
@@ -157,8 +171,11 @@ class Topology:
                                       *self.mapper_args])  # fmt: skip
 
     def start_tracker(self) -> Service:
+        # its pool links to the workers' listeners; a peer listens (Zenoh's default: every interface),
+        # so it is given a loopback port as the workers are
+        direct = ["--mode", "peer", "--listen", self.DIRECT_LISTEN] if self.direct_links() else []
         return self._spawn("tracker", ["-m", "hetslam.services.tracker", "--connect", self.endpoint,
-                                       "--service-id", "tracker", "--settings", self.settings, *self.tracker_args])  # fmt: skip
+                                       "--service-id", "tracker", "--settings", self.settings, *direct, *self.tracker_args])  # fmt: skip
 
     def start_api(self) -> Service:
         svc = self._spawn("api", ["-m", "hetslam.api", "--db", str(self.db), "--connect", self.endpoint,

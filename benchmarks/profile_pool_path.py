@@ -2,7 +2,10 @@
 process on a Linux host) in the client and in the worker, joined per job. Prints one table of
 median stage times; never a timed test.
 
-    python benchmarks/profile_pool_path.py [--backend opencl] [--op normalize|ransac_hf] [--jobs 100]
+    python benchmarks/profile_pool_path.py [--backend opencl] [--op normalize|ransac_hf] [--jobs 100] [--direct]
+
+--direct: the worker and this client are Zenoh peers linked directly (a plain topology's path,
+services/topology.py); without it both are clients of the router (a secure topology's path).
 
 The worker runs in a subprocess as a subclass of AccelWorker whose hooks only read the clock (the
 job path itself is the shipped code); the client wraps accel_messages.pack_job / unpack_result.
@@ -88,12 +91,13 @@ def main() -> int:
     p.add_argument("--backend", default="opencl")
     p.add_argument("--op", default="normalize", choices=["normalize", "ransac_hf"])
     p.add_argument("--jobs", type=int, default=100)
+    p.add_argument("--direct", action="store_true", help="peers linked directly instead of clients of the router")
     p.add_argument("--as-worker", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.as_worker is not None:
         return worker_main(args.as_worker[1:], args.as_worker[0])
 
-    from bench_pool import _free_port, _wait_port
+    from bench_pool import DIRECT_LISTEN, _free_port, _wait_port
 
     from hetslam.accel import NormalizeJob, RansacJob, run_job
     from hetslam.accel.scenes import two_view_scene
@@ -109,7 +113,8 @@ def main() -> int:
     router = subprocess.Popen([py, "-m", "hetslam.services.router", "--listen", endpoint], **quiet)
     _wait_port(port)
     worker = subprocess.Popen([py, __file__, "--as-worker", str(out), "--connect", endpoint, "--worker-id", "prof",
-                               "--backends", args.backend], **quiet)  # fmt: skip
+                               "--backends", args.backend, *(["--mode", "peer", "--listen", DIRECT_LISTEN] if args.direct else [])],
+                              **quiet)  # fmt: skip
     client: list[dict] = []
     pack, unpack = am.pack_job, am.unpack_result
 
@@ -126,11 +131,23 @@ def main() -> int:
         return res
 
     am.pack_job, am.unpack_result = stamped_pack, stamped_unpack
+    import hetslam.services.pool as pool_module
+
+    class StampedCheck(pool_module._LazyCheck):
+        def check(self, result):
+            self.prepare()  # prepared while the worker computes, as the pool does
+            client[-1]["check_start"] = clock()
+            try:
+                return super().check(result)
+            finally:
+                client[-1]["checked"] = clock()
+
+    pool_module._LazyCheck = StampedCheck
     x1, x2, _ = two_view_scene(2000, outliers=0.2, seed=1)
     job = NormalizeJob(x1, x2) if args.op == "normalize" else RansacJob(x1, x2, iterations=200, sigma=1.0, seed=0)
     local = []
     try:
-        session = open_session("client", [endpoint])
+        session = open_session("peer", [endpoint], [DIRECT_LISTEN]) if args.direct else open_session("client", [endpoint])
         pool = WorkerPool(session, timeout_s=30.0, fallback=False)
         if pool.wait_for_workers(1, 60.0) < 1:
             raise SystemExit("worker did not come up")
@@ -160,7 +177,9 @@ def main() -> int:
         "worker: pack the result": lambda c, j, cb, sv: j["reply_start"] - j["compute_end"],
         "net: worker reply -> client": lambda c, j, cb, sv: c["recv"] - j["reply_start"],
         "client: unpack the result": lambda c, j, cb, sv: c["unpacked"] - c["recv"],
-        "client: the rest of run_job": lambda c, j, cb, sv: (c["end"] - c["unpacked"]) + (c["pack_start"] - c["start"]),
+        "client: check the result (on the path)": lambda c, j, cb, sv: c["checked"] - c["check_start"],
+        "client: the rest of run_job": lambda c, j, cb, sv: (c["end"] - c["checked"]) + (c["check_start"] - c["unpacked"])
+                                                            + (c["pack_start"] - c["start"]),
         "pool.run_job total": lambda c, j, cb, sv: c["end"] - c["start"],
     }
     rows = list(zip(client, w["jobs"], w["cb"], w["serve"]))[warm:]

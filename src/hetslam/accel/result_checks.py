@@ -92,6 +92,18 @@ def _column_sums(a: np.ndarray) -> np.ndarray:
     return np.ones(a.shape[0]) @ a
 
 
+def _normalize_points(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """reference.normalize_points (ORB-SLAM2's Normalize) with its column sums as BLAS products:
+    the same T but for the order of the additions (~1e-16 relative), so a re-fit scores as the
+    worker's fit within the checks' tolerance, at a fifth of the time for 2000 points."""
+    n = p.shape[0]
+    mean = _column_sums(p) / n
+    c = p - mean
+    s = 1.0 / (_column_sums(np.abs(c)) / n)
+    T = np.array([[s[0], 0.0, -mean[0] * s[0]], [0.0, s[1], -mean[1] * s[1]], [0.0, 0.0, 1.0]])
+    return c * s, T
+
+
 class RansacCheck:
     """check_ransac_result in two parts: __init__ validates the job, normalizes its points, draws
     SPOT_ITERATIONS iterations at random and re-fits and re-scores their sample sets (all of which
@@ -107,8 +119,8 @@ class RansacCheck:
         rng = rng if rng is not None else np.random.default_rng()
         self.drawn = [int(i) for i in rng.choice(self.it, size=min(SPOT_ITERATIONS, self.it), replace=False)]
         self.sets = ransac_sets(inputs)
-        self.p1n, self.T1 = ref.normalize_points(self.x1)
-        self.p2n, self.T2 = ref.normalize_points(self.x2)
+        self.p1n, self.T1 = _normalize_points(self.x1)
+        self.p2n, self.T2 = _normalize_points(self.x2)
         self.homogeneous = (ref._homogeneous_t(self.x1), ref._homogeneous_t(self.x2))  # for every scoring below
         self.refits = self._refit(self.drawn)  # iteration -> (score_h, count_h, score_f, count_f)
 

@@ -107,3 +107,42 @@ def test_bad_input_is_named():
         optimize_pose(T_cw, Xw, uv, w, K_TUM1, outlier=np.zeros(3, bool))
     with pytest.raises(OptimizationError, match="inv_sigma2 positive"):
         optimize_pose(T_cw, Xw, uv, -w, K_TUM1)
+
+
+def _residuals_by_huber_residuals(T_wc, P, uv, sqrt_w, K, robust):
+    """The plain formulation: pinhole residual and Jacobian, then huber_residuals on the rows beyond delta."""
+    pc = (P - T_wc[:3, 3]) @ T_wc[:3, :3]
+    x, y, z = pc[:, 0], pc[:, 1], pc[:, 2]
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    e = np.column_stack([(fx * x / z + cx - uv[:, 0]) * sqrt_w, (fy * y / z + cy - uv[:, 1]) * sqrt_w])
+    a_u = np.column_stack([fx / z, np.zeros_like(z), -fx * x / z**2]) * sqrt_w[:, None]
+    a_v = np.column_stack([np.zeros_like(z), fy / z, -fy * y / z**2]) * sqrt_w[:, None]
+    Ju = np.column_stack([np.cross(a_u, pc), -a_u])
+    Jv = np.column_stack([np.cross(a_v, pc), -a_v])
+    if robust:
+        e, (Ju, Jv) = huber_residuals(e, (Ju, Jv))
+    return np.concatenate([e[:, 0], e[:, 1]]), np.vstack([Ju, Jv])
+
+
+@pytest.mark.parametrize("robust", [False, True])
+def test_residuals_equal_the_huber_residuals_formulation(robust):
+    """The LM callback (per-run constants, cached projection, Huber in the Jacobian's layout) gives the
+    residuals and Jacobian of pinhole + huber_residuals; the error-only call at the same pose first,
+    as GTSAM makes it, does not change the Jacobian call's result."""
+    T_cw, Xw, uv, w, out = frame_scene(m=200, seed=7, outlier_ratio=0.3)
+    T_wc = invert_pose(T_cw) @ make_pose(so3_exp([0.01, 0.0, -0.01]), [0.02, 0.0, 0.01])
+    sw = np.sqrt(w)
+    e_ref, J_ref = _residuals_by_huber_residuals(T_wc, Xw, uv, sw, K_TUM1, robust)
+    e1, J1 = projection_residuals(T_wc, Xw, uv, sw, K_TUM1, robust, True)
+    from hetslam.optimize.pose import _RoundResiduals
+    f = _RoundResiduals(Xw, uv, sw, K_TUM1, robust)
+    e2, none = f(T_wc, False)
+    e3, J3 = f(T_wc, True)
+    assert none is None
+    np.testing.assert_allclose(e1, e_ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(J1, J_ref, rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(e2, e1)
+    np.testing.assert_array_equal(e3, e1)
+    np.testing.assert_array_equal(J3, J1)
+    if robust:  # the scene's outliers are beyond delta: the kernel changed their rows
+        assert np.abs(e1 - _residuals_by_huber_residuals(T_wc, Xw, uv, sw, K_TUM1, False)[0]).max() > 1.0

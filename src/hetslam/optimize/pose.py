@@ -18,7 +18,7 @@ import numpy as np
 
 from hetslam.errors import OptimizationError
 from hetslam.geometry.poses import invert_pose
-from hetslam.optimize.robust import CHI2_MONO, HUBER_DELTA, huber_residuals
+from hetslam.optimize.robust import CHI2_MONO, HUBER_DELTA
 
 POSE_KEY = gtsam.symbol("x", 0)
 ROUNDS = 4                 # ORB-SLAM2: 4 optimizations ...
@@ -52,86 +52,139 @@ def _check(T_cw, points_w, uv, inv_sigma2, K, outlier):
     return T_cw, P, x, w, K, out
 
 
-def _project(R_cw, t_cw, P, K):
-    Pc = P @ R_cw.T + t_cw
-    z = Pc[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv_z = 1.0 / z
-        proj = np.stack([K[0, 0] * Pc[:, 0] * inv_z + K[0, 2], K[1, 1] * Pc[:, 1] * inv_z + K[1, 2]], axis=1)
-    return Pc, inv_z, proj
-
-
 def reprojection_chi2(T_cw, points_w, uv, inv_sigma2, K):
     """Per-point chi2 = inv_sigma2 |proj - uv|^2 and depth (M,), for outlier classification."""
-    Pc, _, proj = _project(T_cw[:3, :3], T_cw[:3, 3], points_w, K)
-    with np.errstate(invalid="ignore", over="ignore"):
-        chi2 = inv_sigma2 * np.sum((proj - uv) ** 2, axis=1)
+    Pc = points_w @ T_cw[:3, :3].T + T_cw[:3, 3]
+    x, y, z = Pc[:, 0], Pc[:, 1], Pc[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        inv_z = 1.0 / z
+        # (proj - uv) per coordinate, and the sum of their squares (what np.sum over the (M,2) axis adds)
+        du = (K[0, 0] * x * inv_z + K[0, 2]) - uv[:, 0]
+        dv = (K[1, 1] * y * inv_z + K[1, 2]) - uv[:, 1]
+        chi2 = inv_sigma2 * (du * du + dv * dv)
     chi2[~np.isfinite(chi2)] = np.inf
-    return chi2, Pc[:, 2]
+    return chi2, z
+
+
+class _RoundResiduals:
+    """The whitened residuals of one LM run's points (fixed for the run: the points, their pixels and
+    weights), evaluated at each pose GTSAM asks for. With a few hundred points the callback's cost is
+    its numpy call count, not the arithmetic (it runs ~7 times per LM run), so: the per-run constants
+    are computed once; GTSAM linearizes at the pose whose error it has just evaluated (the start, and
+    every accepted step), so the last pose's projection and Huber terms are kept and the Jacobian call
+    only adds the Jacobian; and the Huber rows are transformed in the Jacobian's own (6, 2M) layout.
+    Every element is computed by the same float operations in the same order as huber_residuals and
+    the written-out pinhole derivative, so the results are bit for bit those of that formulation
+    (checked on recorded KITTI calls)."""
+
+    def __init__(self, P, uv, sqrt_w, K, robust: bool) -> None:
+        self.P, self.sqrt_w, self.robust = P, sqrt_w, robust
+        self.m = len(P)
+        self.fx, self.fy = K[0, 0], K[1, 1]
+        self.du0 = K[0, 2] - uv[:, 0]  # residual u = fx x/z + (cx - u), whitened
+        self.dv0 = K[1, 2] - uv[:, 1]
+        self.fx_w = self.fx * sqrt_w
+        self.fy_w = self.fy * sqrt_w
+        self._pose = None  # bytes of the pose of self._terms
+        self._terms = None
+
+    def __call__(self, T_wc: np.ndarray, want_jacobian: bool):
+        key = T_wc.tobytes()
+        if key != self._pose:
+            self._terms, self._pose = self._residuals(T_wc), key
+        e, x, y, inv_z, xn, yn, hub = self._terms
+        if not want_jacobian:
+            return e, None
+        m, sqrt_w = self.m, self.sqrt_w
+        # Rows of the pinhole derivative a (whitened); J_omega = a x p_c, J_v = -a, written out per row.
+        au_x = self.fx * inv_z * sqrt_w
+        au_z = -au_x * xn
+        av_y = self.fy * inv_z * sqrt_w
+        av_z = -av_y * yn
+        Jt = np.empty((6, 2 * m))
+        Ju, Jv = Jt[:, :m], Jt[:, m:]
+        np.negative(au_z, out=Ju[5])
+        np.multiply(Ju[5], y, out=Ju[0])
+        np.multiply(au_z, x, out=Ju[1])
+        Ju[1] -= self.fx_w  # au_x z = fx sqrt_w
+        np.multiply(au_x, y, out=Ju[2])
+        np.negative(au_x, out=Ju[3])
+        Ju[4] = 0.0
+        np.negative(av_z, out=Jv[5])
+        np.multiply(Jv[5], y, out=Jv[0])
+        Jv[0] += self.fy_w  # av_y z = fy sqrt_w
+        np.multiply(av_z, x, out=Jv[1])
+        np.negative(av_y, out=Jv[4])
+        np.multiply(Jv[4], x, out=Jv[2])
+        Jv[3] = 0.0
+        if hub is not None:
+            # huber_residuals' Jacobian rows: t J + c u (u^T J), with tangential t, c = radial - t
+            big, tangential, c, u0, u1 = hub
+            Jub, Jvb = Jt[:, big], Jt[:, m + big]  # (6, k) each
+            uJ = u0 * Jub + u1 * Jvb
+            Jt[:, big] = tangential * Jub + (c * u0) * uJ
+            Jt[:, m + big] = tangential * Jvb + (c * u1) * uJ
+        return e, Jt.T
+
+    def _residuals(self, T_wc: np.ndarray):
+        """(e, x, y, 1/z, x/z, y/z, Huber terms of the rows beyond delta or None) at T_wc."""
+        m, sqrt_w = self.m, self.sqrt_w
+        R_wc, t_wc = T_wc[:3, :3], T_wc[:3, 3]
+        x, y, z = R_wc.T @ (self.P - t_wc).T  # (3,M), contiguous rows x, y, z
+        inv_z = 1.0 / z
+        xn = x * inv_z
+        yn = y * inv_z
+        e = np.empty(2 * m)
+        eu, ev = e[:m], e[m:]
+        np.multiply(self.fx * xn + self.du0, sqrt_w, out=eu)
+        np.multiply(self.fy * yn + self.dv0, sqrt_w, out=ev)
+        hub = self._huber(eu, ev) if self.robust else None
+        return e, x, y, inv_z, xn, yn, hub
+
+    @staticmethod
+    def _huber(eu, ev):
+        """huber_residuals on the rows beyond delta (outliers, a minority), in place; returns what its
+        Jacobian needs (rows, tangential, radial - tangential, unit residual), or None."""
+        big = np.flatnonzero(eu * eu + ev * ev > HUBER_DELTA * HUBER_DELTA)
+        if not len(big):
+            return None
+        e0, e1 = eu[big], ev[big]
+        n = np.sqrt(e0 * e0 + e1 * e1)
+        inside = n <= HUBER_DELTA  # sqrt rounded down onto delta: huber_residuals leaves such a row as is
+        if inside.any():
+            keep = ~inside
+            big, e0, e1, n = big[keep], e0[keep], e1[keep], n[keep]
+            if not len(big):
+                return None
+        delta = HUBER_DELTA
+        f = np.sqrt(np.maximum(2.0 * delta * n - delta * delta, 0.0))
+        tangential = f / n
+        eu[big] = e0 * tangential
+        ev[big] = e1 * tangential
+        radial = delta / f
+        return big, tangential, radial - tangential, e0 / n, e1 / n
 
 
 def projection_residuals(T_wc: np.ndarray, P, uv, sqrt_w, K, robust: bool, want_jacobian: bool):
     """Whitened residuals (2M,) of all points and, if asked, their (2M,6) Jacobian in GTSAM's tangent
     space of T_wc (xi = (omega, v), T_wc Exp(xi)). Rows are ordered u_0..u_{M-1}, then v_0..v_{M-1}
     (one factor holds them all, so the order is free; this one lets every column be written as two
-    contiguous runs, and the Jacobian comes back column-major, the layout Eigen takes as is).
+    contiguous runs, and the Jacobian comes back column-major, the layout Eigen takes as is). With
+    robust, the rows beyond the Huber delta are replaced as huber_residuals does.
 
     p_c = R_wc^T (X - t_wc); under T_wc Exp(xi) it moves by -omega x p_c - v, so dp_c/domega = [p_c]_x and
     dp_c/dv = -I; the pinhole derivative is [[fx/z, 0, -fx x/z^2], [0, fy/z, -fy y/z^2]].
     """
-    m = len(P)
-    R_wc, t_wc = T_wc[:3, :3], T_wc[:3, 3]
-    pc = R_wc.T @ (P - t_wc).T  # (3,M), contiguous rows x, y, z
-    x, y, z = pc[0], pc[1], pc[2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv_z = 1.0 / z
-    fx, fy = K[0, 0], K[1, 1]
-    xn = x * inv_z
-    yn = y * inv_z
-    e = np.empty(2 * m)
-    eu, ev = e[:m], e[m:]
-    np.multiply(fx * xn + (K[0, 2] - uv[:, 0]), sqrt_w, out=eu)
-    np.multiply(fy * yn + (K[1, 2] - uv[:, 1]), sqrt_w, out=ev)
-    Jt = None
-    if want_jacobian:
-        # Rows of the pinhole derivative a (whitened); J_omega = a x p_c, J_v = -a, written out per row.
-        au_x = fx * inv_z * sqrt_w
-        au_z = -au_x * xn
-        av_y = fy * inv_z * sqrt_w
-        av_z = -av_y * yn
-        Jt = np.empty((6, 2 * m))
-        Ju, Jv = Jt[:, :m], Jt[:, m:]
-        np.multiply(-au_z, y, out=Ju[0])
-        np.multiply(au_z, x, out=Ju[1])
-        Ju[1] -= fx * sqrt_w  # au_x z = fx sqrt_w
-        np.multiply(au_x, y, out=Ju[2])
-        np.negative(au_x, out=Ju[3])
-        Ju[4] = 0.0
-        np.negative(au_z, out=Ju[5])
-        np.multiply(-av_z, y, out=Jv[0])
-        Jv[0] += fy * sqrt_w  # av_y z = fy sqrt_w
-        np.multiply(av_z, x, out=Jv[1])
-        np.multiply(-av_y, x, out=Jv[2])
-        Jv[3] = 0.0
-        np.negative(av_y, out=Jv[4])
-        np.negative(av_z, out=Jv[5])
-    if robust:
-        # Huber changes only the rows beyond delta (outliers, a minority): transform those alone
-        big = np.flatnonzero(eu * eu + ev * ev > HUBER_DELTA * HUBER_DELTA)
-        if len(big):
-            Jb = None if Jt is None else (Jt[:, big].T, Jt[:, m + big].T)
-            rb, Jb = huber_residuals(np.column_stack([eu[big], ev[big]]), Jb)
-            eu[big], ev[big] = rb[:, 0], rb[:, 1]
-            if Jt is not None:
-                Jt[:, big] = Jb[0].T
-                Jt[:, m + big] = Jb[1].T
-    return e, (None if Jt is None else Jt.T)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return _RoundResiduals(P, uv, sqrt_w, K, robust)(T_wc, want_jacobian)
 
 
 def _vectorized_factor(P, uv, sqrt_w, K, robust):
+    residuals = _RoundResiduals(P, uv, sqrt_w, K, robust)
+
     def error(this, values, H):
         T_wc = values.atPose3(POSE_KEY).matrix()
-        e, J = projection_residuals(T_wc, P, uv, sqrt_w, K, robust, H is not None)
+        e, J = residuals(T_wc, H is not None)
         if H is not None:
             H[0] = J
         return e

@@ -95,3 +95,94 @@ def test_replica_follows_updates():
         assert np.array_equal(replica.keyframes[k].point_ids, owner.keyframes[k].point_ids)
         assert replica.covisibility(k) == owner.covisibility(k)
     assert replica.resolve(pids[0]) == owner.resolve(pids[0])
+
+
+def test_add_keyframe_links_as_one_add_observation_per_keypoint():
+    """add_keyframe's batched linking gives the observations, covisibility (with each Counter's key
+    order, which most_common's ties follow), parent and change marks of add_observation per keypoint."""
+    rng = np.random.default_rng(5)
+    batched, single = _random_map(seed=4), _random_map(seed=4)
+    pids = np.array(list(batched.points))
+    batched.erase_point(int(pids[0]))  # a removed point named by the new keyframe is skipped
+    single.erase_point(int(pids[0]))
+    kf = _kf(50, 70, rng)
+    named = rng.choice(pids, 60)  # repeats: a point named twice keeps its first keypoint
+    kf.point_ids[:60] = named
+    kf.point_ids[5] = 10**6  # an id the map does not know
+    for m in (batched, single):
+        m._reset_changes()
+    batched.add_keyframe(KeyFrame(**{**kf.__dict__, "point_ids": kf.point_ids.copy()}))
+    k2 = KeyFrame(**{**kf.__dict__, "point_ids": np.full(kf.n, -1, np.int64)})
+    single.keyframes[k2.id] = k2
+    for idx in np.flatnonzero(kf.point_ids >= 0):
+        pid = int(kf.point_ids[idx])
+        if pid in single.points and k2.id not in single.points[pid].observations:
+            single.add_observation(pid, k2.id, int(idx))
+    best = single.best_covisibles(k2.id, 1, min_weight=1)
+    single.parent[k2.id] = best[0] if best else -1
+    single.dirty_kfs.add(k2.id)
+    _check_consistent(batched)
+    assert np.array_equal(batched.keyframes[50].point_ids, single.keyframes[50].point_ids)
+    assert batched.parent == single.parent
+    assert batched.dirty_points == single.dirty_points and batched.dirty_kfs == single.dirty_kfs
+    for k in single.keyframes:
+        assert list(batched.covisibility(k).items()) == list(single.covisibility(k).items())
+    for p in single.points.values():
+        assert list(batched.points[p.id].observations.items()) == list(p.observations.items())
+
+
+def _set_associations_per_keypoint(m: Map, kf: KeyFrame, point_ids: np.ndarray) -> None:
+    """The per-keypoint form of Map._set_associations: _unlink every changed keypoint's old point, then
+    _link every new one."""
+    new = np.asarray(point_ids, np.int64).copy()
+    changed = np.flatnonzero(new != kf.point_ids)
+    for idx in changed:
+        p = m.points.get(int(kf.point_ids[idx]))
+        if p is not None and p.observations.get(kf.id) == idx:
+            m._unlink(p, kf.id)
+    for idx in changed:
+        p = m.points.get(int(new[idx]))
+        if p is None:
+            new[idx] = -1
+        else:
+            m._link(p, kf.id, int(idx))
+    kf.point_ids = new
+
+
+def test_replica_associations_change_as_per_keypoint_links():
+    """Replaying updates that move, drop, add and swap keypoint associations (also a point on two
+    keypoints) gives the observations and covisibility of per-keypoint _unlink/_link, with each
+    Counter's key order (the order most_common breaks ties by)."""
+    owner = _random_map(seed=6, n_kf=8, n_pts=120, n_kp=90)
+    batched, single = Map(owner.pyramid), Map(owner.pyramid)
+    single._set_associations = lambda kf, ids: _set_associations_per_keypoint(single, kf, ids)
+    first = owner.take_update()
+    batched.apply_update(first)
+    single.apply_update(first)
+    rng = np.random.default_rng(7)
+    for step in range(12):
+        for k in rng.choice(list(owner.keyframes), 3, replace=False):
+            kf = owner.keyframes[int(k)]
+            for idx in rng.choice(kf.n, 8, replace=False):
+                pid = int(kf.point_ids[idx])
+                if pid >= 0 and rng.random() < 0.5:
+                    owner.erase_observation(pid, kf.id)
+                else:
+                    cand = int(rng.choice(list(owner.points)))
+                    if kf.id not in owner.points[cand].observations and kf.point_ids[idx] < 0:
+                        owner.add_observation(cand, kf.id, int(idx))
+        upd = owner.take_update()
+        if step % 4 == 3 and upd.keyframes:  # a point named on two keypoints of one keyframe
+            ks = upd.keyframes[0]
+            free = np.flatnonzero(ks.point_ids < 0)
+            named = np.flatnonzero(ks.point_ids >= 0)
+            if len(free) and len(named):
+                ks.point_ids[free[0]] = ks.point_ids[named[0]]
+        batched.apply_update(upd)
+        single.apply_update(upd)
+        for k in single.keyframes:
+            assert np.array_equal(batched.keyframes[k].point_ids, single.keyframes[k].point_ids)
+            assert list(batched.covisibility(k).items()) == list(single.covisibility(k).items())
+        assert set(batched._covis) == set(single._covis)
+        for p in single.points.values():
+            assert list(batched.points[p.id].observations.items()) == list(p.observations.items())

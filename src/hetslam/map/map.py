@@ -98,12 +98,15 @@ class Map:
     def apply_update(self, upd: MapUpdate) -> None:
         """Bring a replica up to date with the owner's changes."""
         if self._table is not None:
-            self._table.mark_stale(ps.id for ps in upd.points)
+            # the table's rows straight from the states (the fields the objects get below), rather than
+            # marking the points stale and reading them back from the objects at the next gather
+            self._table.write(upd.points)
             self._table.mark_stale(upd.removed_points)
+        points = self.points
         for ps in upd.points:
-            p = self.points.get(ps.id)
+            p = points.get(ps.id)
             if p is None:
-                self.points[ps.id] = MapPoint(ps.id, ps.pos, ps.desc, ps.first_kf, ps.ref_kf, ps.normal, ps.min_dist, ps.max_dist)
+                points[ps.id] = MapPoint(ps.id, ps.pos, ps.desc, ps.first_kf, ps.ref_kf, ps.normal, ps.min_dist, ps.max_dist)
             else:
                 p.pos, p.desc, p.normal, p.min_dist, p.max_dist, p.ref_kf = ps.pos, ps.desc, ps.normal, ps.min_dist, ps.max_dist, ps.ref_kf
         for ks in upd.keyframes:
@@ -124,18 +127,57 @@ class Map:
                 self._drop_keyframe(kid)
 
     def _set_associations(self, kf: KeyFrame, point_ids: np.ndarray) -> None:
+        """kf's observations become point_ids (ids the replica lacks become -1): first every changed
+        keypoint's old point lets go of kf, then every new one links it, as _unlink and _link per
+        keypoint would, with the covisibility counts changed once per other keyframe (an update
+        changes ~500 keypoints of ~20 keyframes). Counts only fall while letting go and only rise
+        while linking, so the totals give the same counts, the same emptied keys, and the same key
+        order in every Counter (new keys enter in first-sighting order) as the per-keypoint steps."""
         new = np.asarray(point_ids, np.int64).copy()
         changed = np.flatnonzero(new != kf.point_ids)
-        for idx in changed:
-            p = self.points.get(int(kf.point_ids[idx]))
-            if p is not None and p.observations.get(kf.id) == idx:
-                self._unlink(p, kf.id)
-        for idx in changed:
-            p = self.points.get(int(new[idx]))
+        if not len(changed):
+            kf.point_ids = new
+            return
+        kid, points = kf.id, self.points
+        changed_l = changed.tolist()
+        dropped: list[int] = []  # other keyframes of the points kf let go of, once per observation
+        unlinked = False
+        for pid, idx in zip(kf.point_ids[changed].tolist(), changed_l):
+            p = points.get(pid)
+            if p is not None and p.observations.get(kid) == idx:
+                del p.observations[kid]
+                dropped.extend(p.observations)
+                unlinked = True
+        covis = self._covis
+        if unlinked:
+            mine = covis[kid]
+            for other, n in Counter(dropped).items():
+                theirs = covis[other]
+                if mine[other] - n <= 0:
+                    mine.pop(other, None)
+                else:
+                    mine[other] -= n
+                if theirs[kid] - n <= 0:
+                    theirs.pop(kid, None)
+                else:
+                    theirs[kid] -= n
+        added: list[int] = []
+        linked = False
+        for pid, idx in zip(new[changed].tolist(), changed_l):
+            p = points.get(pid)
             if p is None:
                 new[idx] = -1
-            else:
-                self._link(p, kf.id, int(idx))
+                continue
+            obs = p.observations
+            if kid not in obs:
+                added.extend(obs)
+                linked = True
+            obs[kid] = idx
+        if linked:
+            mine = covis[kid]
+            for other, n in Counter(added).items():
+                mine[other] += n
+                covis[other][kid] += n
         kf.point_ids = new
 
     # ---- observations: the only place that changes them, so covisibility stays exact ----------
@@ -172,14 +214,45 @@ class Map:
         self.keyframes[kf.id] = kf
         ids = kf.point_ids.copy()
         kf.point_ids = np.full(kf.n, -1, np.int64)
-        for idx in np.flatnonzero(ids >= 0):
-            pid = int(ids[idx])
-            if pid in self.points and not self.points[pid].bad and kf.id not in self.points[pid].observations:
-                self.add_observation(pid, kf.id, int(idx))
+        self._link_new_keyframe(kf, ids)
         if kf.id not in self.parent:
             best = self.best_covisibles(kf.id, 1, min_weight=1)
             self.parent[kf.id] = best[0] if best else -1
         self.dirty_kfs.add(kf.id)
+
+    def _link_new_keyframe(self, kf: KeyFrame, ids: np.ndarray) -> None:
+        """add_observation for every keypoint of kf with a live point in ids (a point named twice gets
+        its first keypoint), with the covisibility counts added once per other keyframe instead of
+        once per observation (a new keyframe links ~1000 points of ~5-10 observations each). The
+        counts, and the order in which keys enter each Counter (most_common's tie order), are those
+        of one _link per point: kf's Counter takes the others in first-sighting order, and every
+        other's Counter takes kf once, at the end."""
+        kid, points = kf.id, self.points
+        idxs = np.flatnonzero(ids >= 0)
+        others: list[int] = []
+        linked_idx: list[int] = []
+        linked_pid: list[int] = []
+        for pid, idx in zip(ids[idxs].tolist(), idxs.tolist()):
+            p = points.get(pid)
+            if p is None or p.bad:
+                continue
+            obs = p.observations
+            if kid in obs:
+                continue
+            others.extend(obs)
+            obs[kid] = idx
+            linked_idx.append(idx)
+            linked_pid.append(pid)
+        if not linked_pid:
+            return
+        covis = self._covis
+        mine = covis[kid]
+        for other, n in Counter(others).items():
+            mine[other] += n
+            covis[other][kid] += n
+        kf.point_ids[linked_idx] = linked_pid
+        self.dirty_points.update(linked_pid)
+        self.dirty_kfs.add(kid)
 
     def add_point(self, p: MapPoint) -> None:
         self.points[p.id] = p

@@ -68,6 +68,11 @@ class PointTable:
             self.ids[rows] = -1
             self._sorted = None
 
+    def write(self, pts: list) -> None:
+        """Set the rows of these points (objects with id and the FIELDS: MapPoints or PointStates),
+        adding rows for new ids."""
+        self._write(pts)
+
     def _write(self, pts: list) -> None:
         if not pts:
             return

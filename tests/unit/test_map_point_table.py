@@ -77,3 +77,31 @@ def test_unknown_point_is_an_error():
     m.enable_point_table()
     with pytest.raises(KeyError):
         m.point_arrays([10**9])
+
+
+def test_sorted_index_kept_by_inserts_and_deletes_equals_a_fresh_sort():
+    """The table's id index, kept sorted by inserting new ids and deleting dropped ones, is the one a
+    sort of the live rows gives, through writes of new and known points and drops (the rows freed by a
+    drop stay unused, ids come back)."""
+    from hetslam.map.entities import MapPoint
+    from hetslam.map.point_table import PointTable
+
+    rng = np.random.default_rng(3)
+    t = PointTable()
+
+    def pt(i):
+        return MapPoint(int(i), rng.normal(size=3), rng.integers(0, 256, 32, dtype=np.uint8), 0, 0, rng.normal(size=3),
+                        float(i), float(i) + 1.0)
+
+    for step in range(30):
+        t.write([pt(i) for i in rng.choice(400, 25, replace=False)])  # new ids and known ones, any order
+        t._drop(rng.choice(400, 10, replace=False))  # some not in the table
+        kept = t._sorted
+        t._sorted = None
+        fresh = t._index()
+        np.testing.assert_array_equal(kept[0], fresh[0])
+        np.testing.assert_array_equal(kept[1], fresh[1])
+    live = t.ids[: t._n][t.ids[: t._n] >= 0]
+    rows = t._lookup(live)
+    np.testing.assert_array_equal(t.ids[rows], live)
+    np.testing.assert_array_equal(t.min_dist[rows], live.astype(float))

@@ -50,23 +50,34 @@ class PointTable:
             rows = self._lookup(ids)
         return rows
 
-    def _lookup(self, ids: np.ndarray) -> np.ndarray:
+    def _index(self) -> tuple[np.ndarray, np.ndarray]:
+        """(live ids ascending, their rows): built by one sort, then kept sorted by inserting the new
+        ids and deleting the dropped ones (every replica update adds and drops points: a re-sort of the
+        whole table after each cost more than the update's own rows)."""
         if self._sorted is None:
             live = np.flatnonzero(self.ids[: self._n] >= 0)
             order = np.argsort(self.ids[live], kind="stable")
             self._sorted = (self.ids[live][order], live[order])
-        sid, srow = self._sorted
+        return self._sorted
+
+    def _lookup(self, ids: np.ndarray) -> np.ndarray:
+        sid, srow = self._index()
         if len(sid) == 0:
             return np.full(len(ids), -1, np.int64)
         at = np.minimum(np.searchsorted(sid, ids), len(sid) - 1)
         return np.where(sid[at] == ids, srow[at], -1)
 
     def _drop(self, ids: np.ndarray) -> None:
-        rows = self._lookup(ids)
-        rows = rows[rows >= 0]
-        if len(rows):
-            self.ids[rows] = -1
-            self._sorted = None
+        sid, srow = self._index()
+        if len(sid) == 0 or len(ids) == 0:
+            return
+        at = np.minimum(np.searchsorted(sid, ids), len(sid) - 1)
+        at = at[sid[at] == ids]
+        if len(at):
+            self.ids[srow[at]] = -1
+            keep = np.ones(len(sid), bool)
+            keep[at] = False
+            self._sorted = (sid[keep], srow[keep])
 
     def write(self, pts: list) -> None:
         """Set the rows of these points (objects with id and the FIELDS: MapPoints or PointStates),
@@ -86,7 +97,12 @@ class PointTable:
             self._n += len(new)
             if self._n > len(self.ids):
                 self._grow(max(self._n, 2 * len(self.ids), 1024))
-            self._sorted = None
+            # into the sorted index where they belong (lower row first among equal ids, as the sort)
+            order = np.argsort(ids[new], kind="stable")
+            nid, nrow = ids[new][order], rows[new][order]
+            sid, srow = self._sorted
+            at = np.searchsorted(sid, nid)
+            self._sorted = (np.insert(sid, at, nid), np.insert(srow, at, nrow))
         self.ids[rows] = ids
         self.pos[rows] = np.concatenate(pos).reshape(-1, 3)
         self.desc[rows] = np.concatenate(desc).reshape(-1, 32)

@@ -7,6 +7,9 @@ also times cv2.ORB_create(2000, 1.2, 8).detectAndCompute on the first frame (the
 issue's target is median(initial pose estimation) + median(track local map) <= 0.94 x its median).
 Prints the Table-1 tracking rows (median over rounds of each run's median and mean), the ratios, and
 per tree the tracked frames, keyframes and ATE, so a change of results shows next to the times.
+A second table divides every block by the same run's ORB extraction median: on a shared box whose
+load changes between runs, that in-run yardstick (code both trees share, where they do) keeps a
+change of the tracking blocks apart from a change of load.
 
     PYTHONPATH=$PWD/src .venv/bin/python benchmarks/bench_tracking_blocks.py --old 9380552 [--rounds 3]
         [--mode sync|offline] [--frames N] [DATASET]
@@ -133,6 +136,20 @@ def main() -> int:
     print(f"| cv2 ORB 2000/1.2/8 (yardstick) | {orb_ms:.2f} | | {orb_ms:.2f} | | |")
     wall = {n: float(np.median([x["wall_s"] for x in runs[n]])) for n in runs}
     print(f"| whole run, wall s | {wall['old']:.1f} | | {wall['new']:.1f} | | {wall['new'] / wall['old']:.2f} |")
+    print()
+    # The load of a shared box can change between runs by more than a change makes; every run's own
+    # ORB extraction median (code the two trees share, when they do) is a yardstick taken in that run
+    print("| block / the same run's ORB extraction median | old | new | new/old |")
+    print("|---|---|---|---|")
+    for row in ROWS:
+        if row == "orb_extraction":
+            continue
+        rel = {n: float(np.median([x["blocks"][row][0] / x["blocks"]["orb_extraction"][0] for x in runs[n]]))
+               for n in runs}
+        print(f"| {row} | {rel['old']:.3f} | {rel['new']:.3f} | {rel['new'] / rel['old']:.2f} |")
+    rel = {n: float(np.median([(x["blocks"]["initial_pose_estimation"][0] + x["blocks"]["track_local_map"][0])
+                               / x["blocks"]["orb_extraction"][0] for x in runs[n]])) for n in runs}
+    print(f"| initial pose + local map | {rel['old']:.3f} | {rel['new']:.3f} | {rel['new'] / rel['old']:.2f} |")
     print()
     for n in ("old", "new"):
         print(f"{n}: ORB extraction = {med['orb_extraction'][n] / orb_ms:.2f} x cv2 ORB, tracking total = "

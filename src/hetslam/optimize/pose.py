@@ -1,35 +1,31 @@
-"""Motion-only bundle adjustment of one frame, as ORB-SLAM2 Optimizer::PoseOptimization.
+"""Motion-only bundle adjustment of one frame, as ORB-SLAM2 Optimizer::PoseOptimization, on GTSAM.
 
-The tracker calls this twice per frame with 300-1500 points. All projections of one round are one
-vectorized residual: numpy computes the (2M,) residual and (2M,6) Jacobian, and a 6x6
-Levenberg-Marquardt with g2o's damping schedule (OptimizationAlgorithmLevenberg, as in
-optimize/schur_lm.py: lambda from tau times the Hessian's largest diagonal entry, grown until a step
-lowers the cost) does the rest. GTSAM's LM was used here before; its damping starts at 1e-5 whatever the
-problem's scale and gives up at 1e5, below this Hessian's diagonal (~1e6-1e8 in whitened pixels), so
-from a start tens of pixels off (the frame after a small-baseline initialization, while the car turns)
-it returned the start pose unmoved with every point an outlier, where g2o converges in a few
-iterations. A round whose inliers and kernel equal the previous round's is not solved again (same
-start pose, deterministic solver: it would return the same pose).
+The tracker calls this twice per frame with 300-1500 points, so instead of one GTSAM factor per point
+(whose Python construction would dominate) all projections of one round live in a single vectorized
+gtsam.CustomFactor on the pose: numpy computes the (2M,) residual and (2M,6) Jacobian, GTSAM's
+Levenberg-Marquardt does the rest. A round whose inliers and kernel equal the previous round's is not
+solved again (same start pose, deterministic solver: it would return the same pose).
 
-The variable is the camera pose in the world, T_wc, with the right perturbation T_wc Exp(xi),
-xi = (omega, v) (GTSAM's convention, kept for the Jacobian's layout; g2o perturbs T_cw on the left,
-the same step up to its sign). The core's T_cw is converted in and out here.
+GTSAM convention: the variable is the camera pose in the world, T_wc (gtsam.Pose3, as PinholeCamera
+uses it), with GTSAM's right perturbation T_wc Exp(xi), xi = (omega, v). The core's T_cw is converted
+in and out here.
 """
 
 from __future__ import annotations
 
+import gtsam
 import numpy as np
 
 from hetslam.errors import OptimizationError
-from hetslam.geometry.poses import invert_pose, se3_exp
-from hetslam.optimize.robust import CHI2_MONO, HUBER_DELTA, huber_residuals
-from hetslam.optimize.schur_lm import GOOD_STEP_LOWER_SCALE, GOOD_STEP_UPPER_SCALE, MAX_TRIALS_AFTER_FAILURE, TAU
+from hetslam.geometry.poses import invert_pose
+from hetslam.optimize.robust import CHI2_MONO, HUBER_DELTA
 
+POSE_KEY = gtsam.symbol("x", 0)
 ROUNDS = 4                 # ORB-SLAM2: 4 optimizations ...
 ITERATIONS_PER_ROUND = 10  # ... of 10 iterations each
 ROBUST_ROUNDS = 3          # the Huber kernel is dropped after the third round's classification
 MIN_EDGES_FOR_MORE_ROUNDS = 10
-ERROR_TOL = 1e-5           # relative and absolute (see _converged)
+LAMBDA_UPPER_BOUND = 1e12  # above any Hessian diagonal here (GTSAM's default 1e5 is below it: _lm_params)
 
 
 def _check(T_cw, points_w, uv, inv_sigma2, K, outlier):
@@ -57,132 +53,166 @@ def _check(T_cw, points_w, uv, inv_sigma2, K, outlier):
     return T_cw, P, x, w, K, out
 
 
-def _project(R_cw, t_cw, P, K):
-    Pc = P @ R_cw.T + t_cw
-    z = Pc[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv_z = 1.0 / z
-        proj = np.stack([K[0, 0] * Pc[:, 0] * inv_z + K[0, 2], K[1, 1] * Pc[:, 1] * inv_z + K[1, 2]], axis=1)
-    return Pc, inv_z, proj
-
-
 def reprojection_chi2(T_cw, points_w, uv, inv_sigma2, K):
     """Per-point chi2 = inv_sigma2 |proj - uv|^2 and depth (M,), for outlier classification."""
-    Pc, _, proj = _project(T_cw[:3, :3], T_cw[:3, 3], points_w, K)
-    with np.errstate(invalid="ignore", over="ignore"):
-        chi2 = inv_sigma2 * np.sum((proj - uv) ** 2, axis=1)
+    Pc = points_w @ T_cw[:3, :3].T + T_cw[:3, 3]
+    x, y, z = Pc[:, 0], Pc[:, 1], Pc[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        inv_z = 1.0 / z
+        # (proj - uv) per coordinate, and the sum of their squares (what np.sum over the (M,2) axis adds)
+        du = (K[0, 0] * x * inv_z + K[0, 2]) - uv[:, 0]
+        dv = (K[1, 1] * y * inv_z + K[1, 2]) - uv[:, 1]
+        chi2 = inv_sigma2 * (du * du + dv * dv)
     chi2[~np.isfinite(chi2)] = np.inf
-    return chi2, Pc[:, 2]
+    return chi2, z
+
+
+class _RoundResiduals:
+    """The whitened residuals of one LM run's points (fixed for the run: the points, their pixels and
+    weights), evaluated at each pose GTSAM asks for. With a few hundred points the callback's cost is
+    its numpy call count, not the arithmetic (it runs ~7 times per LM run), so: the per-run constants
+    are computed once; GTSAM linearizes at the pose whose error it has just evaluated (the start, and
+    every accepted step), so the last pose's projection and Huber terms are kept and the Jacobian call
+    only adds the Jacobian; and the Huber rows are transformed in the Jacobian's own (6, 2M) layout.
+    Every element is computed by the same float operations in the same order as huber_residuals and
+    the written-out pinhole derivative, so the results are bit for bit those of that formulation
+    (checked on recorded KITTI calls)."""
+
+    def __init__(self, P, uv, sqrt_w, K, robust: bool) -> None:
+        self.P, self.sqrt_w, self.robust = P, sqrt_w, robust
+        self.m = len(P)
+        self.fx, self.fy = K[0, 0], K[1, 1]
+        self.du0 = K[0, 2] - uv[:, 0]  # residual u = fx x/z + (cx - u), whitened
+        self.dv0 = K[1, 2] - uv[:, 1]
+        self.fx_w = self.fx * sqrt_w
+        self.fy_w = self.fy * sqrt_w
+        self._pose = None  # bytes of the pose of self._terms
+        self._terms = None
+
+    def __call__(self, T_wc: np.ndarray, want_jacobian: bool):
+        key = T_wc.tobytes()
+        if key != self._pose:
+            self._terms, self._pose = self._residuals(T_wc), key
+        e, x, y, inv_z, xn, yn, hub = self._terms
+        if not want_jacobian:
+            return e, None
+        m, sqrt_w = self.m, self.sqrt_w
+        # Rows of the pinhole derivative a (whitened); J_omega = a x p_c, J_v = -a, written out per row.
+        au_x = self.fx * inv_z * sqrt_w
+        au_z = -au_x * xn
+        av_y = self.fy * inv_z * sqrt_w
+        av_z = -av_y * yn
+        Jt = np.empty((6, 2 * m))
+        Ju, Jv = Jt[:, :m], Jt[:, m:]
+        np.negative(au_z, out=Ju[5])
+        np.multiply(Ju[5], y, out=Ju[0])
+        np.multiply(au_z, x, out=Ju[1])
+        Ju[1] -= self.fx_w  # au_x z = fx sqrt_w
+        np.multiply(au_x, y, out=Ju[2])
+        np.negative(au_x, out=Ju[3])
+        Ju[4] = 0.0
+        np.negative(av_z, out=Jv[5])
+        np.multiply(Jv[5], y, out=Jv[0])
+        Jv[0] += self.fy_w  # av_y z = fy sqrt_w
+        np.multiply(av_z, x, out=Jv[1])
+        np.negative(av_y, out=Jv[4])
+        np.multiply(Jv[4], x, out=Jv[2])
+        Jv[3] = 0.0
+        if hub is not None:
+            # huber_residuals' Jacobian rows: t J + c u (u^T J), with tangential t, c = radial - t
+            big, tangential, c, u0, u1 = hub
+            Jub, Jvb = Jt[:, big], Jt[:, m + big]  # (6, k) each
+            uJ = u0 * Jub + u1 * Jvb
+            Jt[:, big] = tangential * Jub + (c * u0) * uJ
+            Jt[:, m + big] = tangential * Jvb + (c * u1) * uJ
+        return e, Jt.T
+
+    def _residuals(self, T_wc: np.ndarray):
+        """(e, x, y, 1/z, x/z, y/z, Huber terms of the rows beyond delta or None) at T_wc."""
+        m, sqrt_w = self.m, self.sqrt_w
+        R_wc, t_wc = T_wc[:3, :3], T_wc[:3, 3]
+        x, y, z = R_wc.T @ (self.P - t_wc).T  # (3,M), contiguous rows x, y, z
+        inv_z = 1.0 / z
+        xn = x * inv_z
+        yn = y * inv_z
+        e = np.empty(2 * m)
+        eu, ev = e[:m], e[m:]
+        np.multiply(self.fx * xn + self.du0, sqrt_w, out=eu)
+        np.multiply(self.fy * yn + self.dv0, sqrt_w, out=ev)
+        hub = self._huber(eu, ev) if self.robust else None
+        return e, x, y, inv_z, xn, yn, hub
+
+    @staticmethod
+    def _huber(eu, ev):
+        """huber_residuals on the rows beyond delta (outliers, a minority), in place; returns what its
+        Jacobian needs (rows, tangential, radial - tangential, unit residual), or None."""
+        big = np.flatnonzero(eu * eu + ev * ev > HUBER_DELTA * HUBER_DELTA)
+        if not len(big):
+            return None
+        e0, e1 = eu[big], ev[big]
+        n = np.sqrt(e0 * e0 + e1 * e1)
+        inside = n <= HUBER_DELTA  # sqrt rounded down onto delta: huber_residuals leaves such a row as is
+        if inside.any():
+            keep = ~inside
+            big, e0, e1, n = big[keep], e0[keep], e1[keep], n[keep]
+            if not len(big):
+                return None
+        delta = HUBER_DELTA
+        f = np.sqrt(np.maximum(2.0 * delta * n - delta * delta, 0.0))
+        tangential = f / n
+        eu[big] = e0 * tangential
+        ev[big] = e1 * tangential
+        radial = delta / f
+        return big, tangential, radial - tangential, e0 / n, e1 / n
 
 
 def projection_residuals(T_wc: np.ndarray, P, uv, sqrt_w, K, robust: bool, want_jacobian: bool):
     """Whitened residuals (2M,) of all points and, if asked, their (2M,6) Jacobian in GTSAM's tangent
     space of T_wc (xi = (omega, v), T_wc Exp(xi)). Rows are ordered u_0..u_{M-1}, then v_0..v_{M-1}
     (one factor holds them all, so the order is free; this one lets every column be written as two
-    contiguous runs, and the Jacobian comes back column-major, the layout Eigen takes as is).
+    contiguous runs, and the Jacobian comes back column-major, the layout Eigen takes as is). With
+    robust, the rows beyond the Huber delta are replaced as huber_residuals does.
 
     p_c = R_wc^T (X - t_wc); under T_wc Exp(xi) it moves by -omega x p_c - v, so dp_c/domega = [p_c]_x and
     dp_c/dv = -I; the pinhole derivative is [[fx/z, 0, -fx x/z^2], [0, fy/z, -fy y/z^2]].
     """
-    m = len(P)
-    R_wc, t_wc = T_wc[:3, :3], T_wc[:3, 3]
-    pc = R_wc.T @ (P - t_wc).T  # (3,M), contiguous rows x, y, z
-    x, y, z = pc[0], pc[1], pc[2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv_z = 1.0 / z
-    fx, fy = K[0, 0], K[1, 1]
-    xn = x * inv_z
-    yn = y * inv_z
-    e = np.empty(2 * m)
-    eu, ev = e[:m], e[m:]
-    np.multiply(fx * xn + (K[0, 2] - uv[:, 0]), sqrt_w, out=eu)
-    np.multiply(fy * yn + (K[1, 2] - uv[:, 1]), sqrt_w, out=ev)
-    Jt = None
-    if want_jacobian:
-        # Rows of the pinhole derivative a (whitened); J_omega = a x p_c, J_v = -a, written out per row.
-        au_x = fx * inv_z * sqrt_w
-        au_z = -au_x * xn
-        av_y = fy * inv_z * sqrt_w
-        av_z = -av_y * yn
-        Jt = np.empty((6, 2 * m))
-        Ju, Jv = Jt[:, :m], Jt[:, m:]
-        np.multiply(-au_z, y, out=Ju[0])
-        np.multiply(au_z, x, out=Ju[1])
-        Ju[1] -= fx * sqrt_w  # au_x z = fx sqrt_w
-        np.multiply(au_x, y, out=Ju[2])
-        np.negative(au_x, out=Ju[3])
-        Ju[4] = 0.0
-        np.negative(au_z, out=Ju[5])
-        np.multiply(-av_z, y, out=Jv[0])
-        Jv[0] += fy * sqrt_w  # av_y z = fy sqrt_w
-        np.multiply(av_z, x, out=Jv[1])
-        np.multiply(-av_y, x, out=Jv[2])
-        Jv[3] = 0.0
-        np.negative(av_y, out=Jv[4])
-        np.negative(av_z, out=Jv[5])
-    if robust:
-        # Huber changes only the rows beyond delta (outliers, a minority): transform those alone
-        big = np.flatnonzero(eu * eu + ev * ev > HUBER_DELTA * HUBER_DELTA)
-        if len(big):
-            Jb = None if Jt is None else (Jt[:, big].T, Jt[:, m + big].T)
-            rb, Jb = huber_residuals(np.column_stack([eu[big], ev[big]]), Jb)
-            eu[big], ev[big] = rb[:, 0], rb[:, 1]
-            if Jt is not None:
-                Jt[:, big] = Jb[0].T
-                Jt[:, m + big] = Jb[1].T
-    return e, (None if Jt is None else Jt.T)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return _RoundResiduals(P, uv, sqrt_w, K, robust)(T_wc, want_jacobian)
 
 
-def _lm_g2o(residuals, T_wc: np.ndarray, iterations: int) -> np.ndarray:
-    """`iterations` of g2o's Levenberg-Marquardt on one pose; residuals(T_wc, want_jacobian) ->
-    (e (2M,), J (2M,6) or None), cost e.e (g2o's robust chi2 when e is Huber-transformed)."""
-    lam, ni = 0.0, 2.0
-    eye = np.eye(6)
-    for it in range(iterations):
-        e, J = residuals(T_wc, True)
-        current = float(e @ e)
-        H = J.T @ J
-        b = -(J.T @ e)
-        if it == 0:  # g2o computeLambdaInit
-            if not np.all(np.isfinite(H)):
-                break
-            lam = TAU * float(np.max(np.abs(np.diag(H))))
-        trials, rho, converged = 0, 0.0, False
-        while True:
-            try:
-                dx = np.linalg.solve(H + lam * eye, b)
-            except np.linalg.LinAlgError:
-                dx = None
-            if dx is not None and np.all(np.isfinite(dx)):
-                cand = T_wc @ se3_exp(np.concatenate([dx[3:], dx[:3]]))  # se3_exp takes (v, omega)
-                e_new, _ = residuals(cand, False)
-                new = float(e_new @ e_new)
-                scale = float(dx @ (lam * dx + b)) + 1e-3  # g2o computeScale: the predicted decrease
-            else:
-                cand, new, scale = None, np.inf, 1e-3
-            rho = (current - new) / scale
-            if rho > 0 and np.isfinite(new):  # a good step: lambda shrinks
-                lam *= max(GOOD_STEP_LOWER_SCALE, min(1.0 - (2.0 * rho - 1.0) ** 3, GOOD_STEP_UPPER_SCALE))
-                ni = 2.0
-                T_wc = cand
-                converged = _converged(current, new)
-            else:  # rejected: lambda grows
-                lam *= ni
-                ni *= 2.0
-            trials += 1
-            if not (rho < 0 and trials < MAX_TRIALS_AFTER_FAILURE):
-                break
-        if converged or trials == MAX_TRIALS_AFTER_FAILURE or rho == 0 or not np.isfinite(lam):
-            break  # converged, or g2o returns Terminate
-    return T_wc
+def _vectorized_factor(P, uv, sqrt_w, K, robust):
+    residuals = _RoundResiduals(P, uv, sqrt_w, K, robust)
+
+    def error(this, values, H):
+        T_wc = values.atPose3(POSE_KEY).matrix()
+        e, J = residuals(T_wc, H is not None)
+        if H is not None:
+            H[0] = J
+        return e
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(2 * len(P)), [POSE_KEY], error)
 
 
-def _converged(before: float, after: float) -> bool:
-    """GTSAM's stop rule, kept from when this ran on GTSAM (its relative and absolute error tolerances,
-    1e-5, on its error 0.5 e.e): g2o would run all iterations, which moves the pose by ~1e-8 more at
-    3x the time (measured on 148 KITTI calls)."""
-    decrease = 0.5 * (before - after)
-    return decrease <= ERROR_TOL or decrease <= ERROR_TOL * 0.5 * before
+def _lm_gtsam(P, uv, sqrt_w, K, robust, T_wc0, iterations):
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(_vectorized_factor(P, uv, sqrt_w, K, robust))
+    values = gtsam.Values()
+    values.insert(POSE_KEY, gtsam.Pose3(T_wc0))
+    return gtsam.LevenbergMarquardtOptimizer(graph, values, _lm_params(iterations)).optimize().atPose3(POSE_KEY).matrix()
+
+
+def _lm_params(iterations: int) -> gtsam.LevenbergMarquardtParams:
+    """GTSAM's LM with g2o's damping schedule (ORB-SLAM2's optimizer): on a good step lambda shrinks
+    by max(1/3, 1 - (2 rho - 1)^3), on a bad one it grows by a factor that doubles (GTSAM's non-fixed
+    lambda factor), with no cap below this problem's scale. GTSAM's defaults (x10 / /10, capped at 1e5)
+    stopped below the Hessian's ~1e7 diagonal (whitened pixels): from a start tens of pixels off (the
+    frame after a small-baseline initialization while the car turns) every step was still too long at
+    1e5 and the pose came back unmoved, every point an outlier."""
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(iterations)
+    params.setUseFixedLambdaFactor(False)
+    params.setlambdaUpperBound(LAMBDA_UPPER_BOUND)
+    return params
 
 
 def optimize_pose(T_cw, points_w, uv, inv_sigma2, K, outlier=None, chi2_threshold: float = CHI2_MONO,
@@ -215,8 +245,7 @@ def optimize_pose(T_cw, points_w, uv, inv_sigma2, K, outlier=None, chi2_threshol
                 # A round whose inliers and kernel equal the last run's would repeat it exactly (same
                 # start pose, deterministic solver): its result is T_wc already. Often true of the third.
                 if last is None or last[1] != robust or not np.array_equal(last[0], keep):
-                    Pk, xk, wk, rk = P[keep], x[keep], sqrt_w[keep], robust
-                    T_wc = _lm_g2o(lambda T, jac: projection_residuals(T, Pk, xk, wk, K, rk, jac), T_wc0, iterations)
+                    T_wc = _lm_gtsam(P[keep], x[keep], sqrt_w[keep], K, robust, T_wc0, iterations)
                     last = (keep, robust)
             chi2, depth = reprojection_chi2(invert_pose(T_wc), P, x, w, K)
             out = (chi2 > chi2_threshold) | (depth <= 0)

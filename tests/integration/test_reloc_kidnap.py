@@ -1,6 +1,11 @@
 """Relocalization on the simulator's kidnap scenario (a jump at frame 144 back to frame 20's pose),
 then the saved map loaded again for --localize-only on the same sequence, and the CLI's errors for
-bad map and vocabulary files. Shares one mapping run per module."""
+bad map and vocabulary files. Shares one mapping run per module.
+
+Frame 143, the one before the jump, is black (the lens covered while the camera is carried off): the
+pose optimization, damping as g2o does, tracks the jump frame itself at the right pose from its
+reference keyframe's matches (at frame 20's estimated position), so without the covered frame the
+jump no longer needs relocalization; with it the tracker is LOST at 143 and must relocalize."""
 
 from __future__ import annotations
 
@@ -11,6 +16,7 @@ import sys
 
 import numpy as np
 import pytest
+from tum_folders import COVERED, tum_subset
 
 from hetslam.eval import evaluate
 from hetslam.io import read_trajectory
@@ -30,7 +36,7 @@ def _states(out):
 @pytest.fixture(scope="module")
 def kidnap(tmp_path_factory, rendered):
     root = tmp_path_factory.mktemp("kidnap")
-    seq = rendered("kidnap")
+    seq = tum_subset(rendered("kidnap"), root / "seq", list(range(JUMP - 1)) + [COVERED] + list(range(JUMP, 240)))
     summary = run_dataset(seq, root / "map", mode="sync", progress=False, save_map=root / "kidnap.hsmap")
     return seq, root, summary
 
@@ -48,9 +54,9 @@ def test_lost_after_the_jump_then_relocalized_on_the_same_map(kidnap):
     assert (JUMP, BACK) == (144, 20)
     rows = _states(root / "map")
     state = {int(r["frame"]): r["state"] for r in rows}
-    assert all(state[i] == "OK" for i in range(30, JUMP)), "the core must track the sweep before the jump"
-    assert state[JUMP] == "LOST"
-    back = next(i for i in range(JUMP, len(rows)) if state[i] == "OK")
+    assert all(state[i] == "OK" for i in range(30, JUMP - 1)), "the core must track the sweep before the jump"
+    assert state[JUMP - 1] == "LOST"  # the covered frame
+    back = next(i for i in range(JUMP - 1, len(rows)) if state[i] == "OK")
     assert back - JUMP <= 10, f"relocalized only at frame {back}"
     # no new map: nothing initializes again, the keyframes of the first part are still in the map
     assert not [r for r in rows if int(r["frame"]) > JUMP and r["state"] in ("NOT_INITIALIZED", "INITIALIZING")]

@@ -17,13 +17,11 @@ points (covisible, never loop candidates): there is no loop to close, and one cl
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import time
 
-import numpy as np
 import pytest
 from needs import import_or_skip
+from tum_folders import COVERED, tum_subset
 
 import_or_skip("zenoh", "zenoh", "eclipse-zenoh (the 'services' extra) is not installed")
 httpx = pytest.importorskip("httpx", reason="httpx is not installed")
@@ -39,34 +37,10 @@ from hetslam.services.topology import Topology  # noqa: E402
 pytestmark = pytest.mark.slow
 RUN = "kidnap"
 JUMP, BACK = kidnap_frames(240)  # frames of the rendered scenario
-COVERED = "covered"  # a black frame with the timestamp of the rendered frame before the jump
 FED = list(range(0, JUMP, 2)) + [COVERED] + list(range(JUMP, JUMP + 26))  # rendered frame of each fed frame
 FRAMES = len(FED)
 COVERED_AT = FED.index(COVERED)  # the fed frame of the covered lens, just before the jump
 JUMP_AT = FED.index(JUMP)  # the fed frame of the jump
-
-
-def _subset(seq, out, indices):
-    """A TUM folder of some frames of `seq` (same images, timestamps and ground truth); COVERED is a
-    black image with the timestamp of the frame before the next listed one."""
-    import cv2
-
-    out.mkdir()
-    lines = [ln for ln in (seq / "rgb.txt").read_text().splitlines() if ln and not ln.startswith("#")]
-    rows = []
-    for n, i in enumerate(indices):
-        if i == COVERED:
-            before = lines[indices[n + 1] - 1]
-            shape = cv2.imread(str(seq / before.split()[1]), cv2.IMREAD_UNCHANGED).shape
-            cv2.imwrite(str(out / "covered.png"), np.zeros(shape, np.uint8))
-            rows.append(f"{before.split()[0]} covered.png")
-        else:
-            rows.append(lines[i])
-    (out / "rgb.txt").write_text("# timestamp filename\n" + "\n".join(rows) + "\n")
-    os.symlink((seq / "rgb").resolve(), out / "rgb")
-    for name in ("groundtruth.txt", "settings.yaml"):
-        shutil.copy(seq / name, out / name)
-    return out
 
 
 def _events(log_path, event: str) -> list[dict]:
@@ -88,7 +62,7 @@ def _health(session) -> dict:
 @pytest.fixture(scope="module")
 def kidnap(tmp_path_factory, rendered):
     tmp = tmp_path_factory.mktemp("services-kidnap")
-    seq = _subset(rendered("kidnap"), tmp / "fed", FED)
+    seq = tum_subset(rendered("kidnap"), tmp / "fed", FED)
     topo = Topology(tmp / "topo", workers=1, router_port=0, api_port=0, settings=str(seq / "settings.yaml"))
     try:
         topo.start()

@@ -1,6 +1,8 @@
 """The global BA in three steps (copy, solve, merge: hetslam.loop.global_ba) on a small exact map: with
-nothing added in between it writes what optimize_map writes; keyframes and points added after the
-copy follow their spanning-tree parent and reference keyframe (ORB-SLAM2 RunGlobalBundleAdjustment)."""
+nothing added in between it writes what one LM run without a robust kernel over the whole map writes
+(ORB-SLAM2's GlobalBundleAdjustemnt(..., bRobust=false)) and erases no observation, not even a gross
+outlier; keyframes and points added after the copy follow their spanning-tree parent and reference
+keyframe (ORB-SLAM2 RunGlobalBundleAdjustment)."""
 
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ from hetslam.camera import PinholeCamera
 from hetslam.geometry import make_pose, so3_exp
 from hetslam.loop.global_ba import global_ba_problem, merge_global_ba, solve_global_ba
 from hetslam.map import KeyFrame, Map, MapPoint, ScalePyramid
-from hetslam.map.bundle import optimize_map
+from hetslam.optimize import bundle_adjust
 
 CAM = PinholeCamera(500.0, 500.0, 319.5, 239.5, 640, 480)
 
@@ -42,22 +44,47 @@ def _map(seed: int = 0, n_kf: int = 5, n_pts: int = 120) -> Map:
     return m
 
 
-def test_merge_without_new_keyframes_writes_what_optimize_map_writes():
+def _whole_map_ba(m: Map, iterations: int, **kw):
+    """bundle_adjust over every keyframe and point of m, keyframe 0 fixed, from arrays built here."""
+    kf, pt, uv, inv_s2 = [], [], [], []
+    for pid, p in m.points.items():
+        for k, i in p.observations.items():
+            kf.append(k), pt.append(pid), uv.append(m.keyframes[k].uvu[i])
+            inv_s2.append(m.pyramid.inv_level_sigma2[int(m.keyframes[k].octave[i])])
+    return bundle_adjust({k: f.T_cw for k, f in m.keyframes.items()}, {0}, {p: q.pos for p, q in m.points.items()},
+                         (np.array(kf), np.array(pt), np.array(uv), np.array(inv_s2)), CAM.K, iterations=iterations,
+                         **kw)
+
+
+def test_merge_without_new_keyframes_writes_one_lm_run_without_a_kernel():
     m = _map()
-    ref = copy.deepcopy(m)
-    optimize_map(ref, CAM, fixed={0}, iterations=10)
+    ref = _whole_map_ba(copy.deepcopy(m), 10, robust=False, second_pass_iterations=0)
     problem = global_ba_problem(m, {0})
     result = solve_global_ba(problem, CAM, 10)
     stats = merge_global_ba(m, problem, result)
     assert stats.propagated_keyframes == 0 and stats.propagated_points == 0 and stats.optimized_keyframes == 4
     for k in m.keyframes:
-        np.testing.assert_allclose(m.keyframes[k].T_cw, ref.keyframes[k].T_cw, atol=1e-12)
+        np.testing.assert_allclose(m.keyframes[k].T_cw, ref.poses[k], atol=1e-12)
     for pid in m.points:
-        np.testing.assert_allclose(m.points[pid].pos, ref.points[pid].pos, atol=1e-12)
-    assert set(m.points) == set(ref.points)
-    assert m.dirty_kfs == {1, 2, 3, 4} and m.dirty_points == set(ref.dirty_points)
+        np.testing.assert_allclose(m.points[pid].pos, ref.points[pid], atol=1e-12)
+    assert m.dirty_kfs == {1, 2, 3, 4} and m.dirty_points == set(m.points)
     # the BA really corrected the perturbation: keyframe 4 back near x = 1.2 m
     assert abs(np.linalg.inv(m.keyframes[4].T_cw)[0, 3] - 1.2) < 0.02
+
+
+def test_a_gross_outlier_is_neither_down_weighted_nor_erased():
+    m = _map(seed=2)
+    m.keyframes[3].uvu[7] += 40.0  # one observation 40 px off
+    robust = _whole_map_ba(copy.deepcopy(m), 10, robust=True, second_pass_iterations=0)
+    plain = _whole_map_ba(copy.deepcopy(m), 10, robust=False, second_pass_iterations=0)
+    n_obs = sum(len(p.observations) for p in m.points.values())
+    problem = global_ba_problem(m, {0})
+    stats = merge_global_ba(m, problem, solve_global_ba(problem, CAM, 10))
+    # the kernel would have moved keyframe 3 elsewhere: the merged pose is the kernel-free one
+    assert np.abs(robust.poses[3] - plain.poses[3]).max() > 1e-6
+    np.testing.assert_allclose(m.keyframes[3].T_cw, plain.poses[3], atol=1e-12)
+    assert stats.outliers_flagged >= 1 and 3 in m.points[1007].observations
+    assert sum(len(p.observations) for p in m.points.values()) == n_obs
 
 
 def test_keyframes_and_points_added_after_the_copy_follow_the_correction():

@@ -4,17 +4,20 @@
 1. `global_ba_problem(map, fixed)`: a copy of every keyframe pose, map point and observation, taken
    with the map held (the same problem hetslam.map.bundle.optimize_map builds for kf_subset=None);
 2. `solve_global_ba(problem, camera, iterations)`: GTSAM on that copy, the map not held, so local
-   mapping goes on meanwhile;
+   mapping goes on meanwhile. As ORB-SLAM2's Optimizer::GlobalBundleAdjustemnt(map, 10, stop,
+   loopKF, bRobust=false): one LM run of `iterations`, no robust kernel, no second pass without
+   outliers (that is the local BA's and the initial map's; a kernel here would down-weight the
+   residuals the loop correction left at the junction, which are what the global BA is for);
 3. `merge_global_ba(map, problem, result)`: with the map held and local mapping stopped, the result
    is written back as ORB-SLAM2 merges it: the optimized keyframes take their new poses; keyframes
    created after the copy get the correction through the spanning tree (from the roots down, a child
    that was not optimized: T_child_w = T_child_parent (its current pose relative to its parent) x
    the parent's corrected pose); optimized points take their new positions; points created after the
-   copy follow their reference keyframe (x' = T_rw(corrected)^-1 T_rw(before) x). The observations
-   the optimizer flagged as outliers are removed (as optimize_map does) where they still exist.
+   copy follow their reference keyframe (x' = T_rw(corrected)^-1 T_rw(before) x). No observation is
+   erased (ORB-SLAM2's global BA flags none; the local BAs that follow cull outliers as always).
 
-In the sync mode the loop closer runs optimize_map inline instead; with no keyframe added between the
-steps both write the same poses and points.
+The sync mode runs the three steps back to back (LoopCloser.process), the concurrent modes with local
+mapping going on between them (hetslam.system.loop_thread).
 """
 
 from __future__ import annotations
@@ -46,7 +49,7 @@ class GlobalBAMerge:
     propagated_keyframes: int       # created after the copy: corrected through the spanning tree
     optimized_points: int
     propagated_points: int          # created after the copy: corrected with their reference keyframe
-    outliers_removed: int
+    outliers_flagged: int           # observations with chi2 > 5.991 or behind the camera at the end (kept)
 
 
 def global_ba_problem(the_map: Map, fixed: set[int]) -> GlobalBAProblem | None:
@@ -74,11 +77,11 @@ def global_ba_problem(the_map: Map, fixed: set[int]) -> GlobalBAProblem | None:
 
 def solve_global_ba(problem: GlobalBAProblem, camera: PinholeCamera, iterations: int,
                     should_stop=None) -> BAResult:
-    """Optimizer::GlobalBundleAdjustemnt on the copy (the robust kernel and outlier flags as optimize_map).
+    """Optimizer::GlobalBundleAdjustemnt(..., bRobust=false) on the copy: one LM run, no kernel (module doc).
     should_stop: asked between iterations (ORB-SLAM2's mbStopGBA: a new loop makes this result moot)."""
     return bundle_adjust(problem.poses, problem.fixed, problem.points,
                          (problem.kf_obs, problem.pt_obs, problem.uv, problem.inv_sigma2), camera.K,
-                         iterations=iterations, robust=True, should_stop=should_stop)
+                         iterations=iterations, robust=False, second_pass_iterations=0, should_stop=should_stop)
 
 
 def merge_global_ba(the_map: Map, problem: GlobalBAProblem, result: BAResult) -> GlobalBAMerge:
@@ -130,16 +133,9 @@ def merge_global_ba(the_map: Map, problem: GlobalBAProblem, result: BAResult) ->
             n_pts_prop += 1
         moved.append(pid)
     the_map.dirty_points.update(moved)
-    removed = 0
-    for j in np.flatnonzero(result.outlier_obs):
-        pid, k = int(problem.pt_obs[j]), int(problem.kf_obs[j])
-        if pid in the_map.points and k in the_map.points[pid].observations:
-            the_map.erase_observation(pid, k)
-            removed += 1
     for pid in moved:
-        if pid in the_map.points:
-            the_map.update_normal_and_depth(pid)
-    return GlobalBAMerge(n_opt, n_prop, n_pts_opt, n_pts_prop, removed)
+        the_map.update_normal_and_depth(pid)
+    return GlobalBAMerge(n_opt, n_prop, n_pts_opt, n_pts_prop, int(np.count_nonzero(result.outlier_obs)))
 
 
 __all__ = ["GlobalBAMerge", "GlobalBAProblem", "global_ba_problem", "merge_global_ba", "solve_global_ba"]

@@ -24,9 +24,9 @@ the mapper's next MapUpdate carries the corrected keyframes and points to the tr
    covisibility links are the loop connections of the essential graph, optimized with GTSAM
    Similarity3 factors (hetslam.optimize.essential_graph), the loop keyframe fixed; map points follow
    their reference keyframe's correction.
-4. A global bundle adjustment over all keyframes (first keyframe fixed), bounded in iterations:
-   inline right after the correction in the sync mode; in a thread of its own otherwise, merged as
-   ORB-SLAM2's RunGlobalBundleAdjustment merges it (hetslam.loop.global_ba).
+4. A global bundle adjustment over all keyframes (first keyframe fixed), 10 LM iterations without a
+   robust kernel (ORB-SLAM2's RunGlobalBundleAdjustment; hetslam.loop.global_ba): inline right after
+   the correction in the sync mode; in a thread of its own otherwise, merged as ORB-SLAM2 merges it.
 """
 
 from __future__ import annotations
@@ -43,9 +43,9 @@ from hetslam.geometry import sim3_ransac
 from hetslam.loop.bow_matching import NN_RATIO, TH_LOW
 from hetslam.loop.consistency import ConsistentGroup, check_consistency
 from hetslam.loop.database import KeyFrameDatabase
+from hetslam.loop.global_ba import global_ba_problem, merge_global_ba, solve_global_ba
 from hetslam.loop.sim3_refine import refine_sim3
 from hetslam.loop.sim3_search import Sim3SearchSide, search_by_sim3
-from hetslam.map.bundle import optimize_map
 from hetslam.map.entities import KeypointsView, grid_of
 from hetslam.map.map import Map
 from hetslam.map.projection import project_points
@@ -188,8 +188,11 @@ class LoopCloser:
                 record = self.correct_loop(the_map, kf_id, cand, timing)
                 if self.global_ba and first_kf in the_map.keyframes:
                     t3 = time.perf_counter()
-                    optimize_map(the_map, self.camera, fixed={first_kf}, iterations=self.global_ba_iterations)
-                    record.global_ba = True
+                    problem = global_ba_problem(the_map, {first_kf})
+                    if problem is not None:  # the loop thread's three steps, with nothing added between them
+                        result = solve_global_ba(problem, self.camera, self.global_ba_iterations)
+                        merge_global_ba(the_map, problem, result)
+                        record.global_ba = True
                     timing["global_ba"] = (time.perf_counter() - t3) * 1e3
                 changed = True
         self.record_timing(timing)

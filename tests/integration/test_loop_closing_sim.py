@@ -15,6 +15,15 @@ Measured (seed 0, sync mode, an earlier tree): one loop at frame 395 onto the fi
 0.28); from the revisit on 12.4 vs 52.5 mm. Before the schur default: 7.69 / 26.4 mm (0.29); with
 it 7.70 / 19.9 mm (0.39). On the shorter `orbit` loop the run drifts too little for a third
 (3.8 mm without, 3.4 mm with: near the ~3 mm a global BA of its map leaves; docs/evaluation.md).
+Where the loop-closed 7.7 mm is (seed 0, this tree): in the first lap's shape (frames before the
+loop 8.6 mm, 8.5 aligned on their own; from the loop on 4.9 mm, 2.7 on their own), the same in the
+keyframes (8.1 mm) as in every frame (7.7); it is the floor of the map's own observations, not a
+global BA that stops short: on the map as the loop's global BA gets it, the same BA started from
+every keyframe's ground-truth pose (points refit to it) converges to the same 8.24 mm
+keyframe ATE, chi2 14578.6 against 14735.2 at ground truth (seed 1: 7.33 mm, 13686.6 vs 13832.2),
+with zero-mean residuals at every pyramid level, 0.43 px RMS at level 0 (FAST corners at integer
+pixels: 0.41 px from the rounding alone), and a global BA of the run's final map (165 keyframes)
+leaves 8.27 mm. So the ratio follows the open-loop drift, and the bound is 0.4.
 """
 
 from __future__ import annotations
@@ -106,8 +115,9 @@ def test_loop_closing_cuts_the_ate(loop_runs):
     # over every frame. The bound was a third of the run without (GTSAM local BA: 7.69 vs 26.4 mm,
     # 0.29). With the schur local BA (the default; g2o's LM, all 5 + 10 iterations) the loop-closed
     # ATE is the same, 7.70 mm, and the run without loop closing drifts less, 19.9 mm (0.39); at seed 1
-    # both solvers give 7.26 vs 18.5 mm (0.39): the ratio follows the open-loop drift. So the
-    # loop-closed ATE gets a bound of its own, and the ratio 0.4 (docs/realtime.md).
+    # both solvers give 7.26 vs 18.5 mm (0.39): the ratio follows the open-loop drift, and the
+    # loop-closed ATE is the floor its map's observations allow (module doc). So the loop-closed ATE
+    # gets a bound of its own, and the ratio 0.4 (docs/realtime.md).
     _, with_lc, _ = loop_runs["with"]
     _, without, _ = loop_runs["without"]
     assert with_lc["ate_rmse_m"] <= 0.010, with_lc["ate_rmse_m"]

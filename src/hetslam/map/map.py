@@ -148,19 +148,8 @@ class Map:
                 del p.observations[kid]
                 dropped.extend(p.observations)
                 unlinked = True
-        covis = self._covis
         if unlinked:
-            mine = covis[kid]
-            for other, n in Counter(dropped).items():
-                theirs = covis[other]
-                if mine[other] - n <= 0:
-                    mine.pop(other, None)
-                else:
-                    mine[other] -= n
-                if theirs[kid] - n <= 0:
-                    theirs.pop(kid, None)
-                else:
-                    theirs[kid] -= n
+            self._covis_lower(kid, dropped)
         added: list[int] = []
         linked = False
         for pid, idx in zip(new[changed].tolist(), changed_l):
@@ -174,11 +163,33 @@ class Map:
                 linked = True
             obs[kid] = idx
         if linked:
-            mine = covis[kid]
-            for other, n in Counter(added).items():
-                mine[other] += n
-                covis[other][kid] += n
+            self._covis_raise(kid, added)
         kf.point_ids = new
+
+    def _covis_raise(self, kid: int, others: list[int]) -> None:
+        """kid's covisibility with each keyframe in `others` (one entry per point they now share) up
+        by its count, both ways: the counts of one _link per point, changed once per keyframe."""
+        covis = self._covis
+        mine = covis[kid]
+        for other, n in Counter(others).items():
+            mine[other] += n
+            covis[other][kid] += n
+
+    def _covis_lower(self, kid: int, others: list[int]) -> None:
+        """_covis_raise's inverse (one entry per point they no longer share); a count that reaches 0
+        leaves its Counter, as _unlink removes it."""
+        covis = self._covis
+        mine = covis[kid]
+        for other, n in Counter(others).items():
+            theirs = covis[other]
+            if mine[other] - n <= 0:
+                mine.pop(other, None)
+            else:
+                mine[other] -= n
+            if theirs[kid] - n <= 0:
+                theirs.pop(kid, None)
+            else:
+                theirs[kid] -= n
 
     # ---- observations: the only place that changes them, so covisibility stays exact ----------
     def _link(self, p: MapPoint, kf_id: int, idx: int) -> None:
@@ -245,11 +256,7 @@ class Map:
             linked_pid.append(pid)
         if not linked_pid:
             return
-        covis = self._covis
-        mine = covis[kid]
-        for other, n in Counter(others).items():
-            mine[other] += n
-            covis[other][kid] += n
+        self._covis_raise(kid, others)
         kf.point_ids[linked_idx] = linked_pid
         self.dirty_points.update(linked_pid)
         self.dirty_kfs.add(kid)

@@ -185,7 +185,7 @@ class LocalMapper:
             local = [kf.id] + self.map.best_covisibles(kf.id, MAX_LOCAL_BA_KEYFRAMES - 1)
             optimize_map(self.map, self.camera, fixed={self.first_kf}, iterations=LOCAL_BA_ITERATIONS, kf_subset=local,
                          should_stop=self._ba_interrupted if self.abort_ba is not None else None,
-                         solver=getattr(self, "ba_solver", LOCAL_BA_SOLVER))  # getattr: mappers pickled before it
+                         solver=self.ba_solver)
             interrupted = self._ba_interrupted()
         if interrupted:
             self.interrupted_ba += 1
